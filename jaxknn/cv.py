@@ -1,0 +1,196 @@
+"""Monte Carlo cross-validation (algorithm.md §8) and the chunked search + predict driver.
+
+How a seed becomes the splits (stable across versions, since it uses only JAX's threefry bits):
+iteration r draws ``jax.random.bits(jax.random.fold_in(jax.random.key(seed), r), (N,), uint32)``
+and its test set is the ``test_size`` rows with the smallest of those 32-bit keys (a stable
+sort, ties to the lower row index), in that order; every other row is its training set, weights
+included. Iterations are independent of each other and of ``iterations``: asking for 30
+iterations gives the 15 of a 15-iteration run followed by 15 more.
+
+The work is a list of (test configuration, training mask) jobs, run in fixed-size chunks by one
+jitted program (the last chunk padded), so memory does not grow with the number of test
+configurations and the progress bar ticks once per chunk.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxknn.predict import Setting, probability, training_weights
+from jaxknn.search import History, NeighbourArrays, search
+
+DEFAULT_CHUNK = 8
+
+
+class Splits(NamedTuple):
+    """test_rows (I, S) int32 row indices; train_mask (I, N) bool, false on each test row."""
+
+    test_rows: jax.Array
+    train_mask: jax.Array
+
+
+def split_keys(seed: int, iterations: int) -> jax.Array:
+    """One PRNG key per iteration: fold_in(key(seed), r)."""
+    base = jax.random.key(seed)
+    return jax.vmap(lambda r: jax.random.fold_in(base, r))(jnp.arange(iterations))
+
+
+@partial(jax.jit, static_argnames=("n_configs", "test_size"))
+def make_splits(keys: jax.Array, n_configs: int, test_size: int) -> Splits:
+    """Uniform test sets of ``test_size`` rows without replacement, one per key (vmapped)."""
+
+    def one(key: jax.Array) -> tuple[jax.Array, jax.Array]:
+        bits = jax.random.bits(key, (n_configs,), jnp.uint32)
+        test_rows = jnp.argsort(bits, stable=True)[:test_size].astype(jnp.int32)
+        mask = jnp.ones(n_configs, bool).at[test_rows].set(False)
+        return test_rows, mask
+
+    test_rows, mask = jax.vmap(one)(keys)
+    return Splits(test_rows, mask)
+
+
+@partial(jax.jit, static_argnames=("k_max", "localised"))
+def _gamma_chunk(
+    history: History,
+    neighbours: NeighbourArrays,
+    test_targets: jax.Array,
+    job_split: jax.Array,
+    train_masks: jax.Array,
+    weights: jax.Array,
+    setting: Setting,
+    k_max: int,
+    localised: bool,
+) -> jax.Array:
+    """Gamma (C, n) for a chunk of C jobs; job c tests ``test_targets[c]`` on split ``job_split[c]``."""
+
+    def one(targets: jax.Array, split: jax.Array) -> jax.Array:
+        result = search(targets, train_masks[split], history, neighbours, k_max, localised)
+        return probability(result, weights[split], neighbours, setting.k, setting.alpha, setting.beta)
+
+    return jax.vmap(one)(test_targets, job_split)
+
+
+def gamma_for_jobs(
+    history: History,
+    neighbours: NeighbourArrays,
+    test_targets: np.ndarray,
+    job_split: np.ndarray,
+    train_masks: jax.Array,
+    setting: Setting,
+    k_max: int | None = None,
+    localised: bool = True,
+    chunk: int = DEFAULT_CHUNK,
+    on_chunk: Callable[[int, int], None] | None = None,
+) -> np.ndarray:
+    """Final probabilities Gamma (J, n) for J jobs, in fixed chunks of ``chunk`` jobs.
+
+    ``test_targets`` (J, n, 2); ``job_split`` (J,) picks the row of ``train_masks`` (I, N) that
+    is the job's training set; weights come from that same training set.
+    """
+    k_max = int(setting.k) if k_max is None else k_max
+    dtype = history.x.dtype
+    weights = jax.vmap(lambda mask: training_weights(history, mask, dtype))(train_masks)
+    setting = Setting(*(jnp.asarray(v, dtype if i else jnp.int32) for i, v in enumerate(setting)))
+    n_jobs = len(job_split)
+    out = np.empty((n_jobs, test_targets.shape[1]), dtype=np.dtype(dtype))
+    for start in range(0, n_jobs, chunk):
+        stop = min(start + chunk, n_jobs)
+        take = np.minimum(np.arange(start, start + chunk), n_jobs - 1)
+        gamma = _gamma_chunk(
+            history,
+            neighbours,
+            jnp.asarray(test_targets[take], dtype),
+            jnp.asarray(job_split[take], jnp.int32),
+            train_masks,
+            weights,
+            setting,
+            k_max,
+            localised,
+        )
+        out[start:stop] = np.asarray(gamma)[: stop - start]
+        if on_chunk is not None:
+            on_chunk(stop, n_jobs)
+    return out
+
+
+class CrossValidation(NamedTuple):
+    """Per iteration r and test slot s: the row tested, Gamma, y, truth and whether counted."""
+
+    test_rows: np.ndarray  # (I, S)
+    gamma: np.ndarray  # (I, S, n)
+    prediction: np.ndarray  # (I, S, n) bool
+    truth: np.ndarray  # (I, S, n) bool
+    counted: np.ndarray  # (I, S, n) bool: assigned robots only
+
+
+def cross_validate(
+    targets: np.ndarray,
+    converged: np.ndarray,
+    assigned: np.ndarray,
+    history: History,
+    neighbours: NeighbourArrays,
+    setting: Setting,
+    iterations: int,
+    test_size: int,
+    seed: int,
+    localised: bool = True,
+    chunk: int = DEFAULT_CHUNK,
+    on_chunk: Callable[[int, int], None] | None = None,
+) -> CrossValidation:
+    """The paper's experiment: ``iterations`` random splits, each predicting its test rows."""
+    n_configs = targets.shape[0]
+    splits = make_splits(split_keys(seed, iterations), n_configs, test_size)
+    test_rows = np.asarray(splits.test_rows)
+    flat_rows = test_rows.reshape(-1)
+    job_split = np.repeat(np.arange(iterations), test_size)
+    gamma = gamma_for_jobs(
+        history,
+        neighbours,
+        targets[flat_rows],
+        job_split,
+        splits.train_mask,
+        setting,
+        localised=localised,
+        chunk=chunk,
+        on_chunk=on_chunk,
+    )
+    shape = (iterations, test_size, targets.shape[1])
+    gamma = gamma.reshape(shape)
+    return CrossValidation(
+        test_rows=test_rows,
+        gamma=gamma,
+        prediction=gamma > np.asarray(setting.q, gamma.dtype),
+        truth=converged[flat_rows].reshape(shape),
+        counted=assigned[flat_rows].reshape(shape),
+    )
+
+
+def predict_plan(
+    history: History,
+    neighbours: NeighbourArrays,
+    plan_targets: np.ndarray,
+    setting: Setting,
+    localised: bool = True,
+    chunk: int = DEFAULT_CHUNK,
+    on_chunk: Callable[[int, int], None] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(Gamma, y), each (T, n), for a plan's configurations against the whole history."""
+    train_mask = jnp.ones((1, history.x.shape[1]), bool)
+    gamma = gamma_for_jobs(
+        history,
+        neighbours,
+        plan_targets,
+        np.zeros(len(plan_targets), np.int32),
+        train_mask,
+        setting,
+        localised=localised,
+        chunk=chunk,
+        on_chunk=on_chunk,
+    )
+    return gamma, gamma > np.asarray(setting.q, gamma.dtype)

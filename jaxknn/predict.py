@@ -1,0 +1,98 @@
+"""The closed form in k, alpha, beta and q on top of one search (algorithm.md §2, §5-7).
+
+Weights from the training rows only:
+
+    u[j] = #(training rows with j assigned and converged),  v[j] = #(j assigned) - u[j],
+    w[j] = u[j] if v[j] = 0 else u[j] / v[j],
+
+corrected by j's own status: w'[j] = alpha w[j] if j is in a total neighbourhood, else beta w[j].
+For neighbourhood p and member j over its k nearest rows, with c1 converged and c0 not converged
+(unassigned entries are ignored, so c1 + c0 <= k):
+
+    Gamma_hat_p[j] = c1 / (c1 + w'[j] c0)     (0 where the denominator is 0),
+    Gamma[j]       = sum_{p : j in nu(p)} Gamma_hat_p[j] / eta[j],
+    y[j]           = 1 if Gamma[j] > q else 0.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxknn.search import History, NeighbourArrays, SearchResult
+
+
+class Setting(NamedTuple):
+    """One point of the predictor's hyperparameters (k <= the search's k_max)."""
+
+    k: int | jax.Array
+    alpha: float | jax.Array = 1.0
+    beta: float | jax.Array = 1.0
+    q: float | jax.Array = 0.5
+
+
+def training_weights(history: History, train_mask: jax.Array, dtype=jnp.float32) -> jax.Array:
+    """w[j] = u/v (or u where v = 0) over the training rows selected by ``train_mask`` (N,)."""
+    counted = history.assigned & train_mask[None, :]
+    u = jnp.sum(history.converged & counted, axis=1).astype(dtype)
+    v = jnp.sum(counted, axis=1).astype(dtype) - u
+    return jnp.where(v == 0, u, u / jnp.where(v == 0, 1, v))
+
+
+def corrected_weights(
+    weights: jax.Array, neighbours: NeighbourArrays, alpha: jax.Array, beta: jax.Array
+) -> jax.Array:
+    """w'[j] = alpha w[j] for robots in a total neighbourhood, beta w[j] otherwise."""
+    return weights * jnp.where(neighbours.total, alpha, beta).astype(weights.dtype)
+
+
+def primary_probability(
+    hits: jax.Array, valid: jax.Array, member_weights: jax.Array
+) -> jax.Array:
+    """Gamma_hat = c1 / (c1 + w' c0) with c0 = valid - c1; 0 where the denominator is 0."""
+    c1 = hits.astype(member_weights.dtype)
+    c0 = valid.astype(member_weights.dtype) - c1
+    denominator = c1 + member_weights * c0
+    return jnp.where(denominator > 0, c1 / jnp.where(denominator > 0, denominator, 1), 0.0)
+
+
+def localise(gamma_hat: jax.Array, neighbours: NeighbourArrays) -> jax.Array:
+    """Gamma[j] = mean of Gamma_hat_p[j] over the eta[j] neighbourhoods p that contain j.
+
+    ``gamma_hat`` is ``(n, M)`` (neighbourhood, slot); the result is ``(n,)``.
+    """
+    gathered = gamma_hat[neighbours.index, neighbours.reverse_slot]
+    summed = jnp.sum(jnp.where(neighbours.mask, gathered, 0.0), axis=1)
+    return summed / neighbours.eta.astype(gamma_hat.dtype)
+
+
+def decide(gamma: jax.Array, q: jax.Array) -> jax.Array:
+    """The decision filter y = 1[Gamma > q]."""
+    return gamma > q
+
+
+def probability(
+    result: SearchResult,
+    weights: jax.Array,
+    neighbours: NeighbourArrays,
+    k: int | jax.Array,
+    alpha: jax.Array,
+    beta: jax.Array,
+) -> jax.Array:
+    """Final probability Gamma (n,) at any k <= k_max from one search's cumulative counts."""
+    corrected = corrected_weights(weights, neighbours, alpha, beta)
+    index = jnp.asarray(k) - 1
+    hits = jnp.take(result.hits, index, axis=-1)
+    valid = jnp.take(result.valid, index, axis=-1)
+    gamma_hat = primary_probability(hits, valid, corrected[neighbours.index])
+    return localise(gamma_hat, neighbours)
+
+
+def predict(
+    result: SearchResult, weights: jax.Array, neighbours: NeighbourArrays, setting: Setting
+) -> tuple[jax.Array, jax.Array]:
+    """(Gamma, y) of every robot of one test configuration at one setting."""
+    gamma = probability(result, weights, neighbours, setting.k, setting.alpha, setting.beta)
+    return gamma, decide(gamma, setting.q)
