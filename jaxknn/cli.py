@@ -1,0 +1,395 @@
+"""The ``jaxknn`` command: info, evaluate, predict, merge, simulate, show.
+
+Bad input (a malformed file, an impossible setting) ends in one line on stderr and exit code 2;
+``--json FILE`` on every command writes what it printed, with a ``provenance`` block.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jaxknn import __version__
+
+EXIT_USAGE = 2
+DEFAULT_DATASET = "moons116.h5"
+
+
+class UsageError(ValueError):
+    """Input the command refuses: reported as one line with exit code 2."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line and exit code 2 (no usage dump)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(EXIT_USAGE)
+
+
+def default_dataset_path() -> Path:
+    """The dataset shipped inside the package (116 robots, MOONS geometry)."""
+    return Path(str(resources.files("jaxknn") / "data" / DEFAULT_DATASET))
+
+
+# ----------------------------------------------------------------------------- argument checks
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def positive_finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
+
+
+def unit_interval(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}")
+    return value
+
+
+# ----------------------------------------------------------------------------- shared plumbing
+def provenance(args: argparse.Namespace, datasets: dict[str, Path]) -> dict[str, Any]:
+    """Versions, backend, arguments, seed and the SHA-256 of every input dataset."""
+    import jax
+
+    from jaxknn.dataset import file_sha256
+
+    arguments = {
+        key: (str(value) if isinstance(value, Path) else value)
+        for key, value in vars(args).items()
+        if key != "handler"
+    }
+    return {
+        "jaxknn_version": __version__,
+        "jax_version": jax.__version__,
+        "backend": jax.default_backend(),
+        "command": args.command,
+        "arguments": arguments,
+        "seed": getattr(args, "seed", None),
+        "datasets": {
+            role: {"path": str(path), "sha256": file_sha256(path)} for role, path in datasets.items()
+        },
+    }
+
+
+def write_json(path: Path, payload: dict) -> None:
+    """Write JSON atomically (NAME.partial, then rename)."""
+    partial = path.with_name(path.name + ".partial")
+    try:
+        partial.write_text(json.dumps(payload, indent=2, allow_nan=False) + "\n")
+        partial.replace(path)
+    except OSError as error:
+        partial.unlink(missing_ok=True)
+        raise UsageError(f"{path}: cannot write JSON ({error.strerror})") from None
+
+
+def _dataset_arg(args: argparse.Namespace) -> Path:
+    path = args.data if args.data is not None else default_dataset_path()
+    return Path(path)
+
+
+def _prepare(swarm, args: argparse.Namespace):
+    """Device arrays of a history and its neighbourhoods, in the precision asked for."""
+    import jax.numpy as jnp
+
+    from jaxknn.layout import neighbourhoods
+    from jaxknn.search import history_from_arrays, neighbour_arrays
+
+    dtype = jnp.float64 if args.float64 else jnp.float32
+    nb = neighbourhoods(swarm.centers, swarm.pitch_mm, args.radius_factor)
+    history = history_from_arrays(swarm.targets, swarm.converged, swarm.assigned, dtype)
+    return nb, neighbour_arrays(nb), history
+
+
+def _check_setting(args: argparse.Namespace, n_train: int, what: str) -> None:
+    if args.k > n_train:
+        raise UsageError(f"--k {args.k} is larger than the training set ({n_train} {what})")
+
+
+# ----------------------------------------------------------------------------- commands
+def cmd_info(args: argparse.Namespace) -> dict:
+    from jaxknn.dataset import read_swarm
+    from jaxknn.layout import neighbourhoods
+    from jaxknn.report import print_info
+
+    path = _dataset_arg(args)
+    swarm = read_swarm(path)
+    nb = neighbourhoods(swarm.centers, swarm.pitch_mm, args.radius_factor)
+    payload: dict[str, Any] = {
+        "robots": swarm.n_robots,
+        "configurations": swarm.n_configs,
+        "plan": swarm.is_plan,
+        "geometry": {
+            "pitch_mm": swarm.pitch_mm,
+            "alpha_arm_mm": swarm.alpha_arm_mm,
+            "beta_arm_mm": swarm.beta_arm_mm,
+        },
+        "generator": swarm.generator,
+        "seed": swarm.seed,
+        "assigned_fraction": float(swarm.assigned.mean()),
+        "robots_by_neighbour_count": {
+            str(int(c)): int(np.sum(nb.neighbour_count == c)) for c in np.unique(nb.neighbour_count)
+        },
+    }
+    if not swarm.is_plan:
+        counted = swarm.assigned
+        converged = swarm.converged & counted
+        payload["convergence_rate"] = float(converged.sum() / max(1, counted.sum()))
+        payload["convergence_rate_by_neighbour_count"] = {
+            str(int(c)): float(
+                converged[:, nb.neighbour_count == c].sum()
+                / max(1, counted[:, nb.neighbour_count == c].sum())
+            )
+            for c in np.unique(nb.neighbour_count)
+        }
+    print_info(path, payload, quiet=args.quiet)
+    return {"dataset": payload, "_datasets": {"data": path}}
+
+
+def cmd_evaluate(args: argparse.Namespace) -> dict:
+    from jaxknn.cv import cross_validate
+    from jaxknn.dataset import read_swarm
+    from jaxknn.metrics import metric_block, observation_summary
+    from jaxknn.predict import Setting
+    from jaxknn.report import print_evaluation, progress
+
+    path = _dataset_arg(args)
+    swarm = read_swarm(path, require_labels=True)
+    if args.test_size >= swarm.n_configs:
+        raise UsageError(
+            f"--test-size {args.test_size} leaves no training set ({swarm.n_configs} "
+            "configurations in the dataset)"
+        )
+    _check_setting(args, swarm.n_configs - args.test_size, "configurations after the test set")
+    nb, neighbours, history = _prepare(swarm, args)
+    setting = Setting(args.k, args.alpha, args.beta, args.q)
+    started = time.perf_counter()
+    with progress("cross-validation", args.iterations * args.test_size, args.quiet) as tick:
+        result = cross_validate(
+            swarm.targets,
+            swarm.converged,
+            swarm.assigned,
+            history,
+            neighbours,
+            setting,
+            args.iterations,
+            args.test_size,
+            args.seed,
+            localised=not args.global_distance,
+            chunk=args.chunk,
+            on_chunk=tick,
+        )
+    elapsed = time.perf_counter() - started
+    metrics = metric_block(result.prediction, result.truth, result.counted, nb.neighbour_count)
+    n = swarm.n_robots
+    observation = observation_summary(
+        result.prediction.reshape(-1, n),
+        result.gamma.reshape(-1, n),
+        result.truth.reshape(-1, n),
+        result.counted.reshape(-1, n),
+    )
+    payload = {
+        "setting": setting._asdict(),
+        "iterations": args.iterations,
+        "test_size": args.test_size,
+        "localised": not args.global_distance,
+        "metrics": metrics,
+        "observation": observation,
+        "seconds": elapsed,
+    }
+    print_evaluation(path, swarm, payload, quiet=args.quiet)
+    return {**payload, "_datasets": {"data": path}}
+
+
+def cmd_predict(args: argparse.Namespace) -> dict:
+    from jaxknn.cv import predict_plan
+    from jaxknn.dataset import read_swarm
+    from jaxknn.metrics import metric_block, rate_summary
+    from jaxknn.predict import Setting
+    from jaxknn.report import print_prediction, progress
+
+    history_path, plan_path = Path(args.history), Path(args.plan)
+    swarm = read_swarm(history_path, require_labels=True)
+    plan = read_swarm(plan_path)
+    same_layout = plan.centers.shape == swarm.centers.shape and np.allclose(
+        plan.centers, swarm.centers, rtol=0, atol=1e-6
+    )
+    if not same_layout:
+        raise UsageError(f"{plan_path}: the plan's layout differs from the history's ({history_path})")
+    for attr in ("pitch_mm", "alpha_arm_mm", "beta_arm_mm"):
+        if not math.isclose(getattr(plan, attr), getattr(swarm, attr), rel_tol=1e-9):
+            raise UsageError(f"{plan_path}: the plan's {attr} differs from the history's")
+    _check_setting(args, swarm.n_configs, "configurations in the history")
+    nb, neighbours, history = _prepare(swarm, args)
+    setting = Setting(args.k, args.alpha, args.beta, args.q)
+    with progress("prediction", plan.n_configs, args.quiet) as tick:
+        gamma, prediction = predict_plan(
+            history,
+            neighbours,
+            plan.targets,
+            setting,
+            localised=not args.global_distance,
+            chunk=args.chunk,
+            on_chunk=tick,
+        )
+    counted = plan.assigned.copy()
+    if args.min_priority is not None:
+        counted &= plan.priority >= args.min_priority
+    predicted_rate, expected_rate = rate_summary(prediction, gamma, counted)
+    payload: dict[str, Any] = {
+        "setting": setting._asdict(),
+        "probability": gamma.astype(float).tolist(),
+        "prediction": prediction.astype(int).tolist(),
+        "predicted_rate": predicted_rate,
+        "expected_rate": expected_rate,
+    }
+    if args.min_rate is not None:
+        payload["meets_min_rate"] = [r is not None and r >= args.min_rate for r in predicted_rate]
+    if not plan.is_plan:
+        payload["metrics"] = metric_block(
+            prediction[None], plan.converged[None], plan.assigned[None], nb.neighbour_count
+        )
+    print_prediction(plan_path, payload, args.min_rate, quiet=args.quiet)
+    return {**payload, "_datasets": {"history": history_path, "plan": plan_path}}
+
+
+def cmd_merge(args: argparse.Namespace) -> dict:
+    from jaxknn.dataset import merge_swarms, read_swarm, write_swarm
+    from jaxknn.report import console
+
+    paths = [Path(p) for p in args.inputs]
+    swarms = [read_swarm(p) for p in paths]
+    merged = merge_swarms(swarms, [str(p) for p in paths])
+    write_swarm(args.output, merged)
+    if not args.quiet:
+        console().print(
+            f"merged {len(paths)} files, {merged.n_configs} configurations of "
+            f"{merged.n_robots} robots → [bold]{args.output}[/]"
+        )
+    return {
+        "output": str(args.output),
+        "configurations": merged.n_configs,
+        "robots": merged.n_robots,
+        "_datasets": {f"input_{i}": p for i, p in enumerate(paths)},
+    }
+
+
+# ----------------------------------------------------------------------------- the parser
+def _add_common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", type=Path, metavar="FILE", help="also write the results as JSON")
+    parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
+
+
+def _add_numerics(parser: argparse.ArgumentParser, with_cv: bool) -> None:
+    parser.add_argument("--k", type=positive_int, default=13, help="neighbours (default 13)")
+    parser.add_argument("--alpha", type=positive_finite, default=1.0, help="total corrector")
+    parser.add_argument("--beta", type=positive_finite, default=1.0, help="partial corrector")
+    parser.add_argument("--q", type=unit_interval, default=0.5, help="decision threshold")
+    if with_cv:
+        parser.add_argument("--iterations", type=positive_int, default=15)
+        parser.add_argument("--test-size", type=positive_int, default=51)
+        parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--global-distance", action="store_true", help="the paper's unlocalised Delta"
+    )
+    parser.add_argument("--float64", action="store_true", help="compute in float64")
+    parser.add_argument("--chunk", type=positive_int, default=8, help="test configurations per step")
+
+
+def _add_radius(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--radius-factor",
+        type=positive_finite,
+        default=1.5,
+        help="neighbours are closer than this many pitches (default 1.5)",
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = OneLineParser(prog="jaxknn", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"jaxknn {__version__}")
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
+
+    info = commands.add_parser("info", help="describe a dataset")
+    info.add_argument("data", nargs="?", type=Path, help="dataset (default: the embedded one)")
+    _add_radius(info)
+    _add_common(info)
+    info.set_defaults(handler=cmd_info)
+
+    evaluate = commands.add_parser("evaluate", help="Monte Carlo cross-validation")
+    evaluate.add_argument("data", nargs="?", type=Path, help="dataset (default: the embedded one)")
+    _add_numerics(evaluate, with_cv=True)
+    _add_radius(evaluate)
+    _add_common(evaluate)
+    evaluate.set_defaults(handler=cmd_evaluate)
+
+    predict = commands.add_parser("predict", help="predict a plan from a history")
+    predict.add_argument("--history", required=True, type=Path)
+    predict.add_argument("--plan", required=True, type=Path)
+    _add_numerics(predict, with_cv=False)
+    predict.add_argument("--min-rate", type=unit_interval, help="worth executing at this rate")
+    predict.add_argument(
+        "--min-priority", type=int, choices=(1, 2, 3, 4), help="count only priority >= P"
+    )
+    _add_radius(predict)
+    _add_common(predict)
+    predict.set_defaults(handler=cmd_predict)
+
+    merge = commands.add_parser("merge", help="append histories of the same layout")
+    merge.add_argument("inputs", nargs="+", type=Path)
+    merge.add_argument("-o", "--output", required=True, type=Path)
+    _add_common(merge)
+    merge.set_defaults(handler=cmd_merge)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from jaxknn.dataset import DatasetError
+
+    if getattr(args, "float64", False):
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+    try:
+        payload = args.handler(args)
+        datasets = payload.pop("_datasets", {})
+        if args.json is not None:
+            write_json(args.json, {"provenance": provenance(args, datasets), **payload})
+    except (DatasetError, UsageError) as error:
+        sys.stderr.write(f"jaxknn {args.command}: error: {error}\n")
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        sys.stderr.write(f"jaxknn {args.command}: interrupted\n")
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

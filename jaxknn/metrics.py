@@ -1,0 +1,146 @@
+"""Confusion counts and rates (algorithm.md §9-10), pooled, across iterations and by group.
+
+Converged (1) is the positive class. Only counted robots (assigned ones) enter any metric. A rate
+whose denominator is 0 is undefined: ``None`` here, ``null`` in JSON.
+
+Every block of metrics has one layout::
+
+    {"pooled": {...}, "mean": {...}, "std": {...}, "by_neighbour_count": {"6": {...}, ...}}
+
+``pooled`` sums the confusion counts of all iterations before taking rates; ``mean`` and ``std``
+(sample standard deviation, ddof = 1) are taken across iterations over the iterations where a
+rate is defined; ``by_neighbour_count`` holds, for robots with c neighbours, the pooled counts and
+rates of the group, plus ``robots`` (how many) and ``robot_mean``: the paper's per-robot rates
+averaged over the robots of the group.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+COUNT_NAMES = ("tp", "fp", "tn", "fn")
+RATE_NAMES = ("tpr", "fpr", "tnr", "fnr", "balanced_accuracy", "precision", "f1")
+METRIC_NAMES = COUNT_NAMES + RATE_NAMES
+
+
+def confusion_counts(
+    prediction: np.ndarray, truth: np.ndarray, counted: np.ndarray, axis=None
+) -> dict[str, np.ndarray]:
+    """TP, FP, TN, FN summed over ``axis`` of boolean arrays of one shape."""
+    prediction, truth, counted = (np.asarray(a, bool) for a in (prediction, truth, counted))
+    return {
+        "tp": np.sum(prediction & truth & counted, axis=axis),
+        "fp": np.sum(prediction & ~truth & counted, axis=axis),
+        "tn": np.sum(~prediction & ~truth & counted, axis=axis),
+        "fn": np.sum(~prediction & truth & counted, axis=axis),
+    }
+
+
+def _ratio(numerator: float, denominator: float) -> float | None:
+    return None if denominator == 0 else numerator / denominator
+
+
+def rates(tp: float, fp: float, tn: float, fn: float) -> dict[str, float | None]:
+    """TPR = TP/(TP+FN), FPR = FP/(FP+TN), TNR, FNR, balanced accuracy (TPR+TNR)/2,
+    precision TP/(TP+FP), F1 = 2TP/(2TP+FP+FN); None where a denominator is 0."""
+    tpr, tnr = _ratio(tp, tp + fn), _ratio(tn, tn + fp)
+    return {
+        "tpr": tpr,
+        "fpr": _ratio(fp, fp + tn),
+        "tnr": tnr,
+        "fnr": _ratio(fn, fn + tp),
+        "balanced_accuracy": None if tpr is None or tnr is None else (tpr + tnr) / 2,
+        "precision": _ratio(tp, tp + fp),
+        "f1": _ratio(2 * tp, 2 * tp + fp + fn),
+    }
+
+
+def counts_and_rates(counts: dict[str, np.ndarray]) -> dict[str, float | int | None]:
+    """One flat record of the four counts and the seven rates."""
+    values = {name: int(counts[name]) for name in COUNT_NAMES}
+    return {**values, **rates(*(values[name] for name in COUNT_NAMES))}
+
+
+def _mean_std(records: list[dict]) -> tuple[dict, dict]:
+    mean, std = {}, {}
+    for name in METRIC_NAMES:
+        values = [r[name] for r in records if r[name] is not None]
+        mean[name] = float(np.mean(values)) if values else None
+        std[name] = float(np.std(values, ddof=1)) if len(values) > 1 else None
+    return mean, std
+
+
+def metric_block(
+    prediction: np.ndarray,
+    truth: np.ndarray,
+    counted: np.ndarray,
+    neighbour_count: np.ndarray,
+) -> dict:
+    """The shared metrics layout from ``(I, S, n)`` predictions of I iterations."""
+    per_iteration = confusion_counts(prediction, truth, counted, axis=(1, 2))
+    iteration_records = [
+        counts_and_rates({name: per_iteration[name][r] for name in COUNT_NAMES})
+        for r in range(prediction.shape[0])
+    ]
+    mean, std = _mean_std(iteration_records)
+    per_robot = confusion_counts(prediction, truth, counted, axis=(0, 1))
+    robot_records = [
+        rates(*(per_robot[name][j] for name in COUNT_NAMES)) for j in range(prediction.shape[2])
+    ]
+    by_count = {}
+    for count in np.unique(neighbour_count):
+        robots = np.flatnonzero(neighbour_count == count)
+        group = {name: per_robot[name][robots].sum() for name in COUNT_NAMES}
+        robot_mean = {}
+        for name in RATE_NAMES:
+            values = [robot_records[j][name] for j in robots if robot_records[j][name] is not None]
+            robot_mean[name] = float(np.mean(values)) if values else None
+        by_count[str(int(count))] = {
+            **counts_and_rates(group),
+            "robots": int(len(robots)),
+            "robot_mean": robot_mean,
+        }
+    pooled = counts_and_rates({name: per_iteration[name].sum() for name in COUNT_NAMES})
+    return {"pooled": pooled, "mean": mean, "std": std, "by_neighbour_count": by_count}
+
+
+def rate_summary(prediction: np.ndarray, gamma: np.ndarray, counted: np.ndarray) -> tuple:
+    """Per configuration (rows of ``(T, n)``): predicted_rate = mean y and expected_rate =
+    mean Gamma over the counted robots (algorithm.md §10); None for a row with none counted."""
+    counted = np.asarray(counted, bool)
+    number = counted.sum(axis=-1)
+    predicted = np.sum(np.asarray(prediction, bool) & counted, axis=-1)
+    expected = np.sum(np.where(counted, gamma, 0.0), axis=-1)
+    to_list = [None if c == 0 else float(p / c) for p, c in zip(predicted, number, strict=True)]
+    expected_list = [None if c == 0 else float(e / c) for e, c in zip(expected, number, strict=True)]
+    return to_list, expected_list
+
+
+def observation_summary(
+    prediction: np.ndarray, gamma: np.ndarray, truth: np.ndarray, counted: np.ndarray
+) -> dict:
+    """Observation-level decision quality over configurations (rows of ``(T, n)``):
+    mean absolute error and Pearson correlation of predicted against true convergence rate."""
+    predicted, expected = rate_summary(prediction, gamma, counted)
+    true_rate, _ = rate_summary(truth, truth.astype(float), counted)
+    rows = [i for i, v in enumerate(true_rate) if v is not None]
+    p = np.array([predicted[i] for i in rows])
+    e = np.array([expected[i] for i in rows])
+    t = np.array([true_rate[i] for i in rows])
+
+    def correlation(a: np.ndarray, b: np.ndarray) -> float | None:
+        if len(a) < 2 or np.std(a) == 0 or np.std(b) == 0:
+            return None
+        value = float(np.corrcoef(a, b)[0, 1])
+        return None if math.isnan(value) else value
+
+    return {
+        "configurations": len(rows),
+        "true_rate_mean": float(t.mean()) if len(t) else None,
+        "predicted_rate_mae": float(np.abs(p - t).mean()) if len(t) else None,
+        "predicted_rate_correlation": correlation(p, t),
+        "expected_rate_mae": float(np.abs(e - t).mean()) if len(t) else None,
+        "expected_rate_correlation": correlation(e, t),
+    }

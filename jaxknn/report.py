@@ -1,0 +1,182 @@
+"""Rich tables and progress bars for the CLI (no numerics here)."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+
+from jaxknn.metrics import RATE_NAMES
+
+_CONSOLE: Console | None = None
+
+
+def console() -> Console:
+    global _CONSOLE
+    if _CONSOLE is None:
+        _CONSOLE = Console()
+    return _CONSOLE
+
+
+@contextlib.contextmanager
+def progress(
+    description: str, total: int, quiet: bool, unit: str = "configs"
+) -> Iterator[Callable[[int, int], None]]:
+    """A progress bar (terminal only, not with ``--quiet``); yields ``tick(done, total)``."""
+    if quiet or not console().is_terminal:
+        yield lambda done, total: None
+        return
+    columns = (
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[rate]}"),
+        TimeElapsedColumn(),
+        TextColumn("left"),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, console=console(), transient=True) as bar:
+        task = bar.add_task(description, total=total, rate="")
+
+        def tick(done: int, total: int) -> None:
+            elapsed = bar.tasks[0].elapsed or 0.0
+            rate = f"{done / elapsed:.1f} {unit}/s" if elapsed > 0 else ""
+            bar.update(task, completed=done, total=total, rate=rate)
+
+        yield tick
+
+
+def _fmt(value: Any, percent: bool = True) -> str:
+    if value is None:
+        return "—"
+    if isinstance(value, float):
+        return f"{100 * value:.2f} %" if percent else f"{value:.4f}"
+    return str(value)
+
+
+def print_info(path: Path, info: dict, quiet: bool) -> None:
+    if quiet:
+        return
+    table = Table(title=f"{path}", show_header=False)
+    table.add_row("robots", str(info["robots"]))
+    table.add_row("configurations", str(info["configurations"]))
+    table.add_row("kind", "plan (no labels)" if info["plan"] else "labelled history")
+    geometry = info["geometry"]
+    table.add_row(
+        "geometry",
+        f"pitch {geometry['pitch_mm']:g} mm, arms {geometry['alpha_arm_mm']:g} / "
+        f"{geometry['beta_arm_mm']:g} mm",
+    )
+    table.add_row("generator", str(info["generator"]))
+    table.add_row("seed", str(info["seed"]))
+    table.add_row("assigned", _fmt(info["assigned_fraction"]))
+    if "convergence_rate" in info:
+        table.add_row("convergence rate", _fmt(info["convergence_rate"]))
+    console().print(table)
+    groups = Table(title="by neighbour count")
+    groups.add_column("neighbours", justify="right")
+    groups.add_column("robots", justify="right")
+    if "convergence_rate" in info:
+        groups.add_column("convergence rate", justify="right")
+    for count, robots in info["robots_by_neighbour_count"].items():
+        row = [count, str(robots)]
+        if "convergence_rate" in info:
+            row.append(_fmt(info["convergence_rate_by_neighbour_count"][count]))
+        groups.add_row(*row)
+    console().print(groups)
+
+
+def confusion_table(pooled: dict, title: str) -> Table:
+    table = Table(title=title)
+    table.add_column("")
+    table.add_column("predicted converged", justify="right")
+    table.add_column("predicted not", justify="right")
+    table.add_row("converged", str(pooled["tp"]), str(pooled["fn"]))
+    table.add_row("not converged", str(pooled["fp"]), str(pooled["tn"]))
+    return table
+
+
+def rates_table(metrics: dict) -> Table:
+    table = Table(title="rates (pooled; mean ± std over iterations)")
+    table.add_column("metric")
+    table.add_column("pooled", justify="right")
+    table.add_column("mean ± std", justify="right")
+    for name in RATE_NAMES:
+        mean, std = metrics["mean"][name], metrics["std"][name]
+        spread = _fmt(mean) + ("" if std is None else f" ± {100 * std:.2f}")
+        table.add_row(name, _fmt(metrics["pooled"][name]), spread)
+    return table
+
+
+def neighbour_table(metrics: dict) -> Table:
+    table = Table(title="by neighbour count (pooled; robot mean)")
+    for column in ("neighbours", "robots", "TPR", "TNR", "balanced acc.", "robot-mean bal. acc."):
+        table.add_column(column, justify="right")
+    for count, group in metrics["by_neighbour_count"].items():
+        table.add_row(
+            count,
+            str(group["robots"]),
+            _fmt(group["tpr"]),
+            _fmt(group["tnr"]),
+            _fmt(group["balanced_accuracy"]),
+            _fmt(group["robot_mean"]["balanced_accuracy"]),
+        )
+    return table
+
+
+def print_evaluation(path: Path, swarm, payload: dict, quiet: bool) -> None:
+    if quiet:
+        return
+    setting = payload["setting"]
+    console().print(
+        f"[bold]{path}[/]: {swarm.n_robots} robots, {swarm.n_configs} configurations; "
+        f"k={setting['k']} alpha={setting['alpha']:g} beta={setting['beta']:g} "
+        f"q={setting['q']:g}; {payload['iterations']} iterations × {payload['test_size']} test "
+        f"configurations ({payload['seconds']:.2f} s)"
+    )
+    metrics = payload["metrics"]
+    console().print(confusion_table(metrics["pooled"], "confusion matrix (pooled)"))
+    console().print(rates_table(metrics))
+    console().print(neighbour_table(metrics))
+    observation = payload["observation"]
+    console().print(
+        "per configuration: predicted rate MAE "
+        f"{_fmt(observation['predicted_rate_mae'])}, correlation "
+        f"{_fmt(observation['predicted_rate_correlation'], percent=False)}; expected rate MAE "
+        f"{_fmt(observation['expected_rate_mae'])}"
+    )
+
+
+def print_prediction(path: Path, payload: dict, min_rate: float | None, quiet: bool) -> None:
+    if quiet:
+        return
+    table = Table(title=f"{path}: predicted convergence per configuration")
+    table.add_column("configuration", justify="right")
+    table.add_column("predicted rate", justify="right")
+    table.add_column("expected rate", justify="right")
+    if min_rate is not None:
+        table.add_column(f"≥ {100 * min_rate:.1f} %?", justify="center")
+    rows = list(enumerate(zip(payload["predicted_rate"], payload["expected_rate"], strict=True)))
+    shown = rows if len(rows) <= 40 else rows[:20] + rows[-20:]
+    for i, (predicted, expected) in shown:
+        row = [str(i), _fmt(predicted), _fmt(expected)]
+        if min_rate is not None:
+            row.append("yes" if payload["meets_min_rate"][i] else "no")
+        table.add_row(*row)
+    console().print(table)
+    if len(rows) > 40:
+        console().print(f"({len(rows) - 40} configurations not shown; see --json)")
+    if "metrics" in payload:
+        console().print(confusion_table(payload["metrics"]["pooled"], "against the plan's labels"))
