@@ -370,7 +370,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exit_:  # usage errors (one line, code 2), --help, --version
+        return int(exit_.code or 0)
     from jaxknn.dataset import DatasetError
 
     if getattr(args, "float64", False):

@@ -1,0 +1,198 @@
+"""The jaxknn command end to end, on datasets written by plain h5py (as another tool would)."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from jaxknn import reference
+from jaxknn.cli import main
+from jaxknn.cv import make_splits, split_keys
+from jaxknn.layout import hex_lattice
+from jaxknn.metrics import METRIC_NAMES, confusion_counts
+
+N_ROBOTS, N_CONFIGS = 19, 80
+
+
+def write_foreign(path, n_configs=N_CONFIGS, labelled=True, centers=None, seed=0):
+    """A dataset as another tool writes it: float64 targets, int8 labels, extra attributes."""
+    rng = np.random.default_rng(seed)
+    centers = hex_lattice(N_ROBOTS) if centers is None else centers
+    radius = np.sqrt(rng.uniform(81, 625, (n_configs, len(centers))))
+    angle = rng.uniform(0, 2 * np.pi, (n_configs, len(centers)))
+    targets = centers[None] + np.stack([radius * np.cos(angle), radius * np.sin(angle)], -1)
+    assigned = rng.random((n_configs, len(centers))) > 0.05
+    priority = rng.integers(1, 5, (n_configs, len(centers)))
+    converged = (rng.random((n_configs, len(centers))) < 0.3 + 0.5 * (radius < 17)).astype(np.int8)
+    with h5py.File(path, "w") as f:
+        f.attrs["schema"] = "jaxknn.swarm/1"
+        f.attrs["pitch_mm"] = 25.26
+        f.attrs["alpha_arm_mm"] = 8.0
+        f.attrs["beta_arm_mm"] = 17.0
+        f.attrs["instrument"] = "a field nobody knows"
+        f["layout/centers"] = centers
+        f["targets"] = targets
+        f["assigned"] = assigned
+        f["priority"] = priority.astype(np.int16)
+        f.create_group("meta/telemetry")["x"] = np.arange(3)
+        if labelled:
+            f.attrs["generator"] = "another tool 2.1"
+            f["converged"] = converged
+    return targets, converged.astype(bool), assigned, priority
+
+
+def run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def test_info(tmp_path, capsys):
+    data = tmp_path / "d.h5"
+    _, converged, assigned, _ = write_foreign(data)
+    code, out, _ = run(capsys, "info", data, "--json", tmp_path / "i.json")
+    assert code == 0 and "19" in out
+    info = json.loads((tmp_path / "i.json").read_text())
+    assert info["dataset"]["robots"] == N_ROBOTS
+    assert info["dataset"]["configurations"] == N_CONFIGS
+    assert info["dataset"]["generator"] == "another tool 2.1"
+    expected = (converged & assigned).sum() / assigned.sum()
+    assert info["dataset"]["convergence_rate"] == pytest.approx(expected)
+    assert info["dataset"]["robots_by_neighbour_count"] == {"3": 6, "4": 6, "6": 7}
+    assert len(info["provenance"]["datasets"]["data"]["sha256"]) == 64
+
+
+def _metric_block_layout(block):
+    assert set(block) == {"pooled", "mean", "std", "by_neighbour_count"}
+    for part in ("pooled", "mean", "std"):
+        assert set(METRIC_NAMES) <= set(block[part])
+    for group in block["by_neighbour_count"].values():
+        assert set(METRIC_NAMES) <= set(group)
+
+
+def test_evaluate_matches_reference_and_is_reproducible(tmp_path, capsys):
+    data = tmp_path / "d.h5"
+    targets, converged, assigned, _ = write_foreign(data)
+    argv = ["evaluate", data, "--k", "7", "--alpha", "0.9", "--beta", "1.1", "--q", "0.45",
+            "--iterations", "4", "--test-size", "10", "--seed", "5", "--float64"]
+    code, out, _ = run(capsys, *argv, "--json", tmp_path / "a.json")
+    assert code == 0 and "confusion matrix" in out
+    first = json.loads((tmp_path / "a.json").read_text())
+    _metric_block_layout(first["metrics"])
+    provenance = first["provenance"]
+    assert {"jaxknn_version", "jax_version", "backend", "arguments", "seed", "datasets"} <= set(
+        provenance
+    )
+    assert provenance["seed"] == 5 and provenance["arguments"]["k"] == 7
+    assert run(capsys, *argv, "--json", tmp_path / "b.json")[0] == 0
+    second = json.loads((tmp_path / "b.json").read_text())
+    assert first["metrics"] == second["metrics"]
+
+    test_rows = np.asarray(make_splits(split_keys(5, 4), N_CONFIGS, 10).test_rows)
+    centers = hex_lattice(N_ROBOTS)
+    _, y = reference.cross_validate(
+        targets, converged, assigned, centers, 25.26, list(test_rows), 7, 0.9, 1.1, 0.45
+    )
+    counts = confusion_counts(y, converged[test_rows], assigned[test_rows])
+    pooled = first["metrics"]["pooled"]
+    assert {name: pooled[name] for name in counts} == {k: int(v) for k, v in counts.items()}
+
+
+def test_undefined_rates_are_null(tmp_path, capsys):
+    data = tmp_path / "d.h5"
+    write_foreign(data)
+    with h5py.File(data, "r+") as f:
+        f["converged"][...] = 1  # no negatives: TNR and FPR are undefined
+    code, _, _ = run(capsys, "evaluate", data, "--iterations", "2", "--test-size", "5",
+                     "--quiet", "--json", tmp_path / "e.json")
+    assert code == 0
+    pooled = json.loads((tmp_path / "e.json").read_text())["metrics"]["pooled"]
+    assert pooled["tnr"] is None and pooled["fpr"] is None and pooled["tpr"] == 1.0
+
+
+def test_predict_plan(tmp_path, capsys):
+    data, plan = tmp_path / "d.h5", tmp_path / "plan.h5"
+    write_foreign(data)
+    _, _, plan_assigned, plan_priority = write_foreign(plan, n_configs=6, labelled=False, seed=1)
+    argv = ["predict", "--history", data, "--plan", plan, "--k", "5", "--q", "0.5"]
+    code, out, _ = run(capsys, *argv, "--json", tmp_path / "p.json")
+    assert code == 0
+    result = json.loads((tmp_path / "p.json").read_text())
+    assert "meets_min_rate" not in result and "metrics" not in result
+    gamma, y = np.array(result["probability"]), np.array(result["prediction"])
+    assert gamma.shape == (6, N_ROBOTS) and y.shape == (6, N_ROBOTS)
+    np.testing.assert_array_equal(y, gamma > 0.5)
+    counted = plan_assigned
+    expected_rate = [(g[c]).mean() for g, c in zip(gamma, counted, strict=True)]
+    assert result["expected_rate"] == pytest.approx(expected_rate, abs=1e-6)
+    code, _, _ = run(capsys, *argv, "--min-rate", "0.6", "--min-priority", "3", "--quiet",
+                     "--json", tmp_path / "q.json")
+    gated = json.loads((tmp_path / "q.json").read_text())
+    counted = plan_assigned & (plan_priority >= 3)
+    rates = [yi[c].mean() for yi, c in zip(y, counted, strict=True)]
+    assert gated["predicted_rate"] == pytest.approx(rates)
+    assert gated["meets_min_rate"] == [r >= 0.6 for r in rates]
+
+
+def test_predict_on_labelled_plan_scores_itself(tmp_path, capsys):
+    data, plan = tmp_path / "d.h5", tmp_path / "plan.h5"
+    write_foreign(data)
+    write_foreign(plan, n_configs=8, seed=2)
+    code, _, _ = run(capsys, "predict", "--history", data, "--plan", plan, "--quiet",
+                     "--json", tmp_path / "p.json")
+    assert code == 0
+    result = json.loads((tmp_path / "p.json").read_text())
+    _metric_block_layout(result["metrics"])
+
+
+def test_merge(tmp_path, capsys):
+    a, b, out = tmp_path / "a.h5", tmp_path / "b.h5", tmp_path / "m.h5"
+    ta, *_ = write_foreign(a, n_configs=10)
+    tb, *_ = write_foreign(b, n_configs=7, seed=3)
+    assert run(capsys, "merge", a, b, "-o", out, "--quiet")[0] == 0
+    with h5py.File(out) as f:
+        np.testing.assert_allclose(f["targets"][()], np.concatenate([ta, tb]))
+    code, _, _ = run(capsys, "info", out, "--quiet", "--json", tmp_path / "i.json")
+    assert json.loads((tmp_path / "i.json").read_text())["dataset"]["configurations"] == 17
+
+
+@pytest.mark.parametrize(
+    "argv,needle",
+    [
+        (["evaluate", "{data}", "--k", "71", "--test-size", "10"], "larger than the training set"),
+        (["evaluate", "{data}", "--test-size", "80"], "leaves no training set"),
+        (["evaluate", "{data}", "--alpha", "0"], "--alpha"),
+        (["evaluate", "{data}", "--beta", "-1"], "--beta"),
+        (["evaluate", "{data}", "--alpha", "nan"], "--alpha"),
+        (["evaluate", "{data}", "--beta", "inf"], "--beta"),
+        (["evaluate", "{data}", "--q", "1.5"], "--q"),
+        (["evaluate", "{data}", "--q", "-0.1"], "--q"),
+        (["evaluate", "{garbage}"], "not an HDF5 file"),
+        (["info", "{missing}"], "no such file"),
+        (["evaluate", "{plan}"], "/converged"),
+        (["predict", "--history", "{data}", "--plan", "{other_layout}"], "layout differs"),
+        (["predict", "--history", "{data}", "--plan", "{plan}", "--k", "81"], "larger than"),
+        (["merge", "{data}", "{other_layout}", "-o", "{out}"], "layout"),
+    ],
+)
+def test_refusals_are_one_line_and_exit_2(tmp_path, capsys, argv, needle):
+    paths = {
+        "data": tmp_path / "d.h5",
+        "plan": tmp_path / "plan.h5",
+        "other_layout": tmp_path / "other.h5",
+        "garbage": tmp_path / "garbage.h5",
+        "missing": tmp_path / "missing.h5",
+        "out": tmp_path / "out.h5",
+    }
+    write_foreign(paths["data"])
+    write_foreign(paths["plan"], n_configs=3, labelled=False)
+    write_foreign(paths["other_layout"], centers=hex_lattice(N_ROBOTS) + 1.0)
+    paths["garbage"].write_text("not hdf5\n")
+    code, out, err = run(capsys, *[a.format(**paths) for a in argv])
+    assert code == 2
+    assert needle in err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert not paths["out"].exists()
