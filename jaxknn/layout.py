@@ -61,7 +61,7 @@ def read_centers_csv(path: str | Path) -> np.ndarray:
     """Robot centres from a CSV with header ``x_mm,y_mm`` and one centre per line."""
     path = Path(path)
     try:
-        with path.open(newline="") as handle:
+        with path.open(newline="", encoding="utf-8-sig") as handle:
             rows = list(csv.reader(handle))
     except OSError as error:
         raise ValueError(f"{path}: cannot read layout file ({error.strerror})") from None
@@ -120,7 +120,9 @@ class Neighbourhoods(NamedTuple):
 def adjacency_lists(centers: np.ndarray, radius_mm: float) -> list[np.ndarray]:
     """For each robot, the other robots whose centres are strictly closer than ``radius_mm``.
 
-    Computed in row blocks so memory stays ``O(block * n)`` for large swarms.
+    "Closer" has a relative margin of 1e-9, so a lattice distance equal to the radius (a factor
+    of 1, sqrt(3) or 2) is not adjacent despite rounding. Computed in row blocks so memory stays
+    ``O(block * n)`` for large swarms.
     """
     centers = np.asarray(centers, dtype=np.float64)
     n = len(centers)
@@ -129,7 +131,7 @@ def adjacency_lists(centers: np.ndarray, radius_mm: float) -> list[np.ndarray]:
     for start in range(0, n, block):
         rows = centers[start : start + block]
         distance2 = np.sum((rows[:, None, :] - centers[None, :, :]) ** 2, axis=-1)
-        close = distance2 < radius_mm * radius_mm
+        close = distance2 < (radius_mm * radius_mm) * (1.0 - 1e-9)
         for offset, row in enumerate(close):
             row[start + offset] = False
             lists.append(np.flatnonzero(row))

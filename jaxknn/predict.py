@@ -61,10 +61,13 @@ def primary_probability(
 def localise(gamma_hat: jax.Array, neighbours: NeighbourArrays) -> jax.Array:
     """Gamma[j] = mean of Gamma_hat_p[j] over the eta[j] neighbourhoods p that contain j.
 
-    ``gamma_hat`` is ``(n, M)`` (neighbourhood, slot); the result is ``(n,)``.
+    ``gamma_hat`` is ``(..., n, M)`` (neighbourhood, slot); the result is ``(..., n)``. The sum
+    runs slot by slot so that every batch shape rounds alike (sweeps equal evaluations exactly).
     """
-    gathered = gamma_hat[neighbours.index, neighbours.reverse_slot]
-    summed = jnp.sum(jnp.where(neighbours.mask, gathered, 0.0), axis=1)
+    gathered = gamma_hat[..., neighbours.index, neighbours.reverse_slot]
+    summed = gathered[..., 0]
+    for slot in range(1, neighbours.index.shape[1]):  # slot order, whatever the batch shape
+        summed = summed + jnp.where(neighbours.mask[:, slot], gathered[..., slot], 0.0)
     return summed / neighbours.eta.astype(gamma_hat.dtype)
 
 
