@@ -22,6 +22,7 @@ from jaxknn import __version__
 
 EXIT_USAGE = 2
 DEFAULT_DATASET = "moons116.h5"
+MAX_JSON_POINTS = 200_000
 
 
 class UsageError(ValueError):
@@ -278,6 +279,84 @@ def cmd_predict(args: argparse.Namespace) -> dict:
     return {**payload, "_datasets": {"history": history_path, "plan": plan_path}}
 
 
+def _grid_from_args(args: argparse.Namespace):
+    from jaxknn.sweep import Grid, parse_range
+
+    try:
+        k = parse_range(args.k, integer=True)
+        alpha = parse_range(args.alpha)
+        beta = alpha if args.alpha_equals_beta else parse_range(args.beta)
+        q = parse_range(args.q)
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    if min(k) < 1:
+        raise UsageError(f"--k {args.k}: every k must be >= 1")
+    for name, values in (("--alpha", alpha), ("--beta", beta)):
+        if not all(math.isfinite(v) and v > 0 for v in values):
+            raise UsageError(f"{name}: every value must be a finite number > 0")
+    if not all(0.0 <= v <= 1.0 for v in q):
+        raise UsageError("--q: every value must lie in [0, 1]")
+    arrays = (np.array(k), np.array(alpha), np.array(beta), np.array(q))
+    return Grid(*arrays, paired=args.alpha_equals_beta)
+
+
+def cmd_sweep(args: argparse.Namespace) -> dict:
+    from jaxknn.cv import make_splits, split_keys
+    from jaxknn.dataset import read_swarm
+    from jaxknn.report import print_sweep, progress, write_sweep
+    from jaxknn.sweep import make_groups, sweep_counts, sweep_summary
+
+    grid = _grid_from_args(args)
+    points = int(np.prod(grid.shape))
+    if args.json is not None and points > MAX_JSON_POINTS:
+        raise UsageError(
+            f"--json: the grid has {points} points; JSON records are written for at most "
+            f"{MAX_JSON_POINTS} (use --out FILE.h5 for larger grids)"
+        )
+    path = _dataset_arg(args)
+    swarm = read_swarm(path, require_labels=True)
+    if args.test_size >= swarm.n_configs:
+        raise UsageError(f"--test-size {args.test_size} leaves no training set")
+    args_k = int(grid.k.max())
+    n_train = swarm.n_configs - args.test_size
+    if args_k > n_train:
+        raise UsageError(f"--k {args_k} is larger than the training set ({n_train} configurations)")
+    nb, neighbours, history = _prepare(swarm, args)
+    splits = make_splits(split_keys(args.seed, args.iterations), swarm.n_configs, args.test_size)
+    groups = make_groups(nb.neighbour_count, nb.total)
+    started = time.perf_counter()
+    with progress("sweep", args.iterations * args.test_size, args.quiet) as tick:
+        counts = sweep_counts(
+            history,
+            neighbours,
+            groups,
+            swarm.targets,
+            swarm.converged,
+            swarm.assigned,
+            splits,
+            grid,
+            localised=not args.global_distance,
+            chunk=args.chunk,
+            on_chunk=tick,
+        )
+    seconds = time.perf_counter() - started
+    summary = sweep_summary(counts, grid, groups, args.tpr_floor, records=args.json is not None)
+    if args.out is not None:
+        write_sweep(args.out, summary)
+    payload = {
+        "grid": {axis: values for axis, values in summary["axes"].items()},
+        "points": points,
+        "iterations": args.iterations,
+        "test_size": args.test_size,
+        "seconds": seconds,
+        "best": summary["best"],
+    }
+    if args.json is not None:
+        payload["records"] = summary["records"]
+    print_sweep(path, payload, args.tpr_floor, quiet=args.quiet)
+    return {**payload, "_datasets": {"data": path}}
+
+
 def cmd_merge(args: argparse.Namespace) -> dict:
     from jaxknn.dataset import merge_swarms, read_swarm, write_swarm
     from jaxknn.report import console
@@ -359,6 +438,25 @@ def build_parser() -> argparse.ArgumentParser:
     _add_radius(predict)
     _add_common(predict)
     predict.set_defaults(handler=cmd_predict)
+
+    sweep = commands.add_parser("sweep", help="grid over k, alpha, beta, q from one search")
+    sweep.add_argument("data", nargs="?", type=Path, help="dataset (default: the embedded one)")
+    sweep.add_argument("--k", default="1:64", help="range a:b[:step], b included (default 1:64)")
+    sweep.add_argument("--alpha", default="1", help="range (default 1)")
+    sweep.add_argument("--beta", default="1", help="range (default 1)")
+    sweep.add_argument("--q", default="0.5", help="range (default 0.5)")
+    sweep.add_argument("--alpha-equals-beta", action="store_true", help="sweep alpha = beta")
+    sweep.add_argument("--iterations", type=positive_int, default=15)
+    sweep.add_argument("--test-size", type=positive_int, default=51)
+    sweep.add_argument("--seed", type=int, default=0)
+    sweep.add_argument("--tpr-floor", type=unit_interval, default=0.8)
+    sweep.add_argument("--out", type=Path, metavar="FILE.h5", help="metrics as HDF5 grid arrays")
+    sweep.add_argument("--global-distance", action="store_true")
+    sweep.add_argument("--float64", action="store_true")
+    sweep.add_argument("--chunk", type=positive_int, default=4)
+    _add_radius(sweep)
+    _add_common(sweep)
+    sweep.set_defaults(handler=cmd_sweep)
 
     merge = commands.add_parser("merge", help="append histories of the same layout")
     merge.add_argument("inputs", nargs="+", type=Path)

@@ -144,3 +144,51 @@ def observation_summary(
         "expected_rate_mae": float(np.abs(e - t).mean()) if len(t) else None,
         "expected_rate_correlation": correlation(e, t),
     }
+
+
+def rate_arrays(tp, fp, tn, fn) -> dict[str, np.ndarray]:
+    """The seven rates elementwise over count arrays; NaN where undefined (denominator 0)."""
+    tp, fp, tn, fn = (np.asarray(a, dtype=np.float64) for a in (tp, fp, tn, fn))
+
+    def ratio(numerator: np.ndarray, denominator: np.ndarray) -> np.ndarray:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(denominator > 0, numerator / denominator, np.nan)
+
+    tpr, tnr = ratio(tp, tp + fn), ratio(tn, tn + fp)
+    return {
+        "tpr": tpr,
+        "fpr": ratio(fp, fp + tn),
+        "tnr": tnr,
+        "fnr": ratio(fn, fn + tp),
+        "balanced_accuracy": (tpr + tnr) / 2,
+        "precision": ratio(tp, tp + fp),
+        "f1": ratio(2 * tp, 2 * tp + fp + fn),
+    }
+
+
+def grid_metric_arrays(per_iteration: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
+    """From counts over (I, *grid): pooled counts and rates, and mean / std across iterations
+    (NaN-aware, ddof = 1, NaN with fewer than two defined values), each over the grid."""
+    pooled_counts = {name: per_iteration[name].sum(axis=0) for name in COUNT_NAMES}
+    pooled = {**pooled_counts, **rate_arrays(*(pooled_counts[n] for n in COUNT_NAMES))}
+    values = {
+        **{name: per_iteration[name].astype(np.float64) for name in COUNT_NAMES},
+        **rate_arrays(*(per_iteration[n] for n in COUNT_NAMES)),
+    }
+    mean, std = {}, {}
+    for name, array in values.items():
+        defined = np.sum(~np.isnan(array), axis=0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            total = np.nansum(array, axis=0)
+            mean[name] = np.where(defined > 0, total / np.maximum(defined, 1), np.nan)
+            squares = np.nansum((array - mean[name]) ** 2, axis=0)
+            std[name] = np.where(defined > 1, np.sqrt(squares / np.maximum(defined - 1, 1)), np.nan)
+    return {"pooled": pooled, "mean": mean, "std": std}
+
+
+def as_json_number(value) -> float | int | None:
+    """A NumPy scalar as a JSON number, NaN as None."""
+    value = value.item() if hasattr(value, "item") else value
+    if isinstance(value, float) and math.isnan(value):
+        return None
+    return value

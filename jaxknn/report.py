@@ -180,3 +180,69 @@ def print_prediction(path: Path, payload: dict, min_rate: float | None, quiet: b
         console().print(f"({len(rows) - 40} configurations not shown; see --json)")
     if "metrics" in payload:
         console().print(confusion_table(payload["metrics"]["pooled"], "against the plan's labels"))
+
+
+def write_sweep(path: Path, summary: dict) -> None:
+    """Sweep metrics as HDF5 arrays over the grid's axes, atomically (NAME.partial, rename).
+
+    Layout: ``axes/<name>`` the swept values; ``pooled/<metric>``, ``mean/<metric>``,
+    ``std/<metric>`` and ``by_neighbour_count/<c>/<metric>`` arrays of the grid's shape, with
+    attribute ``axes`` naming the dimensions; undefined rates are NaN.
+    """
+    import h5py
+
+    partial = path.with_name(path.name + ".partial")
+    try:
+        with h5py.File(partial, "w") as handle:
+            handle.attrs["schema"] = "jaxknn.sweep/1"
+            axes = list(summary["axes"])
+            handle.attrs["axes"] = axes
+            for name, values in summary["axes"].items():
+                handle[f"axes/{name}"] = values
+            blocks = {part: summary["arrays"][part] for part in ("pooled", "mean", "std")}
+            for count, group in summary["by_neighbour_count"].items():
+                blocks[f"by_neighbour_count/{count}"] = group
+            for prefix, arrays in blocks.items():
+                for metric, array in arrays.items():
+                    handle.create_dataset(
+                        f"{prefix}/{metric}", data=array, compression="gzip", shuffle=True
+                    )
+        partial.replace(path)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
+
+
+def print_sweep(path: Path, payload: dict, tpr_floor: float, quiet: bool) -> None:
+    if quiet:
+        return
+    console().print(
+        f"[bold]{path}[/]: {payload['points']} grid points, {payload['iterations']} iterations × "
+        f"{payload['test_size']} test configurations ({payload['seconds']:.2f} s)"
+    )
+    table = Table(title="best settings (pooled over iterations)")
+    for column in ("objective", "k", "alpha", "beta", "q", "TPR", "TNR", "balanced acc.", "F1"):
+        table.add_column(column, justify="right")
+    labels = {
+        "balanced_accuracy": "max balanced accuracy",
+        "balanced_accuracy_at_tpr_floor": f"max bal. acc., TPR ≥ {100 * tpr_floor:g} %",
+        "f1": "max F1",
+    }
+    for key, label in labels.items():
+        record = payload["best"][key]
+        if record is None:
+            table.add_row(label, *["—"] * 8)
+            continue
+        pooled = record["metrics"]["pooled"]
+        table.add_row(
+            label,
+            str(record["k"]),
+            f"{record['alpha']:g}",
+            f"{record['beta']:g}",
+            f"{record['q']:g}",
+            _fmt(pooled["tpr"]),
+            _fmt(pooled["tnr"]),
+            _fmt(pooled["balanced_accuracy"]),
+            _fmt(pooled["f1"]),
+        )
+    console().print(table)

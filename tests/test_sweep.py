@@ -1,0 +1,102 @@
+"""Sweeps: ranges, one search for the grid, exact equality with evaluate at every point tried."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from jaxknn.cli import main
+from jaxknn.sweep import parse_range
+from tests.test_cli import write_foreign
+
+
+@pytest.mark.parametrize(
+    "text,integer,expected",
+    [
+        ("1:5", True, [1, 2, 3, 4, 5]),
+        ("3", True, [3]),
+        ("0.8:1.2:0.1", False, [0.8, 0.9, 1.0, 1.1, 1.2]),
+        ("0.4:0.6:0.01", False, [float(f"0.{40 + i}") for i in range(21)]),
+        ("1:64:21", True, [1, 22, 43, 64]),
+        ("0.5:0.7:0.15", False, [0.5, 0.65]),
+    ],
+)
+def test_parse_range(text, integer, expected):
+    assert parse_range(text, integer) == expected
+
+
+@pytest.mark.parametrize("text", ["a:b", "1:0", "1:2:0", "1:2:-1", "1:2:3:4", "nan", "1:inf"])
+def test_parse_range_refuses(text):
+    with pytest.raises(ValueError):
+        parse_range(text)
+
+
+def _evaluate(tmp_path, data, k, alpha, beta, q, name):
+    out = tmp_path / f"{name}.json"
+    argv = ["evaluate", str(data), "--k", str(k), "--alpha", str(alpha), "--beta", str(beta),
+            "--q", str(q), "--iterations", "3", "--test-size", "9", "--seed", "4", "--quiet",
+            "--json", str(out)]
+    assert main(argv) == 0
+    return json.loads(out.read_text())["metrics"]
+
+
+def test_grid_points_equal_evaluate_exactly(tmp_path):
+    data = tmp_path / "d.h5"
+    write_foreign(data)
+    out = tmp_path / "s.json"
+    argv = ["sweep", str(data), "--k", "1:12", "--alpha", "0.8:1.2:0.1", "--beta", "0.9:1.1:0.1",
+            "--q", "0.4:0.6:0.1", "--iterations", "3", "--test-size", "9", "--seed", "4",
+            "--quiet", "--json", str(out), "--out", str(tmp_path / "s.h5")]
+    assert main(argv) == 0
+    sweep = json.loads(out.read_text())
+    assert len(sweep["records"]) == 12 * 5 * 3 * 3
+    records = {(r["k"], r["alpha"], r["beta"], r["q"]): r["metrics"] for r in sweep["records"]}
+    for i, (k, alpha, beta, q) in enumerate([(7, 1.0, 1.0, 0.5), (1, 0.8, 1.1, 0.4),
+                                             (12, 1.2, 0.9, 0.6), (4, 0.9, 1.0, 0.5)]):
+        evaluated = _evaluate(tmp_path, data, k, alpha, beta, q, f"e{i}")
+        swept = records[(k, alpha, beta, q)]
+        for part in ("pooled", "mean", "std"):
+            for name, value in evaluated[part].items():
+                assert swept[part][name] == pytest.approx(value, abs=1e-12), (part, name)
+        for count, group in evaluated["by_neighbour_count"].items():
+            for name in ("tp", "fp", "tn", "fn", "tpr", "tnr", "balanced_accuracy"):
+                assert swept["by_neighbour_count"][count][name] == pytest.approx(group[name])
+    with h5py.File(tmp_path / "s.h5") as f:
+        assert list(f.attrs["axes"]) == ["k", "alpha", "beta", "q"]
+        assert f["pooled/balanced_accuracy"].shape == (12, 5, 3, 3)
+        assert f["mean/tpr"].shape == (12, 5, 3, 3)
+        best = sweep["best"]["balanced_accuracy"]
+        assert best["metrics"]["pooled"]["balanced_accuracy"] == pytest.approx(
+            np.nanmax(f["pooled/balanced_accuracy"][()])
+        )
+
+
+def test_alpha_equals_beta_grid(tmp_path):
+    data = tmp_path / "d.h5"
+    write_foreign(data)
+    out = tmp_path / "s.json"
+    argv = ["sweep", str(data), "--k", "5", "--alpha", "0.8:1.2:0.2", "--alpha-equals-beta",
+            "--q", "0.5", "--iterations", "3", "--test-size", "9", "--seed", "4", "--quiet",
+            "--json", str(out)]
+    assert main(argv) == 0
+    records = json.loads(out.read_text())["records"]
+    assert [(r["alpha"], r["beta"]) for r in records] == [(0.8, 0.8), (1.0, 1.0), (1.2, 1.2)]
+    evaluated = _evaluate(tmp_path, data, 5, 1.2, 1.2, 0.5, "e")
+    assert records[2]["metrics"]["pooled"] == evaluated["pooled"]
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--k", "0:3"], "k must be >= 1"),
+    (["--alpha", "0:1:0.5"], "--alpha"),
+    (["--q", "0.5:1.5:0.5"], "--q"),
+    (["--k", "1:80"], "larger than the training set"),
+    (["--beta", "x"], "not a number"),
+])
+def test_sweep_refusals(tmp_path, capsys, argv, needle):
+    data = tmp_path / "d.h5"
+    write_foreign(data)
+    assert main(["sweep", str(data), "--test-size", "9", *argv]) == 2
+    assert needle in capsys.readouterr().err
