@@ -93,7 +93,8 @@ def provenance(args: argparse.Namespace, datasets: dict[str, Path]) -> dict[str,
         "arguments": arguments,
         "seed": getattr(args, "seed", None),
         "datasets": {
-            role: {"path": str(path), "sha256": file_sha256(path)} for role, path in datasets.items()
+            role: {"path": str(path), "sha256": file_sha256(path)}
+            for role, path in datasets.items()
         },
     }
 
@@ -241,7 +242,9 @@ def cmd_predict(args: argparse.Namespace) -> dict:
         plan.centers, swarm.centers, rtol=0, atol=1e-6
     )
     if not same_layout:
-        raise UsageError(f"{plan_path}: the plan's layout differs from the history's ({history_path})")
+        raise UsageError(
+            f"{plan_path}: the plan's layout differs from the history's ({history_path})"
+        )
     for attr in ("pitch_mm", "alpha_arm_mm", "beta_arm_mm"):
         if not math.isclose(getattr(plan, attr), getattr(swarm, attr), rel_tol=1e-9):
             raise UsageError(f"{plan_path}: the plan's {attr} differs from the history's")
@@ -397,7 +400,9 @@ def _add_numerics(parser: argparse.ArgumentParser, with_cv: bool) -> None:
         "--global-distance", action="store_true", help="the paper's unlocalised Delta"
     )
     parser.add_argument("--float64", action="store_true", help="compute in float64")
-    parser.add_argument("--chunk", type=positive_int, default=8, help="test configurations per step")
+    parser.add_argument(
+        "--chunk", type=positive_int, default=8, help="test configurations per step"
+    )
 
 
 def _add_radius(parser: argparse.ArgumentParser) -> None:

@@ -67,11 +67,13 @@ def _gamma_chunk(
     k_max: int,
     localised: bool,
 ) -> jax.Array:
-    """Gamma (C, n) for a chunk of C jobs; job c tests ``test_targets[c]`` on split ``job_split[c]``."""
+    """Gamma (C, n) for C jobs; job c tests ``test_targets[c]`` on split ``job_split[c]``."""
 
     def one(targets: jax.Array, split: jax.Array) -> jax.Array:
         result = search(targets, train_masks[split], history, neighbours, k_max, localised)
-        return probability(result, weights[split], neighbours, setting.k, setting.alpha, setting.beta)
+        return probability(
+            result, weights[split], neighbours, setting.k, setting.alpha, setting.beta
+        )
 
     return jax.vmap(one)(test_targets, job_split)
 

@@ -114,7 +114,9 @@ def rate_summary(prediction: np.ndarray, gamma: np.ndarray, counted: np.ndarray)
     predicted = np.sum(np.asarray(prediction, bool) & counted, axis=-1)
     expected = np.sum(np.where(counted, gamma, 0.0), axis=-1)
     to_list = [None if c == 0 else float(p / c) for p, c in zip(predicted, number, strict=True)]
-    expected_list = [None if c == 0 else float(e / c) for e, c in zip(expected, number, strict=True)]
+    expected_list = [
+        None if c == 0 else float(e / c) for e, c in zip(expected, number, strict=True)
+    ]
     return to_list, expected_list
 
 

@@ -48,9 +48,7 @@ def corrected_weights(
     return weights * jnp.where(neighbours.total, alpha, beta).astype(weights.dtype)
 
 
-def primary_probability(
-    hits: jax.Array, valid: jax.Array, member_weights: jax.Array
-) -> jax.Array:
+def primary_probability(hits: jax.Array, valid: jax.Array, member_weights: jax.Array) -> jax.Array:
     """Gamma_hat = c1 / (c1 + w' c0) with c0 = valid - c1; 0 where the denominator is 0."""
     c1 = hits.astype(member_weights.dtype)
     c0 = valid.astype(member_weights.dtype) - c1

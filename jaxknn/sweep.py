@@ -272,7 +272,6 @@ def grid_confusion(counts: SweepCounts, grid: Grid) -> dict[str, np.ndarray]:
     return {"tp": tp, "fp": fp, "tn": negatives - fp, "fn": positives - tp}
 
 
-
 def _expand(array: np.ndarray, grid: Grid, corrector_axis: str) -> np.ndarray:
     """(..., K, C, Q) of one part to the grid's shape (alpha part or beta part)."""
     if grid.paired:
@@ -286,10 +285,22 @@ def group_confusion(counts: SweepCounts, grid: Grid, groups: Groups) -> dict[str
     """Pooled TP, FP, TN, FN of each neighbour-count group over the grid's shape."""
     result = {}
     parts = (
-        ("alpha", counts.tp_total, counts.fp_total, counts.positives_total,
-         counts.negatives_total, groups.total_counts),
-        ("beta", counts.tp_partial, counts.fp_partial, counts.positives_partial,
-         counts.negatives_partial, groups.partial_counts),
+        (
+            "alpha",
+            counts.tp_total,
+            counts.fp_total,
+            counts.positives_total,
+            counts.negatives_total,
+            groups.total_counts,
+        ),
+        (
+            "beta",
+            counts.tp_partial,
+            counts.fp_partial,
+            counts.positives_partial,
+            counts.negatives_partial,
+            groups.partial_counts,
+        ),
     )
     for axis, tp, fp, positives, negatives, neighbour_counts in parts:
         for g, count in enumerate(neighbour_counts):

@@ -32,7 +32,9 @@ def _compare(gamma_jax, y_jax, gamma_ref, y_ref, q):
 
 
 @pytest.mark.parametrize("kind,n,n_configs,k,alpha,beta,q,duplicates,localised", CASES)
-def test_predict_agrees_with_reference(kind, n, n_configs, k, alpha, beta, q, duplicates, localised):
+def test_predict_agrees_with_reference(
+    kind, n, n_configs, k, alpha, beta, q, duplicates, localised
+):
     rng = np.random.default_rng(n * 1000 + n_configs)
     centers = layout(kind, n, rng)
     targets, converged, assigned = history(centers, n_configs, rng, duplicates)
@@ -43,17 +45,29 @@ def test_predict_agrees_with_reference(kind, n, n_configs, k, alpha, beta, q, du
     setting = Setting(k, alpha, beta, q)
     gamma, y = predict_plan(hist, nb, plan, setting, localised=localised, chunk=4)
     gamma_ref, y_ref = reference.predict(
-        targets, converged, assigned, plan, centers, PITCH, k, alpha, beta, q,
+        targets,
+        converged,
+        assigned,
+        plan,
+        centers,
+        PITCH,
+        k,
+        alpha,
+        beta,
+        q,
         localised=localised,
     )
     _compare(gamma, y, gamma_ref, y_ref, q)
 
 
-@pytest.mark.parametrize("kind,n,n_configs,test_size,iterations,k", [
-    ("lattice", 19, 60, 7, 3, 13),
-    ("jittered", 30, 150, 20, 4, 50),
-    ("holes", 25, 41, 40, 2, 1),  # one training row only
-])
+@pytest.mark.parametrize(
+    "kind,n,n_configs,test_size,iterations,k",
+    [
+        ("lattice", 19, 60, 7, 3, 13),
+        ("jittered", 30, 150, 20, 4, 50),
+        ("holes", 25, 41, 40, 2, 1),  # one training row only
+    ],
+)
 def test_cross_validation_agrees_with_reference(kind, n, n_configs, test_size, iterations, k):
     rng = np.random.default_rng(7 + n)
     centers = layout(kind, n, rng)

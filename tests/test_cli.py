@@ -76,8 +76,25 @@ def _metric_block_layout(block):
 def test_evaluate_matches_reference_and_is_reproducible(tmp_path, capsys):
     data = tmp_path / "d.h5"
     targets, converged, assigned, _ = write_foreign(data)
-    argv = ["evaluate", data, "--k", "7", "--alpha", "0.9", "--beta", "1.1", "--q", "0.45",
-            "--iterations", "4", "--test-size", "10", "--seed", "5", "--float64"]
+    argv = [
+        "evaluate",
+        data,
+        "--k",
+        "7",
+        "--alpha",
+        "0.9",
+        "--beta",
+        "1.1",
+        "--q",
+        "0.45",
+        "--iterations",
+        "4",
+        "--test-size",
+        "10",
+        "--seed",
+        "5",
+        "--float64",
+    ]
     code, out, _ = run(capsys, *argv, "--json", tmp_path / "a.json")
     assert code == 0 and "confusion matrix" in out
     first = json.loads((tmp_path / "a.json").read_text())
@@ -106,8 +123,18 @@ def test_undefined_rates_are_null(tmp_path, capsys):
     write_foreign(data)
     with h5py.File(data, "r+") as f:
         f["converged"][...] = 1  # no negatives: TNR and FPR are undefined
-    code, _, _ = run(capsys, "evaluate", data, "--iterations", "2", "--test-size", "5",
-                     "--quiet", "--json", tmp_path / "e.json")
+    code, _, _ = run(
+        capsys,
+        "evaluate",
+        data,
+        "--iterations",
+        "2",
+        "--test-size",
+        "5",
+        "--quiet",
+        "--json",
+        tmp_path / "e.json",
+    )
     assert code == 0
     pooled = json.loads((tmp_path / "e.json").read_text())["metrics"]["pooled"]
     assert pooled["tnr"] is None and pooled["fpr"] is None and pooled["tpr"] == 1.0
@@ -128,8 +155,17 @@ def test_predict_plan(tmp_path, capsys):
     counted = plan_assigned
     expected_rate = [(g[c]).mean() for g, c in zip(gamma, counted, strict=True)]
     assert result["expected_rate"] == pytest.approx(expected_rate, abs=1e-6)
-    code, _, _ = run(capsys, *argv, "--min-rate", "0.6", "--min-priority", "3", "--quiet",
-                     "--json", tmp_path / "q.json")
+    code, _, _ = run(
+        capsys,
+        *argv,
+        "--min-rate",
+        "0.6",
+        "--min-priority",
+        "3",
+        "--quiet",
+        "--json",
+        tmp_path / "q.json",
+    )
     gated = json.loads((tmp_path / "q.json").read_text())
     counted = plan_assigned & (plan_priority >= 3)
     rates = [yi[c].mean() for yi, c in zip(y, counted, strict=True)]
@@ -141,8 +177,17 @@ def test_predict_on_labelled_plan_scores_itself(tmp_path, capsys):
     data, plan = tmp_path / "d.h5", tmp_path / "plan.h5"
     write_foreign(data)
     write_foreign(plan, n_configs=8, seed=2)
-    code, _, _ = run(capsys, "predict", "--history", data, "--plan", plan, "--quiet",
-                     "--json", tmp_path / "p.json")
+    code, _, _ = run(
+        capsys,
+        "predict",
+        "--history",
+        data,
+        "--plan",
+        plan,
+        "--quiet",
+        "--json",
+        tmp_path / "p.json",
+    )
     assert code == 0
     result = json.loads((tmp_path / "p.json").read_text())
     _metric_block_layout(result["metrics"])

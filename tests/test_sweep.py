@@ -36,9 +36,27 @@ def test_parse_range_refuses(text):
 
 def _evaluate(tmp_path, data, k, alpha, beta, q, name):
     out = tmp_path / f"{name}.json"
-    argv = ["evaluate", str(data), "--k", str(k), "--alpha", str(alpha), "--beta", str(beta),
-            "--q", str(q), "--iterations", "3", "--test-size", "9", "--seed", "4", "--quiet",
-            "--json", str(out)]
+    argv = [
+        "evaluate",
+        str(data),
+        "--k",
+        str(k),
+        "--alpha",
+        str(alpha),
+        "--beta",
+        str(beta),
+        "--q",
+        str(q),
+        "--iterations",
+        "3",
+        "--test-size",
+        "9",
+        "--seed",
+        "4",
+        "--quiet",
+        "--json",
+        str(out),
+    ]
     assert main(argv) == 0
     return json.loads(out.read_text())["metrics"]
 
@@ -47,15 +65,36 @@ def test_grid_points_equal_evaluate_exactly(tmp_path):
     data = tmp_path / "d.h5"
     write_foreign(data)
     out = tmp_path / "s.json"
-    argv = ["sweep", str(data), "--k", "1:12", "--alpha", "0.8:1.2:0.1", "--beta", "0.9:1.1:0.1",
-            "--q", "0.4:0.6:0.1", "--iterations", "3", "--test-size", "9", "--seed", "4",
-            "--quiet", "--json", str(out), "--out", str(tmp_path / "s.h5")]
+    argv = [
+        "sweep",
+        str(data),
+        "--k",
+        "1:12",
+        "--alpha",
+        "0.8:1.2:0.1",
+        "--beta",
+        "0.9:1.1:0.1",
+        "--q",
+        "0.4:0.6:0.1",
+        "--iterations",
+        "3",
+        "--test-size",
+        "9",
+        "--seed",
+        "4",
+        "--quiet",
+        "--json",
+        str(out),
+        "--out",
+        str(tmp_path / "s.h5"),
+    ]
     assert main(argv) == 0
     sweep = json.loads(out.read_text())
     assert len(sweep["records"]) == 12 * 5 * 3 * 3
     records = {(r["k"], r["alpha"], r["beta"], r["q"]): r["metrics"] for r in sweep["records"]}
-    for i, (k, alpha, beta, q) in enumerate([(7, 1.0, 1.0, 0.5), (1, 0.8, 1.1, 0.4),
-                                             (12, 1.2, 0.9, 0.6), (4, 0.9, 1.0, 0.5)]):
+    for i, (k, alpha, beta, q) in enumerate(
+        [(7, 1.0, 1.0, 0.5), (1, 0.8, 1.1, 0.4), (12, 1.2, 0.9, 0.6), (4, 0.9, 1.0, 0.5)]
+    ):
         evaluated = _evaluate(tmp_path, data, k, alpha, beta, q, f"e{i}")
         swept = records[(k, alpha, beta, q)]
         for part in ("pooled", "mean", "std"):
@@ -78,9 +117,26 @@ def test_alpha_equals_beta_grid(tmp_path):
     data = tmp_path / "d.h5"
     write_foreign(data)
     out = tmp_path / "s.json"
-    argv = ["sweep", str(data), "--k", "5", "--alpha", "0.8:1.2:0.2", "--alpha-equals-beta",
-            "--q", "0.5", "--iterations", "3", "--test-size", "9", "--seed", "4", "--quiet",
-            "--json", str(out)]
+    argv = [
+        "sweep",
+        str(data),
+        "--k",
+        "5",
+        "--alpha",
+        "0.8:1.2:0.2",
+        "--alpha-equals-beta",
+        "--q",
+        "0.5",
+        "--iterations",
+        "3",
+        "--test-size",
+        "9",
+        "--seed",
+        "4",
+        "--quiet",
+        "--json",
+        str(out),
+    ]
     assert main(argv) == 0
     records = json.loads(out.read_text())["records"]
     assert [(r["alpha"], r["beta"]) for r in records] == [(0.8, 0.8), (1.0, 1.0), (1.2, 1.2)]
@@ -88,13 +144,16 @@ def test_alpha_equals_beta_grid(tmp_path):
     assert records[2]["metrics"]["pooled"] == evaluated["pooled"]
 
 
-@pytest.mark.parametrize("argv,needle", [
-    (["--k", "0:3"], "k must be >= 1"),
-    (["--alpha", "0:1:0.5"], "--alpha"),
-    (["--q", "0.5:1.5:0.5"], "--q"),
-    (["--k", "1:80"], "larger than the training set"),
-    (["--beta", "x"], "not a number"),
-])
+@pytest.mark.parametrize(
+    "argv,needle",
+    [
+        (["--k", "0:3"], "k must be >= 1"),
+        (["--alpha", "0:1:0.5"], "--alpha"),
+        (["--q", "0.5:1.5:0.5"], "--q"),
+        (["--k", "1:80"], "larger than the training set"),
+        (["--beta", "x"], "not a number"),
+    ],
+)
 def test_sweep_refusals(tmp_path, capsys, argv, needle):
     data = tmp_path / "d.h5"
     write_foreign(data)
