@@ -83,7 +83,7 @@ def provenance(args: argparse.Namespace, datasets: dict[str, Path]) -> dict[str,
     arguments = {
         key: (str(value) if isinstance(value, Path) else value)
         for key, value in vars(args).items()
-        if key != "handler"
+        if key not in ("handler", "argv_text")
     }
     return {
         "jaxknn_version": __version__,
@@ -360,6 +360,129 @@ def cmd_sweep(args: argparse.Namespace) -> dict:
     return {**payload, "_datasets": {"data": path}}
 
 
+def _swarm_centers(spec: str, geometry) -> tuple[np.ndarray, str]:
+    """``--swarm``: 116, 487, any robot count (a lattice disc), or a CSV file of centres."""
+    from jaxknn.layout import hex_lattice, read_centers_csv
+
+    if spec.isdigit():
+        count = int(spec)
+        if count < 1:
+            raise UsageError(f"--swarm {spec}: need at least one robot")
+        return hex_lattice(count, geometry.pitch_mm), f"hex_lattice({count})"
+    try:
+        return read_centers_csv(spec), f"csv:{spec}"
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+
+
+def cmd_simulate(args: argparse.Namespace) -> dict:
+    from jaxknn.dataset import read_swarm
+    from jaxknn.layout import GEOMETRIES
+    from jaxknn.report import console, progress
+    from jaxknn.simulate import PartialFileMismatchError, simulate_to_file
+
+    output = Path(args.output)
+    command = "jaxknn " + " ".join(args.argv_text)
+    common = dict(priority_layer=not args.no_priority_layer, chunk=args.chunk, command=command)
+    datasets: dict[str, Path] = {}
+    if args.plan is not None:
+        if args.swarm is not None or args.configs is not None:
+            raise UsageError("--plan simulates the plan's own targets: drop --swarm / --configs")
+        plan = read_swarm(args.plan)
+        datasets["plan"] = Path(args.plan)
+        n_configs = plan.n_configs
+        centers = plan.centers
+        arguments = dict(
+            centers=centers,
+            l1=plan.alpha_arm_mm,
+            l2=plan.beta_arm_mm,
+            pitch=plan.pitch_mm,
+            targets=plan.targets,
+            parity=plan.parity,
+            priority=plan.priority,
+            assigned=plan.assigned,
+        )
+    else:
+        if args.configs is None or args.swarm is None:
+            raise UsageError("give --swarm and --configs (or --plan PLAN.h5)")
+        geometry = GEOMETRIES[args.geometry]
+        centers, _ = _swarm_centers(args.swarm, geometry)
+        n_configs = args.configs
+        arguments = dict(
+            centers=centers,
+            l1=geometry.alpha_arm_mm,
+            l2=geometry.beta_arm_mm,
+            pitch=geometry.pitch_mm,
+            n_configs=n_configs,
+            seed=args.seed,
+        )
+    started = time.perf_counter()
+    try:
+        with progress("simulating", n_configs, args.quiet) as tick:
+            simulate_to_file(output, **arguments, **common, on_chunk=tick)
+    except PartialFileMismatchError as error:
+        raise UsageError(str(error)) from None
+    except KeyboardInterrupt:
+        raise UsageError(
+            f"interrupted; {output}.partial keeps the finished chunks: rerun the same command "
+            "to resume"
+        ) from None
+    seconds = time.perf_counter() - started
+    swarm = read_swarm(output, require_labels=True)
+    rate = float(swarm.converged[swarm.assigned].mean())
+    if not args.quiet:
+        console().print(
+            f"{swarm.n_configs} configurations of {swarm.n_robots} robots → [bold]{output}[/] "
+            f"({seconds:.1f} s); convergence rate {100 * rate:.2f} %"
+        )
+    datasets["output"] = output
+    return {
+        "output": str(output),
+        "configurations": swarm.n_configs,
+        "robots": swarm.n_robots,
+        "convergence_rate": rate,
+        "seconds": seconds,
+        "_datasets": datasets,
+    }
+
+
+def cmd_show(args: argparse.Namespace) -> dict:
+    import h5py
+
+    from jaxknn.dataset import read_swarm
+    from jaxknn.figures import focal_plane_figure
+
+    path = _dataset_arg(args)
+    swarm = read_swarm(path, require_labels=True)
+    if not 0 <= args.config < swarm.n_configs:
+        raise UsageError(
+            f"--config {args.config}: the file has configurations 0..{swarm.n_configs - 1}"
+        )
+    with h5py.File(path, "r") as handle:
+        if "meta/final_angles" not in handle:
+            raise UsageError(
+                f"{path}: /meta/final_angles: missing (the file was not simulated by jaxknn)"
+            )
+        final_angles = handle["meta/final_angles"][args.config]
+    i = args.config
+    rate = swarm.converged[i][swarm.assigned[i]].mean()
+    figure = focal_plane_figure(
+        swarm.centers,
+        swarm.targets[i],
+        final_angles,
+        swarm.converged[i],
+        swarm.alpha_arm_mm,
+        swarm.beta_arm_mm,
+        assigned=swarm.assigned[i],
+        title=f"{path.name}, configuration {i}: {100 * rate:.1f} % converged",
+    )
+    output = Path(args.output)
+    partial = output.with_name(output.name + ".partial")
+    figure.savefig(partial, dpi=args.dpi, format=output.suffix.lstrip(".") or "png")
+    partial.replace(output)
+    return {"output": str(output), "config": i, "_datasets": {"data": path}}
+
+
 def cmd_merge(args: argparse.Namespace) -> dict:
     from jaxknn.dataset import merge_swarms, read_swarm, write_swarm
     from jaxknn.report import console
@@ -463,6 +586,26 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(sweep)
     sweep.set_defaults(handler=cmd_sweep)
 
+    simulate = commands.add_parser("simulate", help="simulate the DNF controller to a dataset")
+    simulate.add_argument("--swarm", help="116, 487, a robot count (lattice disc) or a CSV file")
+    simulate.add_argument("--geometry", choices=("moons", "sdss"), default="moons")
+    simulate.add_argument("--configs", type=positive_int, help="number of random configurations")
+    simulate.add_argument("--seed", type=int, default=0)
+    simulate.add_argument("--plan", type=Path, help="simulate this plan's own targets instead")
+    simulate.add_argument("--no-priority-layer", action="store_true")
+    simulate.add_argument("--chunk", type=positive_int, default=256, help="configs per write")
+    simulate.add_argument("-o", "--output", required=True, type=Path)
+    _add_common(simulate)
+    simulate.set_defaults(handler=cmd_simulate)
+
+    show = commands.add_parser("show", help="draw one configuration's focal plane")
+    show.add_argument("data", nargs="?", type=Path, help="dataset (default: the embedded one)")
+    show.add_argument("--config", type=int, default=0)
+    show.add_argument("-o", "--output", required=True, type=Path)
+    show.add_argument("--dpi", type=positive_int, default=150)
+    _add_common(show)
+    show.set_defaults(handler=cmd_show)
+
     merge = commands.add_parser("merge", help="append histories of the same layout")
     merge.add_argument("inputs", nargs="+", type=Path)
     merge.add_argument("-o", "--output", required=True, type=Path)
@@ -475,6 +618,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
+        args.argv_text = list(sys.argv[1:] if argv is None else argv)
     except SystemExit as exit_:  # usage errors (one line, code 2), --help, --version
         return int(exit_.code or 0)
     from jaxknn.dataset import DatasetError
