@@ -174,6 +174,7 @@ def cmd_info(args: argparse.Namespace) -> dict:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> dict:
+    from jaxknn.baselines import training_rate_prediction
     from jaxknn.cv import cross_validate
     from jaxknn.dataset import read_swarm
     from jaxknn.metrics import metric_block, observation_summary
@@ -215,6 +216,38 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
         result.truth.reshape(-1, n),
         result.counted.reshape(-1, n),
     )
+    baselines = {
+        "always_converges": metric_block(
+            np.ones_like(result.prediction), result.truth, result.counted, nb.neighbour_count
+        ),
+        "training_rate": metric_block(
+            training_rate_prediction(swarm.converged, swarm.assigned, result.test_rows, args.q),
+            result.truth,
+            result.counted,
+            nb.neighbour_count,
+        ),
+    }
+    if not args.no_baselines and not args.global_distance:
+        with progress(
+            "baseline: global distance", args.iterations * args.test_size, args.quiet
+        ) as tick:
+            unlocalised = cross_validate(
+                swarm.targets,
+                swarm.converged,
+                swarm.assigned,
+                history,
+                neighbours,
+                setting,
+                args.iterations,
+                args.test_size,
+                args.seed,
+                localised=False,
+                chunk=args.chunk,
+                on_chunk=tick,
+            )
+        baselines["global_distance"] = metric_block(
+            unlocalised.prediction, result.truth, result.counted, nb.neighbour_count
+        )
     payload = {
         "setting": setting._asdict(),
         "iterations": args.iterations,
@@ -222,6 +255,7 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
         "localised": not args.global_distance,
         "metrics": metrics,
         "observation": observation,
+        "baselines": baselines,
         "seconds": elapsed,
     }
     print_evaluation(path, swarm, payload, quiet=args.quiet)
@@ -551,6 +585,9 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate = commands.add_parser("evaluate", help="Monte Carlo cross-validation")
     evaluate.add_argument("data", nargs="?", type=Path, help="dataset (default: the embedded one)")
     _add_numerics(evaluate, with_cv=True)
+    evaluate.add_argument(
+        "--no-baselines", action="store_true", help="skip the global-distance baseline run"
+    )
     _add_radius(evaluate)
     _add_common(evaluate)
     evaluate.set_defaults(handler=cmd_evaluate)

@@ -136,6 +136,24 @@ def neighbour_table(metrics: dict) -> Table:
     return table
 
 
+def baseline_table(metrics: dict, baselines: dict) -> Table:
+    table = Table(title="the method beside baselines on the same splits (pooled)")
+    for column in ("predictor", "TPR", "TNR", "balanced acc.", "precision", "F1"):
+        table.add_column(column, justify="right")
+    names = {
+        "always_converges": "always converges",
+        "training_rate": "robot's training rate > q",
+        "global_distance": "global distance (paper's Delta)",
+    }
+    for label, block in [("this method", metrics), *((names[k], v) for k, v in baselines.items())]:
+        pooled = block["pooled"]
+        table.add_row(
+            label,
+            *(_fmt(pooled[m]) for m in ("tpr", "tnr", "balanced_accuracy", "precision", "f1")),
+        )
+    return table
+
+
 def print_evaluation(path: Path, swarm, payload: dict, quiet: bool) -> None:
     if quiet:
         return
@@ -150,6 +168,7 @@ def print_evaluation(path: Path, swarm, payload: dict, quiet: bool) -> None:
     console().print(confusion_table(metrics["pooled"], "confusion matrix (pooled)"))
     console().print(rates_table(metrics))
     console().print(neighbour_table(metrics))
+    console().print(baseline_table(metrics, payload["baselines"]))
     observation = payload["observation"]
     console().print(
         "per configuration: predicted rate MAE "
