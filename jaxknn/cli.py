@@ -258,6 +258,13 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
         "baselines": baselines,
         "seconds": elapsed,
     }
+    if args.plots is not None:
+        from jaxknn.report import write_evaluation_plots
+
+        payload["plots"] = [
+            str(p)
+            for p in write_evaluation_plots(args.plots, swarm, result, payload, nb.neighbour_count)
+        ]
     print_evaluation(path, swarm, payload, quiet=args.quiet)
     return {**payload, "_datasets": {"data": path}}
 
@@ -311,6 +318,19 @@ def cmd_predict(args: argparse.Namespace) -> dict:
     if not plan.is_plan:
         payload["metrics"] = metric_block(
             prediction[None], plan.converged[None], plan.assigned[None], nb.neighbour_count
+        )
+    if args.plot is not None:
+        from jaxknn import figures
+
+        single = plan.n_configs == 1
+        figures.save(
+            figures.focal_plane_values_figure(
+                plan.centers,
+                gamma[0] if single else gamma.mean(axis=0),
+                "predicted probability Gamma" if single else "mean Gamma over the plan",
+                f"{plan_path.name}: predicted probability of convergence, k={args.k}",
+            ),
+            args.plot,
         )
     print_prediction(plan_path, payload, args.min_rate, quiet=args.quiet)
     return {**payload, "_datasets": {"history": history_path, "plan": plan_path}}
@@ -380,6 +400,11 @@ def cmd_sweep(args: argparse.Namespace) -> dict:
     summary = sweep_summary(counts, grid, groups, args.tpr_floor, records=args.json is not None)
     if args.out is not None:
         write_sweep(args.out, summary)
+    plots = []
+    if args.plots is not None:
+        from jaxknn.report import write_sweep_plots
+
+        plots = [str(p) for p in write_sweep_plots(args.plots, summary, grid)]
     payload = {
         "grid": {axis: values for axis, values in summary["axes"].items()},
         "points": points,
@@ -387,6 +412,8 @@ def cmd_sweep(args: argparse.Namespace) -> dict:
         "test_size": args.test_size,
         "seconds": seconds,
         "best": summary["best"],
+        "auc": summary.get("auc"),
+        "plots": plots,
     }
     if args.json is not None:
         payload["records"] = summary["records"]
@@ -585,6 +612,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate = commands.add_parser("evaluate", help="Monte Carlo cross-validation")
     evaluate.add_argument("data", nargs="?", type=Path, help="dataset (default: the embedded one)")
     _add_numerics(evaluate, with_cv=True)
+    evaluate.add_argument("--plots", type=Path, metavar="DIR", help="write PNG figures here")
     evaluate.add_argument(
         "--no-baselines", action="store_true", help="skip the global-distance baseline run"
     )
@@ -596,6 +624,7 @@ def build_parser() -> argparse.ArgumentParser:
     predict.add_argument("--history", required=True, type=Path)
     predict.add_argument("--plan", required=True, type=Path)
     _add_numerics(predict, with_cv=False)
+    predict.add_argument("--plot", type=Path, metavar="FILE", help="focal-plane map (PNG)")
     predict.add_argument("--min-rate", type=unit_interval, help="worth executing at this rate")
     predict.add_argument(
         "--min-priority", type=int, choices=(1, 2, 3, 4), help="count only priority >= P"
@@ -616,6 +645,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--seed", type=int, default=0)
     sweep.add_argument("--tpr-floor", type=unit_interval, default=0.8)
     sweep.add_argument("--out", type=Path, metavar="FILE.h5", help="metrics as HDF5 grid arrays")
+    sweep.add_argument("--plots", type=Path, metavar="DIR", help="write PNG figures here")
     sweep.add_argument("--global-distance", action="store_true")
     sweep.add_argument("--float64", action="store_true")
     sweep.add_argument("--chunk", type=positive_int, default=4)

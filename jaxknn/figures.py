@@ -6,7 +6,16 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["focal_plane_figure"]
+__all__ = [
+    "calibration_figure",
+    "confusion_figure",
+    "focal_plane_figure",
+    "focal_plane_values_figure",
+    "neighbour_count_figure",
+    "observation_figure",
+    "roc_figure",
+    "sweep_curve_figure",
+]
 
 ALPHA_WIDTH_MM = 8.0  # physical width of the first arm (MOONS)
 BETA_WIDTH_MM = 4.0  # physical width of the second arm
@@ -123,3 +132,193 @@ def focal_plane_figure(
     rate = (conv & asg).sum() / max(1, asg.sum())
     ax.set_title(title if title is not None else f"{n} robots, {100 * rate:.1f} % converged")
     return fig
+
+
+def _percent_axis(ax, axis: str = "y") -> None:
+    from matplotlib.ticker import PercentFormatter
+
+    (ax.yaxis if axis == "y" else ax.xaxis).set_major_formatter(PercentFormatter(1.0))
+
+
+def confusion_figure(pooled: dict, title: str):
+    """The pooled confusion matrix as an annotated heat map (rows: truth, columns: prediction)."""
+    plt = _pyplot()
+    matrix = np.array([[pooled["tp"], pooled["fn"]], [pooled["fp"], pooled["tn"]]], float)
+    fig, ax = plt.subplots(figsize=(4.6, 4.0))
+    shares = matrix / matrix.sum(axis=1, keepdims=True).clip(min=1)
+    image = ax.imshow(shares, cmap="Blues", vmin=0, vmax=1)
+    for (i, j), count in np.ndenumerate(matrix):
+        ax.text(
+            j,
+            i,
+            f"{int(count)}\n{100 * shares[i, j]:.1f} % of row",
+            ha="center",
+            va="center",
+            color="white" if shares[i, j] > 0.5 else "black",
+        )
+    ax.set_xticks([0, 1], ["converged", "not converged"])
+    ax.set_yticks([0, 1], ["converged", "not converged"])
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("true outcome")
+    ax.set_title(title)
+    fig.colorbar(image, ax=ax, label="share of the true class")
+    fig.tight_layout()
+    return fig
+
+
+def sweep_curve_figure(x, curves: dict, xlabel: str, title: str):
+    """Metric curves (percent) against one swept parameter."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for label, values in curves.items():
+        ax.plot(x, values, marker="o", ms=3, label=label)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("rate")
+    _percent_axis(ax)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title(title)
+    fig.tight_layout()
+    return fig
+
+
+def roc_figure(curves: dict, title: str):
+    """ROC curves: ``curves[label] = (fpr, tpr, parameter values)``, with AUC (trapezoid over
+    the traced points plus the (0, 0) and (1, 1) corners)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.0, 5.0))
+    aucs = {}
+    for label, (fpr, tpr, values) in curves.items():
+        fpr, tpr = np.asarray(fpr, float), np.asarray(tpr, float)
+        order = np.argsort(fpr, kind="stable")
+        xs = np.concatenate([[0.0], fpr[order], [1.0]])
+        ys = np.concatenate([[0.0], tpr[order], [1.0]])
+        aucs[label] = float(np.sum(np.diff(xs) * (ys[1:] + ys[:-1]) / 2))
+        ax.plot(fpr, tpr, marker="o", ms=3, label=f"{label} (AUC {aucs[label]:.3f})")
+        for i in (0, len(values) - 1):
+            ax.annotate(
+                f"{values[i]:g}",
+                (fpr[i], tpr[i]),
+                fontsize=7,
+                xytext=(3, -8),
+                textcoords="offset points",
+            )
+    ax.plot([0, 1], [0, 1], color="grey", lw=0.8, ls="--", label="chance")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("false positive rate (FPR)")
+    ax.set_ylabel("true positive rate (TPR)")
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title(title)
+    fig.tight_layout()
+    return fig, aucs
+
+
+def neighbour_count_figure(by_count: dict, title: str):
+    """TPR, TNR and balanced accuracy per neighbour-count group (pooled counts)."""
+    plt = _pyplot()
+    groups = list(by_count)
+    names = (("tpr", "TPR"), ("tnr", "TNR"), ("balanced_accuracy", "balanced accuracy"))
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    width = 0.27
+    for i, (key, label) in enumerate(names):
+        values = [np.nan if by_count[g][key] is None else by_count[g][key] for g in groups]
+        ax.bar(np.arange(len(groups)) + (i - 1) * width, values, width, label=label)
+    ax.set_xticks(
+        np.arange(len(groups)), [f"{g}\n({by_count[g]['robots']} robots)" for g in groups]
+    )
+    ax.set_xlabel("neighbours of the robot")
+    ax.set_ylabel("rate")
+    _percent_axis(ax)
+    ax.set_ylim(0, 1)
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend()
+    ax.set_title(title)
+    fig.tight_layout()
+    return fig
+
+
+def focal_plane_values_figure(centers, values, label: str, title: str, vmin=0.0, vmax=1.0):
+    """One value per robot (e.g. balanced accuracy, probability) coloured at its centre."""
+    plt = _pyplot()
+    c = np.asarray(centers, float)
+    fig, ax = plt.subplots(figsize=(6.4, 5.6))
+    points = ax.scatter(
+        c[:, 0],
+        c[:, 1],
+        c=values,
+        cmap="viridis",
+        vmin=vmin,
+        vmax=vmax,
+        s=max(8.0, 9000.0 / max(len(c), 1)),
+        edgecolors="k",
+        linewidths=0.3,
+    )
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    fig.colorbar(points, ax=ax, label=label)
+    ax.set_title(title)
+    fig.tight_layout()
+    return fig
+
+
+def observation_figure(predicted, true, min_rates, accuracy, title: str):
+    """Predicted against true convergence rate per configuration, and the min-rate decision's
+    accuracy against the minimum rate."""
+    plt = _pyplot()
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10.0, 4.4))
+    left.scatter(true, predicted, s=6, alpha=0.5)
+    left.plot([0, 1], [0, 1], color="grey", ls="--", lw=0.8, label="perfect")
+    left.set_xlabel("true convergence rate of the configuration")
+    left.set_ylabel("predicted rate (mean y)")
+    _percent_axis(left)
+    _percent_axis(left, "x")
+    left.legend()
+    left.grid(alpha=0.3)
+    right.plot(min_rates, accuracy, marker="o")
+    right.set_xlabel("minimum convergence rate asked for")
+    right.set_ylabel("accuracy of 'worth executing?'")
+    _percent_axis(right)
+    _percent_axis(right, "x")
+    right.set_ylim(0, 1)
+    right.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def calibration_figure(bin_centres, observed, counts, title: str):
+    """Calibration of Gamma: observed convergence frequency per probability bin."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.0, 5.0))
+    ax.plot([0, 1], [0, 1], color="grey", ls="--", lw=0.8, label="perfectly calibrated")
+    ax.plot(bin_centres, observed, marker="o", label="observed")
+    for x, y, n in zip(bin_centres, observed, counts, strict=True):
+        if n:
+            ax.annotate(str(n), (x, y), fontsize=6, xytext=(2, 4), textcoords="offset points")
+    ax.set_xlabel("final probability Gamma (bin centre)")
+    ax.set_ylabel("observed convergence frequency")
+    _percent_axis(ax)
+    _percent_axis(ax, "x")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left")
+    ax.set_title(title)
+    fig.tight_layout()
+    return fig
+
+
+def save(fig, path) -> None:
+    """Save a figure as PNG atomically and close it."""
+    from pathlib import Path
+
+    plt = _pyplot()
+    path = Path(path)
+    partial = path.with_name(path.name + ".partial")
+    fig.savefig(partial, dpi=110, format="png")
+    partial.replace(path)
+    plt.close(fig)

@@ -21,6 +21,8 @@ import math
 import numpy as np
 
 COUNT_NAMES = ("tp", "fp", "tn", "fn")
+MIN_RATES = (0.5, 0.6, 0.65, 0.7, 0.75, 0.8, 0.85, 0.9)
+CALIBRATION_BINS = 10
 RATE_NAMES = ("tpr", "fpr", "tnr", "fnr", "balanced_accuracy", "precision", "f1")
 METRIC_NAMES = COUNT_NAMES + RATE_NAMES
 
@@ -123,8 +125,10 @@ def rate_summary(prediction: np.ndarray, gamma: np.ndarray, counted: np.ndarray)
 def observation_summary(
     prediction: np.ndarray, gamma: np.ndarray, truth: np.ndarray, counted: np.ndarray
 ) -> dict:
-    """Observation-level decision quality over configurations (rows of ``(T, n)``):
-    mean absolute error and Pearson correlation of predicted against true convergence rate."""
+    """Observation-level decision quality over configurations (rows of ``(T, n)``): mean
+    absolute error and Pearson correlation of predicted against true convergence rate, how
+    often "predicted rate >= R" equals "true rate >= R" for R in ``MIN_RATES``, and the
+    calibration of Gamma in ``CALIBRATION_BINS`` equal bins over [0, 1]."""
     predicted, expected = rate_summary(prediction, gamma, counted)
     true_rate, _ = rate_summary(truth, truth.astype(float), counted)
     rows = [i for i, v in enumerate(true_rate) if v is not None]
@@ -138,8 +142,29 @@ def observation_summary(
         value = float(np.corrcoef(a, b)[0, 1])
         return None if math.isnan(value) else value
 
+    counted_bool = np.asarray(counted, bool)
+    decisions = {}
+    for minimum in MIN_RATES:
+        right = [(predicted[i] >= minimum) == (true_rate[i] >= minimum) for i in rows]
+        decisions[f"{minimum:.2f}"] = float(np.mean(right)) if rows else None
+    edges = np.linspace(0.0, 1.0, CALIBRATION_BINS + 1)
+    flat_gamma = np.asarray(gamma, float)[counted_bool]
+    flat_truth = np.asarray(truth, bool)[counted_bool]
+    which = np.clip(np.digitize(flat_gamma, edges[1:-1]), 0, CALIBRATION_BINS - 1)
+    bin_counts = np.bincount(which, minlength=CALIBRATION_BINS)
+    bin_hits = np.bincount(which, weights=flat_truth, minlength=CALIBRATION_BINS)
     return {
         "configurations": len(rows),
+        "predicted_rate": [predicted[i] for i in rows],
+        "true_rate": [true_rate[i] for i in rows],
+        "min_rate_decision_accuracy": decisions,
+        "calibration": {
+            "bin_edges": edges.tolist(),
+            "robots": bin_counts.astype(int).tolist(),
+            "observed_rate": [
+                None if c == 0 else float(h / c) for h, c in zip(bin_hits, bin_counts, strict=True)
+            ],
+        },
         "true_rate_mean": float(t.mean()) if len(t) else None,
         "predicted_rate_mae": float(np.abs(p - t).mean()) if len(t) else None,
         "predicted_rate_correlation": correlation(p, t),

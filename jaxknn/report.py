@@ -265,3 +265,170 @@ def print_sweep(path: Path, payload: dict, tpr_floor: float, quiet: bool) -> Non
             _fmt(pooled["f1"]),
         )
     console().print(table)
+
+
+def write_evaluation_plots(directory: Path, swarm, result, payload: dict, neighbour_count) -> list:
+    """The evaluate figures as PNG files in ``directory``; returns their paths."""
+    import numpy as np
+
+    from jaxknn import figures
+    from jaxknn.metrics import confusion_counts, rate_arrays
+
+    directory.mkdir(parents=True, exist_ok=True)
+    metrics, observation = payload["metrics"], payload["observation"]
+    setting = payload["setting"]
+    label = f"k={setting['k']}, alpha={setting['alpha']:g}, beta={setting['beta']:g}"
+    written = []
+
+    def save(fig, name):
+        figures.save(fig, directory / name)
+        written.append(directory / name)
+
+    save(
+        figures.confusion_figure(
+            metrics["pooled"], f"pooled confusion matrix, {label}, q={setting['q']:g}"
+        ),
+        "confusion.png",
+    )
+    save(
+        figures.neighbour_count_figure(
+            metrics["by_neighbour_count"], f"by neighbour count, {label}"
+        ),
+        "by_neighbour_count.png",
+    )
+    per_robot = confusion_counts(result.prediction, result.truth, result.counted, axis=(0, 1))
+    robot_ba = rate_arrays(*(per_robot[n] for n in ("tp", "fp", "tn", "fn")))["balanced_accuracy"]
+    save(
+        figures.focal_plane_values_figure(
+            swarm.centers, robot_ba, "balanced accuracy", f"per-robot balanced accuracy, {label}"
+        ),
+        "focal_plane_balanced_accuracy.png",
+    )
+    minimums = [float(r) for r in observation["min_rate_decision_accuracy"]]
+    save(
+        figures.observation_figure(
+            observation["predicted_rate"],
+            observation["true_rate"],
+            minimums,
+            list(observation["min_rate_decision_accuracy"].values()),
+            f"observation level, {label}",
+        ),
+        "observation.png",
+    )
+    calibration = observation["calibration"]
+    edges = np.array(calibration["bin_edges"])
+    observed = [np.nan if v is None else v for v in calibration["observed_rate"]]
+    save(
+        figures.calibration_figure(
+            (edges[1:] + edges[:-1]) / 2,
+            observed,
+            calibration["robots"],
+            f"calibration of Gamma, {label}",
+        ),
+        "calibration.png",
+    )
+    qs = np.linspace(0.0, 1.0, 21)
+    gamma = result.gamma[result.counted]
+    truth = result.truth[result.counted]
+    tpr = [np.mean(gamma[truth] > q) if truth.any() else np.nan for q in qs]
+    fpr = [np.mean(gamma[~truth] > q) if (~truth).any() else np.nan for q in qs]
+    fig, _ = figures.roc_figure({"varying q": (fpr, tpr, qs)}, f"ROC by q, {label}")
+    save(fig, "roc_q.png")
+    return written
+
+
+def write_sweep_plots(directory: Path, summary: dict, grid) -> list:
+    """Sweep figures: curves against k and alpha = beta at the best balanced-accuracy setting,
+    ROC curves traced by alpha = beta and by q, with AUC."""
+    import numpy as np
+
+    from jaxknn import figures
+
+    directory.mkdir(parents=True, exist_ok=True)
+    best = summary["best"]["balanced_accuracy"]
+    if best is None:
+        return []
+    axes = summary["axes"]
+    pooled = summary["arrays"]["pooled"]
+    index = {name: axes[name].index(best[name]) for name in axes if name != "alpha_beta"}
+    if grid.paired:
+        index["alpha_beta"] = axes["alpha_beta"].index(best["alpha"])
+    written = []
+
+    def save(fig, name):
+        figures.save(fig, directory / name)
+        written.append(directory / name)
+
+    def along(axis: str, metric: str, fixed: dict) -> np.ndarray:
+        selector = tuple(slice(None) if a == axis else fixed[a] for a in grid.axes)
+        return pooled[metric][selector]
+
+    def diagonal(metric: str, fixed: dict) -> tuple[list, np.ndarray] | None:
+        if grid.paired:
+            return axes["alpha_beta"], along("alpha_beta", metric, fixed)
+        common = [v for v in axes["alpha"] if v in axes["beta"]]
+        if len(common) < 2:
+            return None
+        values = [
+            pooled[metric][fixed["k"], axes["alpha"].index(v), axes["beta"].index(v), fixed["q"]]
+            for v in common
+        ]
+        return common, np.array(values)
+
+    where = ", ".join(f"{n}={best[n]:g}" for n in ("alpha", "beta", "q"))
+    if len(axes["k"]) > 1:
+        save(
+            figures.sweep_curve_figure(
+                axes["k"],
+                {
+                    "TPR": along("k", "tpr", index),
+                    "TNR": along("k", "tnr", index),
+                    "balanced accuracy": along("k", "balanced_accuracy", index),
+                },
+                "k (neighbours)",
+                f"against k at {where}",
+            ),
+            "rates_vs_k.png",
+        )
+        save(
+            figures.sweep_curve_figure(
+                axes["k"],
+                {
+                    "precision": along("k", "precision", index),
+                    "recall (TPR)": along("k", "tpr", index),
+                    "F1": along("k", "f1", index),
+                },
+                "k (neighbours)",
+                f"against k at {where}",
+            ),
+            "precision_recall_f1_vs_k.png",
+        )
+    at_k = f"k={best['k']}, q={best['q']:g}"
+    curves = {
+        name: diagonal(key, index)
+        for name, key in (
+            ("TPR", "tpr"),
+            ("TNR", "tnr"),
+            ("balanced accuracy", "balanced_accuracy"),
+        )
+    }
+    roc = {}
+    if all(c is not None for c in curves.values()):
+        values = curves["TPR"][0]
+        save(
+            figures.sweep_curve_figure(
+                values,
+                {n: c[1] for n, c in curves.items()},
+                "alpha = beta",
+                f"against alpha = beta at {at_k}",
+            ),
+            "rates_vs_alpha_beta.png",
+        )
+        roc["varying alpha = beta"] = (diagonal("fpr", index)[1], curves["TPR"][1], values)
+    if len(axes["q"]) > 1:
+        roc["varying q"] = (along("q", "fpr", index), along("q", "tpr", index), axes["q"])
+    if roc:
+        fig, aucs = figures.roc_figure(roc, f"ROC at k={best['k']}")
+        save(fig, "roc.png")
+        summary["auc"] = aucs
+    return written

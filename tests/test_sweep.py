@@ -159,3 +159,31 @@ def test_sweep_refusals(tmp_path, capsys, argv, needle):
     write_foreign(data)
     assert main(["sweep", str(data), "--test-size", "9", *argv]) == 2
     assert needle in capsys.readouterr().err
+
+
+def test_figures_are_written(tmp_path):
+    data = tmp_path / "d.h5"
+    write_foreign(data)
+    common = ["--iterations", "2", "--test-size", "9", "--quiet"]
+    assert main(["evaluate", str(data), *common, "--plots", str(tmp_path / "e")]) == 0
+    assert main(["sweep", str(data), "--k", "1:9:2", "--alpha", "0.9:1.1:0.1", "--beta",
+                 "0.9:1.1:0.1", "--q", "0.3:0.7:0.1", *common, "--plots", str(tmp_path / "s"),
+                 "--json", str(tmp_path / "s.json")]) == 0
+    plan = tmp_path / "plan.h5"
+    write_foreign(plan, n_configs=2, labelled=False, seed=5)
+    assert main(["predict", "--history", str(data), "--plan", str(plan), "--quiet", "--plot",
+                 str(tmp_path / "p.png")]) == 0
+    expected = {
+        "e": {"confusion.png", "by_neighbour_count.png", "focal_plane_balanced_accuracy.png",
+              "observation.png", "calibration.png", "roc_q.png"},
+        "s": {"rates_vs_k.png", "precision_recall_f1_vs_k.png", "rates_vs_alpha_beta.png",
+              "roc.png"},
+    }
+    for folder, names in expected.items():
+        assert {p.name for p in (tmp_path / folder).iterdir()} == names
+        for name in names:
+            assert (tmp_path / folder / name).read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"
+    aucs = json.loads((tmp_path / "s.json").read_text())["auc"]
+    assert set(aucs) == {"varying alpha = beta", "varying q"}
+    assert all(0.0 <= v <= 1.0 for v in aucs.values())
