@@ -1,0 +1,190 @@
+"""Reproduce the paper's experiments on simulated paper-scale datasets and write bench/paper/.
+
+    python scripts/reproduce_paper.py [--datasets datasets] [--out bench/paper] [--only 116|487]
+
+Simulates (or reuses) the 116- and 487-robot datasets of 10100 configurations
+(scripts/make_datasets.py), then, with 15 iterations x 51 test configurations and seed 0:
+confusion matrices at k in {3, 13, 25, 39}; the k sweep 1..64; alpha = beta from 0.8 to 1.2 at
+k = 13 (with ROC); the settings of the paper's Table 1. Writes ``bench/paper/README.md`` (our
+numbers beside the paper's) and the figures as PNG.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from jaxknn.cli import main as jaxknn
+
+ROOT = Path(__file__).resolve().parent.parent
+CV = ["--iterations", "15", "--test-size", "51", "--seed", "0", "--quiet"]
+CONFUSION_K = (3, 13, 25, 39)
+# swarm, k, alpha, beta, TPR, TNR, balanced accuracy, precision, F1 (the paper's Table 1)
+PAPER_TABLE = [
+    ("116", 31, 1.0, 0.9, 79.3, 64.7, 72.0, 91.51, 84.97),
+    ("116", 39, 1.0, 0.85, 80.44, 63.23, 71.83, 91.4, 85.57),
+    ("116", 39, 1.0, 1.0, 77.2, 68.51, 72.85, 92.22, 84.04),
+    ("487", 39, 1.0, 0.9, 79.94, 60.73, 70.33, 89.51, 84.45),
+    ("487", 51, 1.0, 0.88, 80.20, 60.97, 70.59, 89.52, 84.61),
+    ("487", 51, 1.0, 1.0, 78.23, 63.0, 70.62, 89.78, 83.61),
+]
+METRICS = ("tpr", "tnr", "balanced_accuracy", "precision", "f1")
+
+
+def run_json(argv: list[str]) -> dict:
+    """Run one jaxknn command with --json and return what it wrote."""
+    with tempfile.TemporaryDirectory() as folder:
+        out = Path(folder) / "out.json"
+        code = jaxknn([*argv, "--json", str(out)])
+        if code:
+            raise SystemExit(f"jaxknn {' '.join(argv)} failed with exit code {code}")
+        return json.loads(out.read_text())
+
+
+def percent(value: float | None) -> str:
+    return "—" if value is None else f"{100 * value:.2f}"
+
+
+def reproduce(swarm: str, data: Path, out: Path) -> list[str]:
+    """All experiments of one swarm; returns the markdown rows of the Table-1 comparison."""
+    folder = out / f"moons{swarm}"
+    folder.mkdir(parents=True, exist_ok=True)
+    lines = [f"\n### {swarm} robots ({data.name})\n"]
+    lines.append("| k | TPR % | TNR % | balanced acc. % | precision % | F1 % |")
+    lines.append("| --- | --- | --- | --- | --- | --- |")
+    for k in CONFUSION_K:
+        plots = folder / f"k{k}"
+        result = run_json(
+            ["evaluate", str(data), "--k", str(k), *CV, "--no-baselines", "--plots", str(plots)]
+        )
+        for extra in plots.iterdir():
+            if extra.name != "confusion.png":
+                extra.unlink()
+        (plots / "confusion.png").replace(folder / f"confusion_k{k}.png")
+        plots.rmdir()
+        pooled = result["metrics"]["pooled"]
+        lines.append(f"| {k} | " + " | ".join(percent(pooled[m]) for m in METRICS) + " |")
+    sweep_k = run_json(
+        [
+            "sweep",
+            str(data),
+            "--k",
+            "1:64",
+            "--alpha",
+            "1",
+            "--beta",
+            "1",
+            "--q",
+            "0.3:0.7:0.05",
+            *CV,
+            "--plots",
+            str(folder / "k_sweep"),
+        ]
+    )
+    sweep_ab = run_json(
+        [
+            "sweep",
+            str(data),
+            "--k",
+            "13",
+            "--alpha",
+            "0.8:1.2:0.02",
+            "--alpha-equals-beta",
+            "--q",
+            "0.5",
+            *CV,
+            "--plots",
+            str(folder / "alpha_beta_sweep"),
+        ]
+    )
+    best = sweep_k["best"]["balanced_accuracy"]
+    lines.append(
+        f"\nk sweep (alpha = beta = 1, q from 0.3 to 0.7): best balanced accuracy "
+        f"{percent(best['metrics']['pooled']['balanced_accuracy'])} % at k = {best['k']}, "
+        f"q = {best['q']:g} (chosen on the test folds, as the paper did); the alpha = beta sweep "
+        f"at k = 13 has ROC AUC {sweep_ab['auc'].get('varying alpha = beta', float('nan')):.3f}.\n"
+    )
+    rows = []
+    for table_swarm, k, alpha, beta, *paper in PAPER_TABLE:
+        if table_swarm != swarm:
+            continue
+        result = run_json(
+            [
+                "evaluate",
+                str(data),
+                "--k",
+                str(k),
+                "--alpha",
+                str(alpha),
+                "--beta",
+                str(beta),
+                *CV,
+                "--no-baselines",
+            ]
+        )
+        pooled = result["metrics"]["pooled"]
+        ours = " | ".join(percent(pooled[m]) for m in METRICS)
+        theirs = " | ".join(f"{v:g}" for v in paper)
+        rows.append(f"| {swarm} | {k} | {alpha:g} | {beta:g} | {ours} | {theirs} |")
+    return lines + ["", *rows]
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--datasets", type=Path, default=ROOT / "datasets")
+    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "paper")
+    parser.add_argument("--only", choices=("116", "487"))
+    args = parser.parse_args()
+    swarms = [args.only] if args.only else ["116", "487"]
+    sections, table = [], []
+    for swarm in swarms:
+        data = args.datasets / f"moons{swarm}_10100.h5"
+        if not data.exists():
+            subprocess.run(
+                [
+                    sys.executable,
+                    str(ROOT / "scripts" / "make_datasets.py"),
+                    "--out",
+                    str(args.datasets),
+                    "--only",
+                    swarm,
+                ],
+                check=True,
+            )
+        lines = reproduce(swarm, data, args.out)
+        split = lines.index("")
+        sections += lines[:split]
+        table += lines[split + 1 :]
+    header = [
+        "# The paper's experiments on our simulated data",
+        "",
+        "Made by `python scripts/reproduce_paper.py`: 15 iterations x 51 test configurations,",
+        "seed 0, random targets on the MOONS lattice-disc presets simulated by `jaxknn simulate`.",
+        "",
+        "## Table 1 settings: ours (pooled over iterations) beside the paper's",
+        "",
+        "| swarm | k | alpha | beta | TPR | TNR | bal. acc. | precision | F1 | paper TPR | "
+        "paper TNR | paper bal. acc. | paper precision | paper F1 |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        *table,
+        "",
+        "The paper's 88.44 % TPR for (116, k = 39, beta = 0.85) contradicts its own balanced",
+        "accuracy and F1, which both imply 80.44 %; the table shows 80.44. Precision and F1 depend",
+        "on the base rate (about 81-83 % converged in the paper's data, 73 % in ours), so balanced",
+        "accuracy is the comparable figure. The paper chose its best rows on the test folds.",
+        "",
+        "## Confusion-matrix settings (alpha = beta = 1, q = 0.5)",
+        *sections,
+    ]
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "README.md").write_text("\n".join(header) + "\n")
+    print(f"wrote {args.out / 'README.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
