@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from functools import partial
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -78,6 +78,34 @@ def _gamma_chunk(
     return jax.vmap(one)(test_targets, job_split)
 
 
+def run_in_chunks(
+    chunk_fn: Callable[..., Any],
+    per_job: tuple[np.ndarray, ...],
+    chunk: int,
+    on_chunk: Callable[[int, int], None] | None = None,
+) -> Any:
+    """Call ``chunk_fn`` on fixed-size chunks of the per-job arrays (the last chunk padded by
+    repeating the last job, so one shape is compiled) and concatenate its outputs (a pytree of
+    arrays with a leading job axis), dropping the padding."""
+    n_jobs = len(per_job[0])
+    outputs = []
+    for start in range(0, n_jobs, chunk):
+        stop = min(start + chunk, n_jobs)
+        take = np.minimum(np.arange(start, start + chunk), n_jobs - 1)
+        result = chunk_fn(*(array[take] for array in per_job))
+        outputs.append(jax.tree_util.tree_map(lambda a, m=stop - start: np.asarray(a)[:m], result))
+        if on_chunk is not None:
+            on_chunk(stop, n_jobs)
+    return jax.tree_util.tree_map(lambda *parts: np.concatenate(parts), *outputs)
+
+
+def _device_setting(setting: Setting, dtype) -> Setting:
+    return Setting(
+        jnp.asarray(setting.k, jnp.int32),
+        *(jnp.asarray(v, dtype) for v in (setting.alpha, setting.beta, setting.q)),
+    )
+
+
 def gamma_for_jobs(
     history: History,
     neighbours: NeighbourArrays,
@@ -93,32 +121,66 @@ def gamma_for_jobs(
     """Final probabilities Gamma (J, n) for J jobs, in fixed chunks of ``chunk`` jobs.
 
     ``test_targets`` (J, n, 2); ``job_split`` (J,) picks the row of ``train_masks`` (I, N) that
-    is the job's training set; weights come from that same training set.
+    is the job's training set; weights come from that same training set. ``setting.alpha`` and
+    ``setting.beta`` may be per-robot arrays (n,) (a corrector per robot).
     """
-    k_max = int(setting.k) if k_max is None else k_max
+    k_max = int(np.max(setting.k)) if k_max is None else k_max
     dtype = history.x.dtype
     weights = jax.vmap(lambda mask: training_weights(history, mask, dtype))(train_masks)
-    setting = Setting(*(jnp.asarray(v, dtype if i else jnp.int32) for i, v in enumerate(setting)))
-    n_jobs = len(job_split)
-    out = np.empty((n_jobs, test_targets.shape[1]), dtype=np.dtype(dtype))
-    for start in range(0, n_jobs, chunk):
-        stop = min(start + chunk, n_jobs)
-        take = np.minimum(np.arange(start, start + chunk), n_jobs - 1)
-        gamma = _gamma_chunk(
+    device_setting = _device_setting(setting, dtype)
+
+    def chunk_fn(targets: np.ndarray, split: np.ndarray) -> jax.Array:
+        return _gamma_chunk(
             history,
             neighbours,
-            jnp.asarray(test_targets[take], dtype),
-            jnp.asarray(job_split[take], jnp.int32),
+            jnp.asarray(targets, dtype),
+            jnp.asarray(split, jnp.int32),
             train_masks,
             weights,
-            setting,
+            device_setting,
             k_max,
             localised,
         )
-        out[start:stop] = np.asarray(gamma)[: stop - start]
-        if on_chunk is not None:
-            on_chunk(stop, n_jobs)
-    return out
+
+    return run_in_chunks(chunk_fn, (test_targets, job_split), chunk, on_chunk)
+
+
+@partial(jax.jit, static_argnames=("k", "localised"))
+def _counts_chunk(history, neighbours, test_targets, job_split, train_masks, k, localised):
+    def one(targets: jax.Array, split: jax.Array) -> tuple[jax.Array, jax.Array]:
+        result = search(targets, train_masks[split], history, neighbours, k, localised)
+        return result.hits[..., k - 1], result.valid[..., k - 1]
+
+    return jax.vmap(one)(test_targets, job_split)
+
+
+def counts_for_jobs(
+    history: History,
+    neighbours: NeighbourArrays,
+    test_targets: np.ndarray,
+    job_split: np.ndarray,
+    train_masks: jax.Array,
+    k: int,
+    localised: bool = True,
+    chunk: int = DEFAULT_CHUNK,
+    on_chunk: Callable[[int, int], None] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The label counts (c1, c1 + c0) at one k, each (J, n, M), for J jobs: everything the
+    closed-form predict needs, so tuning can differentiate through it without searching again."""
+    dtype = history.x.dtype
+
+    def chunk_fn(targets: np.ndarray, split: np.ndarray):
+        return _counts_chunk(
+            history,
+            neighbours,
+            jnp.asarray(targets, dtype),
+            jnp.asarray(split, jnp.int32),
+            train_masks,
+            k,
+            localised,
+        )
+
+    return run_in_chunks(chunk_fn, (test_targets, job_split), chunk, on_chunk)
 
 
 class CrossValidation(NamedTuple):
