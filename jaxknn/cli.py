@@ -544,6 +544,114 @@ def cmd_show(args: argparse.Namespace) -> dict:
     return {"output": str(output), "config": i, "_datasets": {"data": path}}
 
 
+def cmd_tune(args: argparse.Namespace) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from jaxknn.cv import counts_for_jobs, holdout_rows, make_splits, predict_plan, split_keys
+    from jaxknn.dataset import read_swarm
+    from jaxknn.metrics import metric_block
+    from jaxknn.predict import Setting, training_weights
+    from jaxknn.report import print_tune, progress
+    from jaxknn.sweep import Grid, make_groups, parse_range, sweep_counts, sweep_summary
+    from jaxknn.tune import TuningCounts, describe, robot_corrector, tune
+
+    path = _dataset_arg(args)
+    swarm = read_swarm(path, require_labels=True)
+    holdout_size = max(1, int(round(args.holdout * swarm.n_configs)))
+    n_tuning = swarm.n_configs - holdout_size
+    if n_tuning - args.test_size < args.k:
+        raise UsageError(
+            f"--k {args.k} is larger than the training set: {swarm.n_configs} configurations "
+            f"less {holdout_size} held out less --test-size {args.test_size}"
+        )
+    held = holdout_rows(args.seed, swarm.n_configs, holdout_size)
+    tuning_rows = np.setdiff1d(np.arange(swarm.n_configs), held)
+    tuning, heldout = swarm.rows(tuning_rows), swarm.rows(held)
+    nb, neighbours, history = _prepare(tuning, args)
+    dtype = history.x.dtype
+    splits = make_splits(split_keys(args.seed, args.iterations), n_tuning, args.test_size)
+    test_rows = np.asarray(splits.test_rows).reshape(-1)
+    job_split = np.repeat(np.arange(args.iterations), args.test_size)
+    with progress("search", len(test_rows), args.quiet) as tick:
+        hits, valid = counts_for_jobs(
+            history, neighbours, tuning.targets[test_rows], job_split, splits.train_mask,
+            args.k, localised=not args.global_distance, chunk=args.chunk, on_chunk=tick,
+        )  # fmt: skip
+    weights = jax.vmap(lambda mask: training_weights(history, mask, dtype))(splits.train_mask)
+    counts = TuningCounts(
+        hits=jnp.asarray(hits, dtype),
+        valid=jnp.asarray(valid, dtype),
+        weights=weights[jnp.asarray(job_split)],
+        truth=jnp.asarray(tuning.converged[test_rows]),
+        counted=jnp.asarray(tuning.assigned[test_rows]),
+    )
+
+    def score(alpha, beta, q) -> dict:
+        gamma, prediction = predict_plan(
+            history, neighbours, heldout.targets, Setting(args.k, alpha, beta, q),
+            localised=not args.global_distance, chunk=args.chunk,
+        )  # fmt: skip
+        return metric_block(
+            prediction[None], heldout.converged[None], heldout.assigned[None], nb.neighbour_count
+        )
+
+    group = jnp.asarray(np.minimum(nb.neighbour_count, 6), jnp.int32)
+    results = {}
+    kinds = [args.params] if args.params == "abq" else [args.params, "abq"]
+    for kind in kinds:
+        params, history_values = tune(
+            counts, neighbours, nb.neighbour_count, kind, args.objective, args.tpr_floor,
+            steps=args.steps, learning_rate=args.learning_rate,
+        )  # fmt: skip
+        corrector = np.asarray(robot_corrector(kind, params, neighbours.total, group))
+        q = float(jax.nn.sigmoid(params["logit_q"]))
+        results[kind] = {
+            "values": describe(kind, params, nb.neighbour_count),
+            "surrogate_objective_first_last": [history_values[0], history_values[-1]],
+            "heldout": score(corrector, corrector, q),
+        }
+    grid = Grid(
+        np.array([args.k]),
+        np.array(parse_range("0.8:1.2:0.05")),
+        np.array(parse_range("0.8:1.2:0.05")),
+        np.array(parse_range("0.3:0.7:0.02")),
+    )
+    with progress("grid on the tuning splits", len(test_rows), args.quiet) as tick:
+        grid_counts = sweep_counts(
+            history, neighbours, make_groups(nb.neighbour_count, nb.total), tuning.targets,
+            tuning.converged, tuning.assigned, splits, grid,
+            localised=not args.global_distance, chunk=args.chunk, on_chunk=tick,
+        )  # fmt: skip
+    summary = sweep_summary(grid_counts, grid, make_groups(nb.neighbour_count, nb.total),
+                            args.tpr_floor, records=False)  # fmt: skip
+    key = {"balanced_accuracy_at_tpr": "balanced_accuracy_at_tpr_floor"}.get(
+        args.objective, args.objective
+    )
+    best = summary["best"][key]
+    if best is None:
+        raise UsageError(f"no grid point meets the objective {args.objective} on the tuning splits")
+    grid_result = {
+        "values": {"alpha": best["alpha"], "beta": best["beta"], "q": best["q"]},
+        "tuning_splits": best["metrics"]["pooled"],
+        "heldout": score(best["alpha"], best["beta"], best["q"]),
+        "grid": "alpha, beta 0.8:1.2:0.05, q 0.3:0.7:0.02",
+    }
+    payload = {
+        "k": args.k,
+        "objective": args.objective,
+        "params": args.params,
+        "heldout_configurations": int(holdout_size),
+        "tuning_configurations": int(n_tuning),
+        "tuned": results[args.params],
+        "grid_best": grid_result,
+    }
+    if args.params != "abq":
+        payload["abq"] = results["abq"]
+    print_tune(path, payload, quiet=args.quiet)
+    return {**payload, "_datasets": {"data": path}}
+
+
 def cmd_merge(args: argparse.Namespace) -> dict:
     from jaxknn.dataset import merge_swarms, read_swarm, write_swarm
     from jaxknn.report import console
@@ -672,6 +780,31 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("--dpi", type=positive_int, default=150)
     _add_common(show)
     show.set_defaults(handler=cmd_show)
+
+    tune = commands.add_parser("tune", help="gradient tuning (optax) scored on a held-out split")
+    tune.add_argument("data", nargs="?", type=Path, help="dataset (default: the embedded one)")
+    tune.add_argument("--k", type=positive_int, default=13)
+    tune.add_argument(
+        "--objective",
+        choices=("balanced_accuracy", "f1", "balanced_accuracy_at_tpr"),
+        default="balanced_accuracy",
+    )
+    tune.add_argument("--tpr-floor", type=unit_interval, default=0.8)
+    tune.add_argument(
+        "--params", choices=("abq", "per-neighbour-count", "per-robot"), default="abq"
+    )
+    tune.add_argument("--holdout", type=unit_interval, default=0.2, help="held-out fraction")
+    tune.add_argument("--iterations", type=positive_int, default=15)
+    tune.add_argument("--test-size", type=positive_int, default=51)
+    tune.add_argument("--seed", type=int, default=0)
+    tune.add_argument("--steps", type=positive_int, default=300)
+    tune.add_argument("--learning-rate", type=positive_finite, default=0.05)
+    tune.add_argument("--global-distance", action="store_true")
+    tune.add_argument("--float64", action="store_true")
+    tune.add_argument("--chunk", type=positive_int, default=8)
+    _add_radius(tune)
+    _add_common(tune)
+    tune.set_defaults(handler=cmd_tune)
 
     merge = commands.add_parser("merge", help="append histories of the same layout")
     merge.add_argument("inputs", nargs="+", type=Path)

@@ -35,6 +35,16 @@ class Splits(NamedTuple):
     train_mask: jax.Array
 
 
+HOLDOUT_STREAM = 2**31 - 1  # fold_in index of the held-out split (tuning); CV uses 0, 1, ...
+
+
+def holdout_rows(seed: int, n_configs: int, size: int) -> np.ndarray:
+    """The held-out rows of ``jaxknn tune`` (ascending): the ``size`` rows with the smallest
+    keys of ``jax.random.bits(fold_in(key(seed), HOLDOUT_STREAM), (N,), uint32)``."""
+    key = jax.random.fold_in(jax.random.key(seed), HOLDOUT_STREAM)
+    return np.sort(np.asarray(make_splits(key[None], n_configs, size).test_rows[0]))
+
+
 def split_keys(seed: int, iterations: int) -> jax.Array:
     """One PRNG key per iteration: fold_in(key(seed), r)."""
     base = jax.random.key(seed)

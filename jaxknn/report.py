@@ -432,3 +432,35 @@ def write_sweep_plots(directory: Path, summary: dict, grid) -> list:
         save(fig, "roc.png")
         summary["auc"] = aucs
     return written
+
+
+def print_tune(path: Path, payload: dict, quiet: bool) -> None:
+    if quiet:
+        return
+    console().print(
+        f"[bold]{path}[/]: tuned {payload['params']} for {payload['objective']} at "
+        f"k={payload['k']} on {payload['tuning_configurations']} configurations; scored on "
+        f"{payload['heldout_configurations']} held-out configurations"
+    )
+    table = Table(title="held-out split (never seen by tuning or the grid choice)")
+    for column in ("chosen by", "values", "TPR", "TNR", "balanced acc.", "F1"):
+        table.add_column(column, justify="right")
+    rows = [("grid (best on tuning splits)", payload["grid_best"])]
+    rows.append((f"optax, {payload['params']}", payload["tuned"]))
+    if "abq" in payload:
+        rows.append(("optax, abq", payload["abq"]))
+    for label, result in rows:
+        values = result["values"]
+        shown = ", ".join(f"{k}={v:.3g}" for k, v in values.items() if isinstance(v, float))
+        if "corrector_by_neighbour_count" in values:
+            shown += ", c=" + " ".join(
+                f"{c}:{v:.2f}" for c, v in values["corrector_by_neighbour_count"].items()
+            )
+        if "corrector_summary" in values:
+            summary = values["corrector_summary"]
+            shown += f", c in [{summary['min']:.2f}, {summary['max']:.2f}]"
+        pooled = result["heldout"]["pooled"]
+        table.add_row(
+            label, shown, *(_fmt(pooled[m]) for m in ("tpr", "tnr", "balanced_accuracy", "f1"))
+        )
+    console().print(table)
