@@ -1,7 +1,67 @@
 """jaxknn: predict which robots of an astrobot swarm reach their targets.
 
 The method is the weighted, neighbourhood-localised k-NN of Macktoobian, Basciani, Gillet and
-Kneib, "Data-Driven Convergence Prediction of Astrobots Swarms".
+Kneib, "Data-Driven Convergence Prediction of Astrobots Swarms". The public API below is pure
+JAX where it computes (``search.search``, ``probability``, ``predict.predict``,
+``training_weights``, ``make_splits``, ``simulate_batch``): the functions compose inside a
+user's ``jit``, ``vmap`` and ``grad``. Names are imported lazily, so ``import jaxknn`` is cheap.
+The three functions named like their modules are reached through them: ``jaxknn.search.search``,
+``jaxknn.predict.predict`` and ``jaxknn.tune.tune``.
+
+    layout:   Geometry, MOONS, SDSS, hex_lattice, read_centers_csv, neighbourhoods
+    data:     Swarm, read_swarm, write_swarm, merge_swarms, DatasetError
+    search:   History, NeighbourArrays, SearchResult, history_from_arrays, neighbour_arrays,
+              (search.search)
+    predict:  Setting, training_weights, corrected_weights, primary_probability, localise,
+              decide, probability, (predict.predict)
+    cv:       Splits, split_keys, make_splits, cross_validate, predict_plan
+    metrics:  confusion_counts, rates, metric_block
+    sweep:    Grid, parse_range, make_groups, sweep_counts, grid_confusion
+    tune:     TuningCounts, gamma_from_counts, soft_objective, (tune.tune)
+    scale:    training_mesh, shard_history, sharded_search
+    simulate: simulate_batch, SimulationResult, random_targets, forward, inverse
 """
 
+from __future__ import annotations
+
+import importlib
+
 __version__ = "0.1.0"
+
+_EXPORTS = {
+    "jaxknn.layout": (
+        "Geometry", "MOONS", "SDSS", "hex_lattice", "read_centers_csv", "neighbourhoods",
+    ),
+    "jaxknn.dataset": ("Swarm", "read_swarm", "write_swarm", "merge_swarms", "DatasetError"),
+    "jaxknn.search": (
+        "History", "NeighbourArrays", "SearchResult", "history_from_arrays",
+        "neighbour_arrays",
+    ),
+    "jaxknn.predict": (
+        "Setting", "training_weights", "corrected_weights", "primary_probability", "localise",
+        "decide", "probability",
+    ),
+    "jaxknn.cv": ("Splits", "split_keys", "make_splits", "cross_validate", "predict_plan"),
+    "jaxknn.metrics": ("confusion_counts", "rates", "metric_block"),
+    "jaxknn.sweep": ("Grid", "parse_range", "make_groups", "sweep_counts", "grid_confusion"),
+    "jaxknn.tune": ("TuningCounts", "gamma_from_counts", "soft_objective"),
+    "jaxknn.distributed": ("training_mesh", "shard_history", "sharded_search"),
+    "jaxknn.simulate": ("simulate_batch", "SimulationResult"),
+    "jaxknn.kinematics": ("random_targets", "forward", "inverse"),
+}  # fmt: skip
+_WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    if name in ("search", "predict", "tune", *(m.split(".")[1] for m in _EXPORTS)):
+        return importlib.import_module(f"jaxknn.{name}")
+    if name in _WHERE:
+        value = getattr(importlib.import_module(_WHERE[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'jaxknn' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(list(globals()) + __all__)
