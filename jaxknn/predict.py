@@ -56,17 +56,42 @@ def primary_probability(hits: jax.Array, valid: jax.Array, member_weights: jax.A
     return jnp.where(denominator > 0, c1 / jnp.where(denominator > 0, denominator, 1), 0.0)
 
 
+def slot_mean(per_slot: jax.Array, mask: jax.Array, eta: jax.Array) -> jax.Array:
+    """Mean over the neighbourhoods of each robot: ``per_slot (..., n, M)`` in robot view
+    (``[j, m]`` is what the neighbourhood ``index[j, m]`` says of j), ``mask (n, M)``, ``eta (n,)``.
+
+    The sum runs slot by slot so that every batch shape rounds alike (sweeps equal evaluations
+    exactly).
+    """
+    summed = per_slot[..., 0]
+    for slot in range(1, per_slot.shape[-1]):
+        summed = summed + jnp.where(mask[:, slot], per_slot[..., slot], 0.0)
+    return summed / eta.astype(per_slot.dtype)
+
+
 def localise(gamma_hat: jax.Array, neighbours: NeighbourArrays) -> jax.Array:
     """Gamma[j] = mean of Gamma_hat_p[j] over the eta[j] neighbourhoods p that contain j.
 
-    ``gamma_hat`` is ``(..., n, M)`` (neighbourhood, slot); the result is ``(..., n)``. The sum
-    runs slot by slot so that every batch shape rounds alike (sweeps equal evaluations exactly).
+    ``gamma_hat`` is ``(..., n, M)`` (neighbourhood, slot); the result is ``(..., n)``.
     """
     gathered = gamma_hat[..., neighbours.index, neighbours.reverse_slot]
-    summed = gathered[..., 0]
-    for slot in range(1, neighbours.index.shape[1]):  # slot order, whatever the batch shape
-        summed = summed + jnp.where(neighbours.mask[:, slot], gathered[..., slot], 0.0)
-    return summed / neighbours.eta.astype(gamma_hat.dtype)
+    return slot_mean(gathered, neighbours.mask, neighbours.eta)
+
+
+def robot_view(result: SearchResult, neighbours: NeighbourArrays) -> tuple[jax.Array, jax.Array]:
+    """The cumulative counts rearranged per robot: ``[j, m, r]`` counts robot j among the first
+    r + 1 rows of neighbourhood ``index[j, m]``; each (n, M, k_max). Localisation then needs no
+    gather per setting."""
+    view = (neighbours.index, neighbours.reverse_slot)
+    return result.hits[view], result.valid[view]
+
+
+def robot_probability(
+    hits: jax.Array, valid: jax.Array, corrected: jax.Array, mask: jax.Array, eta: jax.Array
+) -> jax.Array:
+    """Gamma (..., n) from robot-view counts at one k, ``(..., n, M)``, and w' (..., n)."""
+    gamma_hat = primary_probability(hits, valid, corrected[..., None])
+    return slot_mean(gamma_hat, mask, eta)
 
 
 def decide(gamma: jax.Array, q: jax.Array) -> jax.Array:
@@ -85,10 +110,8 @@ def probability(
     """Final probability Gamma (n,) at any k <= k_max from one search's cumulative counts."""
     corrected = corrected_weights(weights, neighbours, alpha, beta)
     index = jnp.asarray(k) - 1
-    hits = jnp.take(result.hits, index, axis=-1)
-    valid = jnp.take(result.valid, index, axis=-1)
-    gamma_hat = primary_probability(hits, valid, corrected[neighbours.index])
-    return localise(gamma_hat, neighbours)
+    hits, valid = (jnp.take(counts, index, axis=-1) for counts in robot_view(result, neighbours))
+    return robot_probability(hits, valid, corrected, neighbours.mask, neighbours.eta)
 
 
 def predict(

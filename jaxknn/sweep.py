@@ -25,7 +25,7 @@ import numpy as np
 
 from jaxknn.cv import Splits
 from jaxknn.metrics import as_json_number, grid_metric_arrays, rate_arrays
-from jaxknn.predict import probability, training_weights
+from jaxknn.predict import robot_probability, robot_view, training_weights
 from jaxknn.search import History, NeighbourArrays, search
 
 
@@ -150,24 +150,23 @@ def _sweep_chunk(
 
     def one(targets, truth_row, counted_row, split):
         result = search(targets, train_masks[split], history, neighbours, k_max, localised)
-
-        def gamma_at(k, corrector):
-            return probability(result, weights[split], neighbours, k, corrector, corrector)
-
-        over_grid = jax.vmap(jax.vmap(gamma_at, (None, 0)), (0, None))
-        gamma_alpha = over_grid(grid_k, grid_alpha)[..., total_robots]
-        gamma_beta = over_grid(grid_k, grid_beta)[..., partial_robots]
-        tp_t, fp_t = _tp_fp(
-            gamma_alpha, grid_q, truth_row[total_robots], counted_row[total_robots], total_onehot
+        hits, valid = (
+            jnp.moveaxis(jnp.take(c, grid_k - 1, axis=-1), -1, 0)  # (K, n, M)
+            for c in robot_view(result, neighbours)
         )
-        tp_p, fp_p = _tp_fp(
-            gamma_beta,
-            grid_q,
-            truth_row[partial_robots],
-            counted_row[partial_robots],
-            partial_onehot,
+
+        def part(robots, correctors, onehot):
+            h, v = hits[:, robots], valid[:, robots]
+            w, mask, eta = weights[split][robots], neighbours.mask[robots], neighbours.eta[robots]
+            gamma = jax.vmap(lambda c: robot_probability(h, v, w * c, mask, eta), out_axes=1)(
+                correctors
+            )  # (K, C, robots)
+            return _tp_fp(gamma, grid_q, truth_row[robots], counted_row[robots], onehot)
+
+        return (
+            *part(total_robots, grid_alpha, total_onehot),
+            *part(partial_robots, grid_beta, partial_onehot),
         )
-        return tp_t, fp_t, tp_p, fp_p
 
     parts = jax.vmap(one)(test_targets, truth, counted, job_split)
     updated = []
