@@ -134,6 +134,26 @@ def _check_setting(args: argparse.Namespace, n_train: int, what: str) -> None:
 
 
 # ----------------------------------------------------------------------------- commands
+FIBRE_CLEARANCE_MM = 4.0  # MOONS MINDIST: fibres no closer than this (simulator.md)
+
+
+def _clearance(path: Path) -> dict | None:
+    """From a jaxknn-simulated file: how often the closest approach of two robots' collision
+    points fell below the physical clearance (a diagnostic of the controller)."""
+    import h5py
+
+    with h5py.File(path, "r") as handle:
+        if "meta/min_distance" not in handle:
+            return None
+        closest = handle["meta/min_distance"][()]
+    return {
+        "clearance_mm": FIBRE_CLEARANCE_MM,
+        "configurations_below_clearance": float(np.mean(closest < FIBRE_CLEARANCE_MM)),
+        "closest_approach_median_mm": float(np.median(closest)),
+        "closest_approach_min_mm": float(closest.min()),
+    }
+
+
 def cmd_info(args: argparse.Namespace) -> dict:
     from jaxknn.dataset import read_swarm
     from jaxknn.layout import neighbourhoods
@@ -169,6 +189,7 @@ def cmd_info(args: argparse.Namespace) -> dict:
             )
             for c in np.unique(nb.neighbour_count)
         }
+    payload["clearance"] = _clearance(path)
     print_info(path, payload, quiet=args.quiet)
     return {"dataset": payload, "_datasets": {"data": path}}
 

@@ -84,6 +84,13 @@ def print_info(path: Path, info: dict, quiet: bool) -> None:
     table.add_row("assigned", _fmt(info["assigned_fraction"]))
     if "convergence_rate" in info:
         table.add_row("convergence rate", _fmt(info["convergence_rate"]))
+    clearance = info.get("clearance")
+    if clearance is not None:
+        table.add_row(
+            f"closest approach < {clearance['clearance_mm']:g} mm",
+            f"{_fmt(clearance['configurations_below_clearance'])} of configurations (median "
+            f"{clearance['closest_approach_median_mm']:.2f} mm)",
+        )
     console().print(table)
     groups = Table(title="by neighbour count")
     groups.add_column("neighbours", justify="right")
