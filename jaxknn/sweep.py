@@ -118,62 +118,115 @@ class SweepCounts(NamedTuple):
     negatives_partial: np.ndarray
 
 
-def _tp_fp(gamma, q, truth, counted, onehot):
-    """TP and FP per group for every leading grid index: gamma (..., m), q (Q,) → (..., Q, G)."""
-    decided = (gamma[..., None, :] > q[:, None]).astype(onehot.dtype)
-    positive = (truth & counted).astype(onehot.dtype)[:, None] * onehot
-    negative = (~truth & counted).astype(onehot.dtype)[:, None] * onehot
-    return decided @ positive, decided @ negative
+def threshold_bins(gamma: jax.Array, q: jax.Array, uniform: bool) -> jax.Array:
+    """b = #{i : q_i < Gamma} for a sorted q grid, so y(q_i) = 1[Gamma > q_i] = 1[b > i].
+
+    On a (near-)uniform grid b is estimated arithmetically and corrected against the actual
+    q values (exact as long as the estimate is within one bin); otherwise all q are compared.
+    """
+    if not uniform:
+        return jnp.sum(gamma[..., None] > q, axis=-1, dtype=jnp.int32)
+    n_q = q.shape[0]
+    estimate = jnp.ceil((gamma - q[0]) / (q[1] - q[0]))
+    bins = jnp.clip(estimate, 0, n_q).astype(jnp.int32)
+    below = q[jnp.clip(bins - 1, 0, n_q - 1)]
+    at = q[jnp.clip(bins, 0, n_q - 1)]
+    return bins - ((bins > 0) & ~(below < gamma)) + ((bins < n_q) & (at < gamma))
 
 
-@partial(jax.jit, static_argnames=("k_max", "localised"), donate_argnames=("accumulator",))
+def is_uniform(q: np.ndarray) -> bool:
+    """Whether the q grid is close enough to uniform for the arithmetic bin estimate."""
+    if len(q) < 2:
+        return False
+    step = q[1] - q[0]
+    regular = q[0] + step * np.arange(len(q))
+    return bool(step > 0 and np.max(np.abs(q - regular)) < 0.25 * step)
+
+
+def _histogram(bins, code, split, n_splits, n_correctors, n_groups, n_q):
+    """Counts of (split, k, corrector, group, class, bin) over a chunk's robots.
+
+    bins (C, K, A, m); code (C, m): group * 2 + class (0 converged, 1 not), or -1 (not
+    counted); split (C,), -1 for padding jobs. Uncounted entries go to one dropped segment."""
+    n_k = bins.shape[1]
+    cells = n_splits * n_k * n_correctors * n_groups * 2 * (n_q + 1)
+    k_index = jnp.arange(n_k)[None, :, None, None]
+    a_index = jnp.arange(n_correctors)[None, None, :, None]
+    segment = ((split[:, None, None, None] * n_k + k_index) * n_correctors + a_index) * (
+        n_groups * 2
+    ) + code[:, None, None, :]
+    segment = segment * (n_q + 1) + bins
+    dropped = (code[:, None, None, :] < 0) | (split[:, None, None, None] < 0)
+    segment = jnp.where(dropped, cells, segment)
+    counts = jax.ops.segment_sum(
+        jnp.ones(segment.size, jnp.int32), segment.reshape(-1), num_segments=cells + 1
+    )
+    return counts[:cells].reshape(n_splits, n_k, n_correctors, n_groups, 2, n_q + 1)
+
+
+@partial(
+    jax.jit,
+    static_argnames=("k_max", "localised", "uniform", "n_splits"),
+    donate_argnames=("accumulator",),
+)
 def _sweep_chunk(
     accumulator: tuple,
     history: History,
     neighbours: NeighbourArrays,
     test_targets: jax.Array,
-    truth: jax.Array,
-    counted: jax.Array,
+    codes: tuple,
     job_split: jax.Array,
-    job_weight: jax.Array,
     train_masks: jax.Array,
     weights: jax.Array,
     grid_k: jax.Array,
     grid_alpha: jax.Array,
     grid_beta: jax.Array,
     grid_q: jax.Array,
-    groups: tuple,
+    robots: tuple,
     k_max: int,
     localised: bool,
+    uniform: bool,
+    n_splits: int,
 ) -> tuple:
-    total_robots, total_onehot, partial_robots, partial_onehot = groups
+    total_robots, partial_robots = robots
 
-    def one(targets, truth_row, counted_row, split):
+    def one(targets, split):
         result = search(targets, train_masks[split], history, neighbours, k_max, localised)
         hits, valid = (
             jnp.moveaxis(jnp.take(c, grid_k - 1, axis=-1), -1, 0)  # (K, n, M)
             for c in robot_view(result, neighbours)
         )
 
-        def part(robots, correctors, onehot):
+        def part(robots, correctors):
             h, v = hits[:, robots], valid[:, robots]
             w, mask, eta = weights[split][robots], neighbours.mask[robots], neighbours.eta[robots]
             gamma = jax.vmap(lambda c: robot_probability(h, v, w * c, mask, eta), out_axes=1)(
                 correctors
             )  # (K, C, robots)
-            return _tp_fp(gamma, grid_q, truth_row[robots], counted_row[robots], onehot)
+            return threshold_bins(gamma, grid_q, uniform)
 
-        return (
-            *part(total_robots, grid_alpha, total_onehot),
-            *part(partial_robots, grid_beta, partial_onehot),
-        )
+        return part(total_robots, grid_alpha), part(partial_robots, grid_beta)
 
-    parts = jax.vmap(one)(test_targets, truth, counted, job_split)
+    safe_split = jnp.maximum(job_split, 0)
+    bins = jax.vmap(one)(test_targets, safe_split)
     updated = []
-    for acc, part in zip(accumulator, parts, strict=True):
-        weighted = part.astype(jnp.int32) * job_weight.reshape((-1,) + (1,) * (part.ndim - 1))
-        updated.append(acc.at[job_split].add(weighted))
+    for acc, part_bins, code, correctors in zip(
+        accumulator, bins, codes, (grid_alpha, grid_beta), strict=True
+    ):
+        n_groups = acc.shape[3]
+        updated.append(
+            acc
+            + _histogram(
+                part_bins, code, job_split, n_splits, len(correctors), n_groups, len(grid_q)
+            )
+        )
     return tuple(updated)
+
+
+def _class_codes(truth, counted, robots, group_of_robot):
+    """group * 2 + (0 converged | 1 not), -1 where not counted; (J, m)."""
+    code = group_of_robot[None, :] * 2 + (~truth[:, robots]).astype(np.int32)
+    return np.where(counted[:, robots], code, -1).astype(np.int32)
 
 
 def sweep_counts(
@@ -189,7 +242,12 @@ def sweep_counts(
     chunk: int = 8,
     on_chunk: Callable[[int, int], None] | None = None,
 ) -> SweepCounts:
-    """Confusion counts of every grid point and iteration, one search per test configuration."""
+    """Confusion counts of every grid point and iteration, one search per test configuration.
+
+    Per job, every robot's Gamma at every (k, corrector) is placed in its q bin
+    (:func:`threshold_bins`) and histogrammed by (iteration, k, corrector, group, class, bin);
+    TP(q_i) and FP(q_i) are then suffix sums over the bins above i.
+    """
     dtype = history.x.dtype
     test_rows = np.asarray(splits.test_rows)
     iterations, test_size = test_rows.shape
@@ -199,58 +257,71 @@ def sweep_counts(
     k_values, alphas = np.asarray(grid.k), np.asarray(grid.alpha)
     betas, qs = np.asarray(grid.beta), np.asarray(grid.q)
     g_total, g_partial = groups.total_onehot.shape[1], groups.partial_onehot.shape[1]
+    n_q = len(qs)
     accumulator = (
-        jnp.zeros((iterations, len(k_values), len(alphas), len(qs), g_total), jnp.int32),
-        jnp.zeros((iterations, len(k_values), len(alphas), len(qs), g_total), jnp.int32),
-        jnp.zeros((iterations, len(k_values), len(betas), len(qs), g_partial), jnp.int32),
-        jnp.zeros((iterations, len(k_values), len(betas), len(qs), g_partial), jnp.int32),
+        jnp.zeros((iterations, len(k_values), len(alphas), g_total, 2, n_q + 1), jnp.int32),
+        jnp.zeros((iterations, len(k_values), len(betas), g_partial, 2, n_q + 1), jnp.int32),
     )
-    device_groups = (
-        jnp.asarray(groups.total_robots, jnp.int32),
-        jnp.asarray(groups.total_onehot, dtype),
-        jnp.asarray(groups.partial_robots, jnp.int32),
-        jnp.asarray(groups.partial_onehot, dtype),
+    truth, counted = converged[flat_rows], assigned[flat_rows]
+    codes = (
+        _class_codes(truth, counted, groups.total_robots, groups.total_onehot.argmax(axis=1)),
+        _class_codes(truth, counted, groups.partial_robots, groups.partial_onehot.argmax(axis=1)),
     )
-    grid_arrays = (
-        jnp.asarray(k_values, jnp.int32),
-        jnp.asarray(alphas, dtype),
-        jnp.asarray(betas, dtype),
-        jnp.asarray(qs, dtype),
+    device_q = jnp.asarray(qs, dtype)
+    fixed = dict(
+        history=history,
+        neighbours=neighbours,
+        train_masks=splits.train_mask,
+        weights=weights,
+        grid_k=jnp.asarray(k_values, jnp.int32),
+        grid_alpha=jnp.asarray(alphas, dtype),
+        grid_beta=jnp.asarray(betas, dtype),
+        grid_q=device_q,
+        robots=(
+            jnp.asarray(groups.total_robots, jnp.int32),
+            jnp.asarray(groups.partial_robots, jnp.int32),
+        ),
+        k_max=int(k_values.max()),
+        localised=localised,
+        uniform=is_uniform(np.asarray(device_q)),
+        n_splits=iterations,
     )
     n_jobs = len(flat_rows)
     for start in range(0, n_jobs, chunk):
         stop = min(start + chunk, n_jobs)
         take = np.minimum(np.arange(start, start + chunk), n_jobs - 1)
-        rows = flat_rows[take]
+        split = np.where(np.arange(start, start + chunk) < n_jobs, job_split[take], -1)
         accumulator = _sweep_chunk(
             accumulator,
-            history,
-            neighbours,
-            jnp.asarray(targets[rows], dtype),
-            jnp.asarray(converged[rows]),
-            jnp.asarray(assigned[rows]),
-            jnp.asarray(job_split[take]),
-            jnp.asarray(np.arange(start, start + chunk) < n_jobs, jnp.int32),
-            splits.train_mask,
-            weights,
-            *grid_arrays,
-            device_groups,
-            k_max=int(k_values.max()),
-            localised=localised,
+            test_targets=jnp.asarray(targets[flat_rows[take]], dtype),
+            codes=tuple(jnp.asarray(c[take]) for c in codes),
+            job_split=jnp.asarray(split, jnp.int32),
+            **fixed,
         )
         if on_chunk is not None:
             on_chunk(stop, n_jobs)
-    truth = converged[test_rows] & assigned[test_rows]  # (I, S, n)
+
+    def above(histogram: np.ndarray, cls: int) -> np.ndarray:
+        """(I, K, C, G, 2, Q+1) → (I, K, C, Q, G): counts with bin > i, for each q_i."""
+        per_bin = histogram[..., cls, :].astype(np.int64)
+        suffix = np.cumsum(per_bin[..., ::-1], axis=-1)[..., ::-1]  # sum over bins >= b
+        return np.moveaxis(suffix[..., 1:], -1, -2)
+
+    hist_total, hist_partial = (np.asarray(a) for a in accumulator)
+    test_truth = converged[test_rows] & assigned[test_rows]  # (I, S, n)
     negative = ~converged[test_rows] & assigned[test_rows]
 
     def per_group(mask: np.ndarray, robots: np.ndarray, onehot: np.ndarray) -> np.ndarray:
         return (mask[:, :, robots].sum(axis=1) @ onehot).astype(np.int64)
 
     return SweepCounts(
-        *(np.asarray(a).astype(np.int64) for a in accumulator),
-        positives_total=per_group(truth, groups.total_robots, groups.total_onehot),
+        tp_total=above(hist_total, 0),
+        fp_total=above(hist_total, 1),
+        tp_partial=above(hist_partial, 0),
+        fp_partial=above(hist_partial, 1),
+        positives_total=per_group(test_truth, groups.total_robots, groups.total_onehot),
         negatives_total=per_group(negative, groups.total_robots, groups.total_onehot),
-        positives_partial=per_group(truth, groups.partial_robots, groups.partial_onehot),
+        positives_partial=per_group(test_truth, groups.partial_robots, groups.partial_onehot),
         negatives_partial=per_group(negative, groups.partial_robots, groups.partial_onehot),
     )
 

@@ -187,3 +187,21 @@ def test_figures_are_written(tmp_path):
     aucs = json.loads((tmp_path / "s.json").read_text())["auc"]
     assert set(aucs) == {"varying alpha = beta", "varying q"}
     assert all(0.0 <= v <= 1.0 for v in aucs.values())
+
+
+@pytest.mark.parametrize("q_text", ["0.4:0.6:0.01", "0:1:0.05", "0.3:0.7:0.1"])
+def test_threshold_bins_count_exactly_the_q_below(q_text):
+    import jax.numpy as jnp
+
+    from jaxknn.sweep import is_uniform, threshold_bins
+
+    q = jnp.asarray(parse_range(q_text), jnp.float32)
+    rng = np.random.default_rng(0)
+    gamma = np.concatenate([rng.random(5000), np.asarray(q), np.nextafter(np.asarray(q), 2),
+                            np.nextafter(np.asarray(q), -1), [0.0, 1.0]]).astype(np.float32)
+    gamma = gamma[(gamma == 0) | (np.abs(gamma) > 1e-30)]  # XLA on CPU flushes subnormals
+    expected = (gamma[:, None] > np.asarray(q)[None, :]).sum(axis=1)
+    assert is_uniform(np.asarray(q))
+    for uniform in (True, False):
+        got = np.asarray(threshold_bins(jnp.asarray(gamma), q, uniform))
+        np.testing.assert_array_equal(got, expected)
