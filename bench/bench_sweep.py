@@ -22,10 +22,9 @@ import numpy as np
 from jaxknn.cv import cross_validate, make_splits, split_keys
 from jaxknn.dataset import read_swarm
 from jaxknn.layout import neighbourhoods
-from jaxknn.metrics import grid_metric_arrays
 from jaxknn.predict import Setting
 from jaxknn.search import history_from_arrays, neighbour_arrays
-from jaxknn.sweep import Grid, grid_confusion, make_groups, parse_range, sweep_counts
+from jaxknn.sweep import Grid, grid_metrics, make_groups, parse_range, sweep_counts
 
 
 def timed(fn, repeats: int) -> tuple[float, list[float]]:
@@ -73,7 +72,7 @@ def main() -> None:
         )  # fmt: skip
 
     def metrics():
-        grid_metric_arrays(grid_confusion(counts_holder["counts"], grid))
+        grid_metrics(counts_holder["counts"], grid)
 
     rows = []
     for name, fn in (("evaluate, k = 64", evaluate), ("sweep counts", sweep),

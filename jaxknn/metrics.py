@@ -173,13 +173,15 @@ def observation_summary(
     }
 
 
-def rate_arrays(tp, fp, tn, fn) -> dict[str, np.ndarray]:
-    """The seven rates elementwise over count arrays; NaN where undefined (denominator 0)."""
-    tp, fp, tn, fn = (np.asarray(a, dtype=np.float64) for a in (tp, fp, tn, fn))
+def rate_arrays(tp, fp, tn, fn, xp=np) -> dict:
+    """The seven rates elementwise over count arrays; NaN where undefined (denominator 0).
+    ``xp`` is the array module (NumPy, or ``jax.numpy`` inside a jitted program)."""
+    tp, fp, tn, fn = (xp.asarray(a, dtype=xp.float64) for a in (tp, fp, tn, fn))
 
-    def ratio(numerator: np.ndarray, denominator: np.ndarray) -> np.ndarray:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(denominator > 0, numerator / denominator, np.nan)
+    def ratio(numerator, denominator):
+        return xp.where(
+            denominator > 0, numerator / xp.where(denominator > 0, denominator, 1), xp.nan
+        )
 
     tpr, tnr = ratio(tp, tp + fn), ratio(tn, tn + fp)
     return {
@@ -193,24 +195,39 @@ def rate_arrays(tp, fp, tn, fn) -> dict[str, np.ndarray]:
     }
 
 
-def grid_metric_arrays(per_iteration: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
-    """From counts over (I, *grid): pooled counts and rates, and mean / std across iterations
-    (NaN-aware, ddof = 1, NaN with fewer than two defined values), each over the grid."""
-    pooled_counts = {name: per_iteration[name].sum(axis=0) for name in COUNT_NAMES}
-    pooled = {**pooled_counts, **rate_arrays(*(pooled_counts[n] for n in COUNT_NAMES))}
+def grid_metrics_traced(per_iteration: dict) -> dict:
+    """The body of :func:`grid_metric_arrays`, traceable inside a jitted program."""
+    import jax.numpy as jnp
+
+    pooled_counts = {name: jnp.sum(per_iteration[name], axis=0) for name in COUNT_NAMES}
+    pooled = {**pooled_counts, **rate_arrays(*(pooled_counts[n] for n in COUNT_NAMES), xp=jnp)}
     values = {
-        **{name: per_iteration[name].astype(np.float64) for name in COUNT_NAMES},
-        **rate_arrays(*(per_iteration[n] for n in COUNT_NAMES)),
+        **{name: per_iteration[name].astype(jnp.float64) for name in COUNT_NAMES},
+        **rate_arrays(*(per_iteration[n] for n in COUNT_NAMES), xp=jnp),
     }
     mean, std = {}, {}
     for name, array in values.items():
-        defined = np.sum(~np.isnan(array), axis=0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            total = np.nansum(array, axis=0)
-            mean[name] = np.where(defined > 0, total / np.maximum(defined, 1), np.nan)
-            squares = np.nansum((array - mean[name]) ** 2, axis=0)
-            std[name] = np.where(defined > 1, np.sqrt(squares / np.maximum(defined - 1, 1)), np.nan)
+        defined = jnp.sum(~jnp.isnan(array), axis=0)
+        mean[name] = jnp.where(
+            defined > 0, jnp.nansum(array, axis=0) / jnp.maximum(defined, 1), jnp.nan
+        )
+        squares = jnp.nansum((array - mean[name]) ** 2, axis=0)
+        std[name] = jnp.where(defined > 1, jnp.sqrt(squares / jnp.maximum(defined - 1, 1)), jnp.nan)
     return {"pooled": pooled, "mean": mean, "std": std}
+
+
+def grid_metric_arrays(per_iteration: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
+    """From counts over (I, *grid): pooled counts and rates, and mean / std across iterations
+    (NaN-aware, ddof = 1, NaN with fewer than two defined values), each over the grid.
+
+    One fused XLA program in float64 (grids of millions of points take seconds, not minutes)."""
+    import jax
+
+    with jax.enable_x64(True):
+        arrays = jax.jit(grid_metrics_traced)(
+            {n: np.asarray(per_iteration[n]) for n in COUNT_NAMES}
+        )
+        return jax.tree_util.tree_map(np.asarray, arrays)
 
 
 def as_json_number(value) -> float | int | None:

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxknn.cv import Splits
-from jaxknn.metrics import as_json_number, grid_metric_arrays, rate_arrays
+from jaxknn.metrics import as_json_number, grid_metrics_traced, rate_arrays
 from jaxknn.predict import robot_probability, robot_view, training_weights
 from jaxknn.search import History, NeighbourArrays, search
 
@@ -342,6 +342,15 @@ def grid_confusion(counts: SweepCounts, grid: Grid) -> dict[str, np.ndarray]:
     return {"tp": tp, "fp": fp, "tn": negatives - fp, "fn": positives - tp}
 
 
+def grid_metrics(counts: SweepCounts, grid: Grid) -> dict[str, dict[str, np.ndarray]]:
+    """Pooled, mean and std metrics over (I, *grid.shape) as one fused float64 XLA program:
+    the (alpha, beta) grid is only ever formed inside it, never materialised per iteration."""
+    with jax.enable_x64(True):
+        program = jax.jit(lambda c: grid_metrics_traced(grid_confusion(c, grid)))
+        arrays = program(SweepCounts(*(np.asarray(part) for part in counts)))
+        return jax.tree_util.tree_map(np.asarray, arrays)
+
+
 def _expand(array: np.ndarray, grid: Grid, corrector_axis: str) -> np.ndarray:
     """(..., K, C, Q) of one part to the grid's shape (alpha part or beta part)."""
     if grid.paired:
@@ -391,7 +400,7 @@ def sweep_summary(
     counts: SweepCounts, grid: Grid, groups: Groups, tpr_floor: float, records: bool
 ) -> dict:
     """Metric arrays over the grid, the best settings, and (optionally) one record per point."""
-    arrays = grid_metric_arrays(grid_confusion(counts, grid))
+    arrays = grid_metrics(counts, grid)
     by_group = {
         count: {**group, **rate_arrays(group["tp"], group["fp"], group["tn"], group["fn"])}
         for count, group in group_confusion(counts, grid, groups).items()
