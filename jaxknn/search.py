@@ -96,6 +96,126 @@ def neighbourhood_distances(distances: jax.Array, neighbours: NeighbourArrays) -
     return total
 
 
+# Exact selection. Working sizes (static): a training chunk holds at most this many (row, column)
+# distances per test configuration, so memory stays bounded as N grows (N = 100k runs in chunks).
+_CHUNK_ELEMENTS = 8_000_000
+
+
+def smallest_rows(delta: jax.Array, k: int, block: int = 0) -> jax.Array:
+    """Column indices of the ``k`` smallest entries of each row of ``delta`` (R, N), ascending,
+    ties to the lower column: exactly ``lax.top_k(-delta, k)[1]``.
+
+    With ``block`` > 0 it is computed in two stages instead (off by default: on the 2-core
+    benchmark machine the extra passes cost as much as they save, see bench/RESULTS.md).
+    Split the columns into blocks of ``block``; take the k blocks with the smallest minima (ties
+    to the lower block). Every one of the k smallest entries lies in one of them (a block left
+    out has k blocks before it in (minimum, index) order, so k entries before each of its own),
+    and no entry above the k-th smallest block minimum can be among them (the k minima are
+    before it). So ``top_k`` over those blocks, gathered in ascending column order with every
+    entry above that bound set to inf, gives the same rows as ``top_k`` over the full row, at
+    a fraction of the TopK work (XLA's CPU TopK is a single-threaded partial sort whose cost
+    grows with the row length and with k).
+    """
+    rows, n_columns = delta.shape
+    if block <= 0 or -(-n_columns // block) < k:
+        return jax.lax.top_k(-delta, k)[1]
+    n_blocks = -(-n_columns // block)
+    padded = jnp.pad(delta, ((0, 0), (0, n_blocks * block - n_columns)), constant_values=jnp.inf)
+    minima = jnp.min(padded.reshape(rows, n_blocks, block), axis=-1)
+    bound, blocks = jax.lax.top_k(-minima, k)
+    bound = -bound[:, -1:]
+    blocks = jnp.sort(blocks, axis=-1)
+    flat = (blocks + (jnp.arange(rows, dtype=blocks.dtype) * n_blocks)[:, None]).reshape(-1)
+    candidates = jnp.take(padded.reshape(rows * n_blocks, block), flat, axis=0)
+    candidates = candidates.reshape(rows, k * block)
+    candidates = jnp.where(candidates <= bound, candidates, jnp.inf)
+    _, position = jax.lax.top_k(-candidates, k)
+    return jnp.take_along_axis(blocks, position // block, axis=1) * block + position % block
+
+
+def _merge_smallest(
+    values: jax.Array, rows: jax.Array, new_values: jax.Array, new_rows: jax.Array, k: int
+) -> tuple[jax.Array, jax.Array]:
+    """Exact k smallest of two partial results whose rows are all lower in the first one.
+
+    Both are sorted by (value, row); concatenated, equal values stand in row order, so
+    ``top_k`` (ties to the lower position) keeps the lower row, as over the full row."""
+    both = jnp.concatenate([values, new_values], axis=-1)
+    keep = jax.lax.top_k(-both, k)[1]
+    merged_rows = jnp.take_along_axis(jnp.concatenate([rows, new_rows], axis=-1), keep, axis=-1)
+    return jnp.take_along_axis(both, keep, axis=-1), merged_rows
+
+
+def _delta(
+    test_targets: jax.Array,
+    train_mask: jax.Array,
+    history: History,
+    neighbours: NeighbourArrays,
+    localised: bool,
+) -> jax.Array:
+    distances = robot_distances(test_targets, history)
+    if localised:
+        delta = neighbourhood_distances(distances, neighbours)
+    else:
+        delta = jnp.sum(distances, axis=0, keepdims=True)
+    return jnp.where(train_mask[None, :], delta, jnp.inf)
+
+
+def _chunked_rows(
+    test_targets: jax.Array,
+    train_mask: jax.Array,
+    history: History,
+    neighbours: NeighbourArrays,
+    k_max: int,
+    localised: bool,
+    chunk: int,
+) -> jax.Array:
+    """Top-k rows over the training axis in chunks of ``chunk`` rows, merged exactly."""
+    n_configs = history.x.shape[1]
+    n_chunks = -(-n_configs // chunk)
+    pad = n_chunks * chunk - n_configs
+
+    def padded(a, value):
+        return jnp.pad(a, ((0, 0), (0, pad)), constant_values=value).reshape(
+            a.shape[0], n_chunks, chunk
+        )
+
+    xs = jnp.moveaxis(padded(history.x, jnp.inf), 1, 0)
+    ys = jnp.moveaxis(padded(history.y, jnp.inf), 1, 0)
+    masks = padded(train_mask[None, :], False)[0]
+    part = history._replace(assigned=None, converged=None)
+    rows_out = 1 if not localised else history.x.shape[0]
+    init = (
+        jnp.full((rows_out, k_max), jnp.inf, history.x.dtype),
+        jnp.full((rows_out, k_max), n_chunks * chunk, jnp.int32),
+    )
+
+    def step(carry, item):
+        x, y, mask, start = item
+        delta = _delta(test_targets, mask, part._replace(x=x, y=y), neighbours, localised)
+        local = smallest_rows(delta, min(k_max, chunk))
+        values = jnp.take_along_axis(delta, local, axis=-1)
+        if local.shape[-1] < k_max:
+            fill = k_max - local.shape[-1]
+            values = jnp.pad(values, ((0, 0), (0, fill)), constant_values=jnp.inf)
+            local = jnp.pad(local, ((0, 0), (0, fill)), constant_values=chunk)
+        return _merge_smallest(*carry, values, local.astype(jnp.int32) + start, k_max), None
+
+    starts = jnp.arange(n_chunks, dtype=jnp.int32) * chunk
+    (_, rows), _ = jax.lax.scan(step, init, (xs, ys, masks, starts))
+    return rows
+
+
+def _cumulative(flags: jax.Array) -> jax.Array:
+    """Inclusive running count along the last axis, as int32 (a small matmul for short rows)."""
+    k = flags.shape[-1]
+    if k > 256:
+        return jnp.cumsum(flags, axis=-1, dtype=jnp.int32)
+    upper = jnp.triu(jnp.ones((k, k), jnp.float32))
+    counts = jnp.matmul(flags.astype(jnp.float32), upper, precision=jax.lax.Precision.HIGHEST)
+    return jnp.round(counts).astype(jnp.int32)
+
+
 def search(
     test_targets: jax.Array,
     train_mask: jax.Array,
@@ -109,21 +229,20 @@ def search(
     ``test_targets`` (n, 2); ``train_mask`` (N,) bool selects the training rows. With
     ``localised=False`` the paper's global Delta(T, i) = sum_j d[j, i] is used for every
     neighbourhood. Requires ``k_max <= train_mask.sum()`` (checked at the edge, not here).
+
+    The rows are exactly those of ``lax.top_k(-Delta, k_max)`` over the full (n, N) distances
+    (see :func:`smallest_rows`); for large N the training axis is processed in chunks whose
+    partial results are merged exactly, so memory does not grow with n * N.
     """
-    distances = robot_distances(test_targets, history)
-    if localised:
-        delta = neighbourhood_distances(distances, neighbours)
+    n, n_configs = history.x.shape
+    chunk = max(_CHUNK_ELEMENTS // n, 4 * k_max)
+    if n_configs > chunk:
+        rows = _chunked_rows(test_targets, train_mask, history, neighbours, k_max, localised, chunk)
     else:
-        delta = jnp.sum(distances, axis=0, keepdims=True)
-    delta = jnp.where(train_mask[None, :], delta, jnp.inf)
-    _, rows = jax.lax.top_k(-delta, k_max)
-    n = test_targets.shape[0]
+        delta = _delta(test_targets, train_mask, history, neighbours, localised)
+        rows = smallest_rows(delta, k_max)
     rows = jnp.broadcast_to(rows, (n, k_max))
     members = neighbours.index[:, :, None]
     assigned = history.assigned[members, rows[:, None, :]]
     converged = history.converged[members, rows[:, None, :]] & assigned
-    return SearchResult(
-        rows=rows,
-        hits=jnp.cumsum(converged, axis=-1, dtype=jnp.int32),
-        valid=jnp.cumsum(assigned, axis=-1, dtype=jnp.int32),
-    )
+    return SearchResult(rows=rows, hits=_cumulative(converged), valid=_cumulative(assigned))

@@ -1,0 +1,382 @@
+"""Benchmark harness: ``python bench/run.py [--quick]`` writes bench/RESULTS.md and a PNG.
+
+Every measurement runs in its own subprocess (``--one JSON``) so that its peak memory (ru_maxrss)
+is its own. Times are medians of repeated runs after a warm-up call; the warm-up's excess over
+the median is reported as compile time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(ROOT))
+
+
+def workload(n, n_configs, seed=0):
+    """Targets uniform by area in each robot's annulus (9..25 mm), ~75 % converged labels."""
+    from jaxknn.layout import MOONS, hex_lattice, neighbourhoods
+
+    rng = np.random.default_rng(seed)
+    centers = hex_lattice(n)
+    radius = np.sqrt(rng.uniform(9.0**2, 25.0**2, size=(n_configs, n)))
+    angle = rng.uniform(0.0, 2 * np.pi, size=(n_configs, n))
+    targets = centers[None] + np.stack([radius * np.cos(angle), radius * np.sin(angle)], -1)
+    converged = rng.random((n_configs, n)) < 0.75
+    assigned = np.ones((n_configs, n), bool)
+    return targets, converged, assigned, centers, neighbourhoods(centers, MOONS.pitch_mm)
+
+
+NOTES = """## Targets and what the profile shows
+
+Targets of issue 5 (paper-scale 487 CV under 10 s after compilation, >= 10x the vectorised
+NumPy, >= 50x the reference) are **not met** on this machine: only the reference ratio is. Per
+test configuration (k_max = 64, measured apart, one config of a chunk of 8, contended machine):
+the distances + neighbourhood sum are ~10-15 ms (6 row gathers of the (n, N) distance array,
+each a memory pass of ~1.6 ms; XLA fuses the sqrt into the gathers or materialises it, tiling
+the training axis with lax.map/scan made it slower, 19-40 ms), lax.top_k is ~16 ms at k = 13
+and ~27 ms at k = 64 (XLA's CPU TopK is a single-threaded partial sort, ~2 ns per element plus
+a k-dependent part; splitting its rows into independent TopK ops did not run them in parallel).
+An exact two-stage blocked top-k (block minima -> top-k blocks -> gather -> top-k, with entries
+above the k-th block minimum set to inf; `jaxknn.search.smallest_rows(..., block=B)`, tested
+exactly on tied data) cut the TopK work but its extra passes (pad, block min, gather, sort) cost
+as much as it saved under load (33 vs 16 ms at k = 13), so it is off by default. What is in
+place: the training axis is chunked (8M / n rows per chunk) with an exact merge of partial top-k
+(memory bounded, N = 100k runs in 4 GB) and the cumulative label counts use a small exact matmul
+instead of cumsum (~2x cheaper for that step). The remaining gap is XLA CPU codegen for gathers
+and TopK; a hand-written kernel (XLA FFI custom call fusing distance, neighbour sum and a
+per-row heap) is what would reach the few-ms floor.
+"""
+
+
+def _maxrss_mb():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def one(spec):
+    """Run one measurement in this process and return a dict (printed as JSON)."""
+    kind = spec["kind"]
+    if spec.get("x64"):
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+    import jax
+    import jax.numpy as jnp
+
+    from jaxknn.cv import cross_validate, gamma_for_jobs, make_splits, split_keys
+    from jaxknn.predict import Setting
+    from jaxknn.search import history_from_arrays, neighbour_arrays
+
+    n, n_configs, k = spec["n"], spec["N"], spec["k"]
+    targets, converged, assigned, centers, nbhd = workload(n, n_configs)
+    out = {"spec": spec}
+    if kind == "jax_cv":
+        hist = history_from_arrays(targets, converged, assigned)
+        nb = neighbour_arrays(nbhd)
+        setting = Setting(k, 1.0, 1.0, 0.5)
+        iters, size = spec["iterations"], spec["test_size"]
+        times = []
+        for _ in range(spec["reps"] + 1):
+            start = time.perf_counter()
+            cv = cross_validate(targets, converged, assigned, hist, nb, setting, iters, size, 0)
+            times.append(time.perf_counter() - start)
+        out.update(first=times[0], times=times[1:], median=float(np.median(times[1:])))
+        out["y_sum"] = int(cv.prediction.sum())
+    elif kind == "jax_jobs":  # time per test configuration, search + predict, chunks of 8
+        hist = history_from_arrays(targets, converged, assigned)
+        nb = neighbour_arrays(nbhd)
+        splits = make_splits(split_keys(0, 1), n_configs, 51)
+        jobs = spec["jobs"]
+        rows = np.asarray(splits.test_rows)[0][:jobs] if jobs <= 51 else np.arange(jobs)
+        setting = Setting(k, 1.0, 1.0, 0.5)
+        times = []
+        for _ in range(spec["reps"] + 1):
+            start = time.perf_counter()
+            gamma_for_jobs(hist, nb, targets[rows], np.zeros(jobs, np.int32),
+                           splits.train_mask, setting)
+            times.append(time.perf_counter() - start)
+        out.update(first=times[0], times=times[1:], median=float(np.median(times[1:])),
+                   per_config=float(np.median(times[1:])) / jobs)
+    elif kind == "numpy":
+        from bench.numpy_vectorised import Model
+
+        model = Model(targets, converged, assigned, nbhd)
+        mask = np.ones(n_configs, bool)
+        mask[:51] = False
+        times = []
+        for j in range(spec["jobs"]):
+            start = time.perf_counter()
+            model.predict(targets[51 + j], mask, k)
+            times.append(time.perf_counter() - start)
+        out.update(times=times, per_config=float(np.median(times)))
+    elif kind == "check":  # vectorised NumPy against the plain reference on a small case
+        from bench.numpy_vectorised import Model
+        from jaxknn import reference
+
+        model = Model(targets, converged, assigned, nbhd)
+        mask = np.ones(n_configs, bool)
+        mask[:5] = False
+        ours = [model.predict(targets[t], mask, k) for t in range(5)]
+        gamma_ref, y_ref = reference.predict(targets[mask], converged[mask], assigned[mask],
+                                             targets[:5], centers, 25.26, k, 1.0, 1.0, 0.5)
+        out.update(
+            max_gamma_diff=float(np.abs(np.stack([g for g, _ in ours]) - gamma_ref).max()),
+            y_equal=bool((np.stack([y for _, y in ours]) == y_ref.astype(bool)).all()))
+    elif kind == "reference":
+        from jaxknn import reference
+
+        mask = np.ones(n_configs, bool)
+        mask[:51] = False
+        start = time.perf_counter()
+        reference.predict(targets[mask], converged[mask], assigned[mask], targets[51:52],
+                          centers, 25.26, k, 1.0, 1.0, 0.5)
+        out.update(per_config=time.perf_counter() - start)
+    elif kind == "f32_vs_f64":
+        from jaxknn.cv import _gamma_chunk  # noqa: F401  (same program as cross_validate)
+        from jaxknn.search import search
+
+        nb = neighbour_arrays(nbhd)
+        setting = Setting(k, 1.0, 1.0, 0.5)
+        iters, size = spec["iterations"], spec["test_size"]
+        res = {}
+        for name, dtype in (("f32", jnp.float32), ("f64", jnp.float64)):
+            hist = history_from_arrays(targets, converged, assigned, dtype=dtype)
+            cv = cross_validate(targets, converged, assigned, hist, nb, setting, iters, size, 0)
+            splits = make_splits(split_keys(0, iters), n_configs, size)
+            test_rows = np.asarray(splits.test_rows)
+            fn = jax.jit(jax.vmap(lambda t, m, h=hist: search(t, m, h, nb, k).rows))
+            rows = [np.asarray(fn(jnp.asarray(targets[test_rows[r]], dtype),
+                                  jnp.broadcast_to(splits.train_mask[r], (size, n_configs))))
+                    for r in range(iters)]
+            res[name] = (cv.prediction, np.stack(rows))
+        (y32, r32), (y64, r64) = res["f32"], res["f64"]
+        same_set = np.sort(r32, axis=-1) == np.sort(r64, axis=-1)
+        out.update(
+            neighbourhood_searches=int(np.prod(r32.shape[:-1])),
+            topk_sets_differ=int((~same_set.all(axis=-1)).sum()),
+            topk_order_differ=int((~(r32 == r64).all(axis=-1)).sum()),
+            decisions=int(y32.size),
+            decisions_differ=int((y32 != y64).sum()),
+        )
+    out["maxrss_mb"] = _maxrss_mb()
+    return out
+
+
+def run_one(spec, timeout=3600):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.run([sys.executable, str(HERE / "run.py"), "--one", json.dumps(spec)],
+                          capture_output=True, text=True, env=env, timeout=timeout)
+    if proc.returncode != 0:
+        return {"spec": spec, "error": proc.stderr[-2000:]}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def machine_limits():
+    a = np.ones(64 * 1024 * 1024 // 4, np.float32)  # 64 MiB
+    b = np.empty_like(a)
+    copies = []
+    for _ in range(9):
+        start = time.perf_counter()
+        np.copyto(b, a)
+        copies.append(time.perf_counter() - start)
+    bandwidth = 2 * a.nbytes / np.median(copies) / 1e9
+    m = np.random.default_rng(0).random((2048, 2048), dtype=np.float32)
+    m @ m
+    mm = []
+    for _ in range(5):
+        start = time.perf_counter()
+        m @ m
+        mm.append(time.perf_counter() - start)
+    return bandwidth, 2 * 2048**3 / np.median(mm) / 1e9
+
+
+def fit_exponent(xs, ys):
+    return float(np.polyfit(np.log(xs), np.log(ys), 1)[0])
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--one")
+    args = parser.parse_args()
+    if args.one:
+        print(json.dumps(one(json.loads(args.one))))
+        return
+    quick = args.quick
+    reps = 3 if quick else 5
+    iterations = 3 if quick else 15
+    lines = []
+    command = "python bench/run.py" + (" --quick" if quick else "")
+    started = time.time()
+    import jax
+
+    cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo")
+                if ln.startswith("model name")), platform.processor())
+    load_before = open("/proc/loadavg").read().split()[:3]
+    bandwidth, flops = machine_limits()
+
+    # Paper-scale workload.
+    paper = {}
+    for k in (64, 13):
+        paper[k] = run_one({"kind": "jax_cv", "n": 487, "N": 10100, "k": k,
+                            "iterations": iterations, "test_size": 51, "reps": reps})
+    check = run_one({"kind": "check", "n": 37, "N": 300, "k": 13})
+    numpy_res = run_one({"kind": "numpy", "n": 487, "N": 10100, "k": 64,
+                         "jobs": 3 if quick else 10})
+    ref_n = 1010 if quick else 10100
+    ref = run_one({"kind": "reference", "n": 487, "N": ref_n, "k": 64})
+    ref_total = ref.get("per_config", float("nan")) * (10100 / ref_n) * 765
+    numpy_total = numpy_res.get("per_config", float("nan")) * 765
+
+    # Scaling (time per test configuration, k = 13 unless varied).
+    scale_jobs = 16
+    by_n_configs = [(N, run_one({"kind": "jax_jobs", "n": 487, "N": N, "k": 13,
+                                 "jobs": scale_jobs, "reps": reps}))
+                    for N in ((1000, 10100, 30000, 100000) if quick
+                              else (1000, 3000, 10100, 30000, 100000))]
+    by_n = [(n, run_one({"kind": "jax_jobs", "n": n, "N": 10100, "k": 13,
+                         "jobs": scale_jobs, "reps": reps}))
+            for n in ((116, 487, 1000) if quick else (116, 487, 1000, 5000))]
+    by_k = [(k, run_one({"kind": "jax_jobs", "n": 487, "N": 10100, "k": k,
+                         "jobs": scale_jobs, "reps": reps}))
+            for k in ((1, 13, 64) if quick else (1, 13, 64, 256))]
+    precision = run_one({"kind": "f32_vs_f64", "n": 487, "N": 10100, "k": 64, "x64": True,
+                         "iterations": 2 if quick else 15, "test_size": 51})
+    load_after = open("/proc/loadavg").read().split()[:3]
+
+    def fmt(x, unit="s", digits=3):
+        return "n/a" if x is None or not np.isfinite(x) else f"{x:.{digits}g} {unit}"
+
+    lines += [
+        "# Benchmark results", "",
+        f"Command: `cd /work/main && /work/venv/bin/{command}`"
+        f" ({'quick: fewer iterations and repetitions' if quick else 'full run'}), "
+        f"{time.strftime('%Y-%m-%d %H:%M')}, took {time.time() - started:.0f} s.", "",
+        "## Machine", "",
+        f"- CPU: {cpu}, {os.cpu_count()} cores visible; Python {platform.python_version()}, "
+        f"JAX {jax.__version__}, NumPy {np.__version__}.",
+        f"- Load average before / after: {' '.join(load_before)} / {' '.join(load_after)}. "
+        "The machine was shared with other jobs (simulations by another session) during these "
+        "runs, so times are inflated and noisy; medians of repeated runs are given.",
+        f"- Measured limits: NumPy copy of 64 MiB {bandwidth:.1f} GB/s (read + write, one "
+        f"thread); float32 2048^2 matmul {flops:.0f} GFLOP/s.",
+        "- No GPU run was made (no accelerator in this session).", "",
+        "## Paper-scale workload (487 robots, 10100 configurations, 51 test configurations per "
+        f"iteration, {iterations} iterations{'; scaled to 15 below' if quick else ''})", "",
+        "| implementation | k_max | time for 15 x 51 | per test config | compile | peak RSS |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    scale = 15 / iterations
+    for k, res in paper.items():
+        if "error" in res:
+            lines.append(f"| JAX cross_validate | {k} | error | | | |")
+            continue
+        total = res["median"] * scale
+        lines.append(
+            f"| JAX `cross_validate` (float32) | {k} | {fmt(total)} | "
+            f"{fmt(res['median'] / (iterations * 51) * 1e3, 'ms')} | "
+            f"{fmt(res['first'] - res['median'])} | {res['maxrss_mb']:.0f} MB |")
+    lines.append(
+        f"| vectorised NumPy (bench/numpy_vectorised.py, float64) | 64 | {fmt(numpy_total)} "
+        f"(extrapolated from {len(numpy_res.get('times', []))} test configs) | "
+        f"{fmt(numpy_res.get('per_config', float('nan')) * 1e3, 'ms')} | - | "
+        f"{numpy_res.get('maxrss_mb', float('nan')):.0f} MB |")
+    lines.append(
+        f"| plain reference (jaxknn/reference.py) | 64 | {fmt(ref_total)} (extrapolated from "
+        f"1 test config at N = {ref_n}, linearly in N) | "
+        f"{fmt(ref.get('per_config', float('nan')) * 10100 / ref_n)} | - | "
+        f"{ref.get('maxrss_mb', float('nan')):.0f} MB |")
+    lines += ["", f"Check of the vectorised NumPy against the reference (n = 37, N = 300, k = 13, "
+              f"5 test configs): decisions identical = {check.get('y_equal')}, max |Gamma diff| "
+              f"= {check.get('max_gamma_diff', float('nan')):.1e}."]
+    jax64 = paper[64].get("median", float("nan")) * scale
+    lines += ["",
+              f"Ratios (k_max = 64): vectorised NumPy / JAX = {numpy_total / jax64:.1f}x, "
+              f"reference / JAX = {ref_total / jax64:.0f}x.", ""]
+    # Throughput context.
+    per = paper[64].get("median", float("nan")) / (iterations * 51)
+    reads = 487 * 10100 * 8  # x, y float32 per test configuration
+    ops = 487 * 10100 * 12  # ~5 for a distance, 6 neighbour adds, 1 mask
+    lines += [f"At k_max = 64 one test configuration takes {per * 1e3:.1f} ms: "
+              f"{reads / per / 1e9:.2f} GB/s of history reads ({reads / per / 1e9 / bandwidth:.0%}"
+              f" of the measured copy bandwidth) and {ops / per / 1e9:.2f} G simple ops/s "
+              f"({ops / per / 1e9 / flops:.1%} of the matmul rate).", ""]
+
+    def table(title, name, rows, unit_key):
+        out = [f"### {title}", "", f"| {name} | per test config | compile | peak RSS |",
+               "| --- | --- | --- | --- |"]
+        xs, ys = [], []
+        for x, res in rows:
+            if "error" in res:
+                out.append(f"| {x} | error: {res['error'].splitlines()[-1][:80]} | | |")
+                continue
+            xs.append(x)
+            ys.append(res["per_config"])
+            out.append(f"| {x} | {fmt(res['per_config'] * 1e3, 'ms')} | "
+                       f"{fmt(res['first'] - res['median'])} | {res['maxrss_mb']:.0f} MB |")
+        if len(xs) >= 2:
+            out += ["", f"Measured exponent (log-log fit): {fit_exponent(xs, ys):.2f}.", ""]
+        return out, (xs, ys)
+
+    lines += ["## Scaling (search + predict via `gamma_for_jobs`, chunks of 8, "
+              f"{scale_jobs} test configurations, median of {reps})", ""]
+    t1, c1 = table("Time against N (n = 487, k = 13)", "N", by_n_configs, "N")
+    t2, c2 = table("Time against n (N = 10100, k = 13)", "n", by_n, "n")
+    t3, c3 = table("Time against k_max (n = 487, N = 10100)", "k_max", by_k, "k")
+    lines += t1 + t2 + t3
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
+        for ax, (xs, ys), label in zip(axes, (c1, c2, c3), ("N (configurations)", "n (robots)",
+                                                             "k_max"), strict=True):
+            ax.loglog(xs, np.asarray(ys) * 1e3, "o-")
+            ax.set_xlabel(label)
+            ax.set_ylabel("ms per test configuration")
+            ax.grid(True, which="both", alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(HERE / "scaling.png", dpi=110)
+        lines += ["![scaling](scaling.png)", ""]
+    except Exception as error:  # noqa: BLE001
+        lines += [f"(plot failed: {error})", ""]
+    big = dict(by_n_configs).get(100000, {})
+    lines += ["## Memory at N = 100k, n = 487", "",
+              f"Peak RSS of the whole process (data generation included): "
+              f"{big.get('maxrss_mb', float('nan')):.0f} MB (limit 8 GB). The search processes "
+              "the training axis in chunks of 8M / n rows and merges the partial top-k "
+              "exactly.", ""]
+    lines += ["## float32 against float64 (paper-scale workload, k_max = 64)", ""]
+    if "error" in precision:
+        lines.append(f"error: {precision['error'][-300:]}")
+    else:
+        lines += [
+            f"- {precision['neighbourhood_searches']} neighbourhood searches "
+            f"({precision['spec']['iterations']} iterations x 51 x 487): the top-64 set differs "
+            f"in {precision['topk_sets_differ']}, the order within it in "
+            f"{precision['topk_order_differ']}.",
+            f"- {precision['decisions']} decisions (k = 64, alpha = beta = 1, q = 0.5): "
+            f"{precision['decisions_differ']} differ.", ""]
+    lines += NOTES.splitlines() + [""]
+    lines += ["## Simulator", "",
+              "(placeholder: filled from bench/bench_simulate.py, written by another session)", ""]
+    (HERE / "RESULTS.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    print(command, "done")
+
+
+if __name__ == "__main__":
+    main()
