@@ -18,18 +18,9 @@ import jax
 import numpy as np
 
 from jaxknn import simulate as sim
+from jaxknn.layout import hex_lattice
 
 PITCH, L1, L2 = 25.26, 8.0, 17.0
-
-
-def hex_lattice(n: int, pitch: float = PITCH) -> np.ndarray:
-    """The n hexagonal-lattice points nearest the origin (bench-local helper)."""
-    r = int(np.ceil(np.sqrt(n))) + 3
-    i, j = np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1))
-    pts = np.stack([pitch * (i + 0.5 * j), pitch * np.sqrt(3) / 2 * j], -1).reshape(-1, 2)
-    d = np.round(np.hypot(pts[:, 0], pts[:, 1]), 6)
-    order = np.lexsort((np.arctan2(pts[:, 1], pts[:, 0]), d))
-    return pts[order[:n]]
 
 
 def bench(n: int, batch: int, repeats: int, layer: bool) -> tuple[float, float, float]:

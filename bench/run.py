@@ -103,11 +103,16 @@ def one(spec):
         times = []
         for _ in range(spec["reps"] + 1):
             start = time.perf_counter()
-            gamma_for_jobs(hist, nb, targets[rows], np.zeros(jobs, np.int32),
-                           splits.train_mask, setting)
+            gamma_for_jobs(
+                hist, nb, targets[rows], np.zeros(jobs, np.int32), splits.train_mask, setting
+            )
             times.append(time.perf_counter() - start)
-        out.update(first=times[0], times=times[1:], median=float(np.median(times[1:])),
-                   per_config=float(np.median(times[1:])) / jobs)
+        out.update(
+            first=times[0],
+            times=times[1:],
+            median=float(np.median(times[1:])),
+            per_config=float(np.median(times[1:])) / jobs,
+        )
     elif kind == "numpy":
         from bench.numpy_vectorised import Model
 
@@ -128,19 +133,40 @@ def one(spec):
         mask = np.ones(n_configs, bool)
         mask[:5] = False
         ours = [model.predict(targets[t], mask, k) for t in range(5)]
-        gamma_ref, y_ref = reference.predict(targets[mask], converged[mask], assigned[mask],
-                                             targets[:5], centers, 25.26, k, 1.0, 1.0, 0.5)
+        gamma_ref, y_ref = reference.predict(
+            targets[mask],
+            converged[mask],
+            assigned[mask],
+            targets[:5],
+            centers,
+            25.26,
+            k,
+            1.0,
+            1.0,
+            0.5,
+        )
         out.update(
             max_gamma_diff=float(np.abs(np.stack([g for g, _ in ours]) - gamma_ref).max()),
-            y_equal=bool((np.stack([y for _, y in ours]) == y_ref.astype(bool)).all()))
+            y_equal=bool((np.stack([y for _, y in ours]) == y_ref.astype(bool)).all()),
+        )
     elif kind == "reference":
         from jaxknn import reference
 
         mask = np.ones(n_configs, bool)
         mask[:51] = False
         start = time.perf_counter()
-        reference.predict(targets[mask], converged[mask], assigned[mask], targets[51:52],
-                          centers, 25.26, k, 1.0, 1.0, 0.5)
+        reference.predict(
+            targets[mask],
+            converged[mask],
+            assigned[mask],
+            targets[51:52],
+            centers,
+            25.26,
+            k,
+            1.0,
+            1.0,
+            0.5,
+        )
         out.update(per_config=time.perf_counter() - start)
     elif kind == "f32_vs_f64":
         from jaxknn.cv import _gamma_chunk  # noqa: F401  (same program as cross_validate)
@@ -156,9 +182,15 @@ def one(spec):
             splits = make_splits(split_keys(0, iters), n_configs, size)
             test_rows = np.asarray(splits.test_rows)
             fn = jax.jit(jax.vmap(lambda t, m, h=hist: search(t, m, h, nb, k).rows))
-            rows = [np.asarray(fn(jnp.asarray(targets[test_rows[r]], dtype),
-                                  jnp.broadcast_to(splits.train_mask[r], (size, n_configs))))
-                    for r in range(iters)]
+            rows = [
+                np.asarray(
+                    fn(
+                        jnp.asarray(targets[test_rows[r]], dtype),
+                        jnp.broadcast_to(splits.train_mask[r], (size, n_configs)),
+                    )
+                )
+                for r in range(iters)
+            ]
             res[name] = (cv.prediction, np.stack(rows))
         (y32, r32), (y64, r64) = res["f32"], res["f64"]
         same_set = np.sort(r32, axis=-1) == np.sort(r64, axis=-1)
@@ -175,8 +207,13 @@ def one(spec):
 
 def run_one(spec, timeout=3600):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    proc = subprocess.run([sys.executable, str(HERE / "run.py"), "--one", json.dumps(spec)],
-                          capture_output=True, text=True, env=env, timeout=timeout)
+    proc = subprocess.run(
+        [sys.executable, str(HERE / "run.py"), "--one", json.dumps(spec)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=timeout,
+    )
     if proc.returncode != 0:
         return {"spec": spec, "error": proc.stderr[-2000:]}
     return json.loads(proc.stdout.strip().splitlines()[-1])
@@ -221,19 +258,35 @@ def main():
     started = time.time()
     import jax
 
-    cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo")
-                if ln.startswith("model name")), platform.processor())
+    cpu = next(
+        (
+            ln.split(":", 1)[1].strip()
+            for ln in open("/proc/cpuinfo")
+            if ln.startswith("model name")
+        ),
+        platform.processor(),
+    )
     load_before = open("/proc/loadavg").read().split()[:3]
     bandwidth, flops = machine_limits()
 
     # Paper-scale workload.
     paper = {}
     for k in (64, 13):
-        paper[k] = run_one({"kind": "jax_cv", "n": 487, "N": 10100, "k": k,
-                            "iterations": iterations, "test_size": 51, "reps": reps})
+        paper[k] = run_one(
+            {
+                "kind": "jax_cv",
+                "n": 487,
+                "N": 10100,
+                "k": k,
+                "iterations": iterations,
+                "test_size": 51,
+                "reps": reps,
+            }
+        )
     check = run_one({"kind": "check", "n": 37, "N": 300, "k": 13})
-    numpy_res = run_one({"kind": "numpy", "n": 487, "N": 10100, "k": 64,
-                         "jobs": 3 if quick else 10})
+    numpy_res = run_one(
+        {"kind": "numpy", "n": 487, "N": 10100, "k": 64, "jobs": 3 if quick else 10}
+    )
     ref_n = 1010 if quick else 10100
     ref = run_one({"kind": "reference", "n": 487, "N": ref_n, "k": 64})
     ref_total = ref.get("per_config", float("nan")) * (10100 / ref_n) * 765
@@ -241,29 +294,58 @@ def main():
 
     # Scaling (time per test configuration, k = 13 unless varied).
     scale_jobs = 16
-    by_n_configs = [(N, run_one({"kind": "jax_jobs", "n": 487, "N": N, "k": 13,
-                                 "jobs": scale_jobs, "reps": reps}))
-                    for N in ((1000, 10100, 30000, 100000) if quick
-                              else (1000, 3000, 10100, 30000, 100000))]
-    by_n = [(n, run_one({"kind": "jax_jobs", "n": n, "N": 10100, "k": 13,
-                         "jobs": scale_jobs, "reps": reps}))
-            for n in ((116, 487, 1000) if quick else (116, 487, 1000, 5000))]
-    by_k = [(k, run_one({"kind": "jax_jobs", "n": 487, "N": 10100, "k": k,
-                         "jobs": scale_jobs, "reps": reps}))
-            for k in ((1, 13, 64) if quick else (1, 13, 64, 256))]
-    precision = run_one({"kind": "f32_vs_f64", "n": 487, "N": 10100, "k": 64, "x64": True,
-                         "iterations": 2 if quick else 15, "test_size": 51})
+    by_n_configs = [
+        (
+            N,
+            run_one(
+                {"kind": "jax_jobs", "n": 487, "N": N, "k": 13, "jobs": scale_jobs, "reps": reps}
+            ),
+        )
+        for N in ((1000, 10100, 30000, 100000) if quick else (1000, 3000, 10100, 30000, 100000))
+    ]
+    by_n = [
+        (
+            n,
+            run_one(
+                {"kind": "jax_jobs", "n": n, "N": 10100, "k": 13, "jobs": scale_jobs, "reps": reps}
+            ),
+        )
+        for n in ((116, 487, 1000) if quick else (116, 487, 1000, 5000))
+    ]
+    by_k = [
+        (
+            k,
+            run_one(
+                {"kind": "jax_jobs", "n": 487, "N": 10100, "k": k, "jobs": scale_jobs, "reps": reps}
+            ),
+        )
+        for k in ((1, 13, 64) if quick else (1, 13, 64, 256))
+    ]
+    precision = run_one(
+        {
+            "kind": "f32_vs_f64",
+            "n": 487,
+            "N": 10100,
+            "k": 64,
+            "x64": True,
+            "iterations": 2 if quick else 15,
+            "test_size": 51,
+        }
+    )
     load_after = open("/proc/loadavg").read().split()[:3]
 
     def fmt(x, unit="s", digits=3):
         return "n/a" if x is None or not np.isfinite(x) else f"{x:.{digits}g} {unit}"
 
     lines += [
-        "# Benchmark results", "",
+        "# Benchmark results",
+        "",
         f"Command: `cd /work/main && /work/venv/bin/{command}`"
         f" ({'quick: fewer iterations and repetitions' if quick else 'full run'}), "
-        f"{time.strftime('%Y-%m-%d %H:%M')}, took {time.time() - started:.0f} s.", "",
-        "## Machine", "",
+        f"{time.strftime('%Y-%m-%d %H:%M')}, took {time.time() - started:.0f} s.",
+        "",
+        "## Machine",
+        "",
         f"- CPU: {cpu}, {os.cpu_count()} cores visible; Python {platform.python_version()}, "
         f"JAX {jax.__version__}, NumPy {np.__version__}.",
         f"- Load average before / after: {' '.join(load_before)} / {' '.join(load_after)}. "
@@ -271,9 +353,11 @@ def main():
         "runs, so times are inflated and noisy; medians of repeated runs are given.",
         f"- Measured limits: NumPy copy of 64 MiB {bandwidth:.1f} GB/s (read + write, one "
         f"thread); float32 2048^2 matmul {flops:.0f} GFLOP/s.",
-        "- No GPU run was made (no accelerator in this session).", "",
+        "- No GPU run was made (no accelerator in this session).",
+        "",
         "## Paper-scale workload (487 robots, 10100 configurations, 51 test configurations per "
-        f"iteration, {iterations} iterations{'; scaled to 15 below' if quick else ''})", "",
+        f"iteration, {iterations} iterations{'; scaled to 15 below' if quick else ''})",
+        "",
         "| implementation | k_max | time for 15 x 51 | per test config | compile | peak RSS |",
         "| --- | --- | --- | --- | --- | --- |",
     ]
@@ -286,36 +370,52 @@ def main():
         lines.append(
             f"| JAX `cross_validate` (float32) | {k} | {fmt(total)} | "
             f"{fmt(res['median'] / (iterations * 51) * 1e3, 'ms')} | "
-            f"{fmt(res['first'] - res['median'])} | {res['maxrss_mb']:.0f} MB |")
+            f"{fmt(res['first'] - res['median'])} | {res['maxrss_mb']:.0f} MB |"
+        )
     lines.append(
         f"| vectorised NumPy (bench/numpy_vectorised.py, float64) | 64 | {fmt(numpy_total)} "
         f"(extrapolated from {len(numpy_res.get('times', []))} test configs) | "
         f"{fmt(numpy_res.get('per_config', float('nan')) * 1e3, 'ms')} | - | "
-        f"{numpy_res.get('maxrss_mb', float('nan')):.0f} MB |")
+        f"{numpy_res.get('maxrss_mb', float('nan')):.0f} MB |"
+    )
     lines.append(
         f"| plain reference (jaxknn/reference.py) | 64 | {fmt(ref_total)} (extrapolated from "
         f"1 test config at N = {ref_n}, linearly in N) | "
         f"{fmt(ref.get('per_config', float('nan')) * 10100 / ref_n)} | - | "
-        f"{ref.get('maxrss_mb', float('nan')):.0f} MB |")
-    lines += ["", f"Check of the vectorised NumPy against the reference (n = 37, N = 300, k = 13, "
-              f"5 test configs): decisions identical = {check.get('y_equal')}, max |Gamma diff| "
-              f"= {check.get('max_gamma_diff', float('nan')):.1e}."]
+        f"{ref.get('maxrss_mb', float('nan')):.0f} MB |"
+    )
+    lines += [
+        "",
+        f"Check of the vectorised NumPy against the reference (n = 37, N = 300, k = 13, "
+        f"5 test configs): decisions identical = {check.get('y_equal')}, max |Gamma diff| "
+        f"= {check.get('max_gamma_diff', float('nan')):.1e}.",
+    ]
     jax64 = paper[64].get("median", float("nan")) * scale
-    lines += ["",
-              f"Ratios (k_max = 64): vectorised NumPy / JAX = {numpy_total / jax64:.1f}x, "
-              f"reference / JAX = {ref_total / jax64:.0f}x.", ""]
+    lines += [
+        "",
+        f"Ratios (k_max = 64): vectorised NumPy / JAX = {numpy_total / jax64:.1f}x, "
+        f"reference / JAX = {ref_total / jax64:.0f}x.",
+        "",
+    ]
     # Throughput context.
     per = paper[64].get("median", float("nan")) / (iterations * 51)
     reads = 487 * 10100 * 8  # x, y float32 per test configuration
     ops = 487 * 10100 * 12  # ~5 for a distance, 6 neighbour adds, 1 mask
-    lines += [f"At k_max = 64 one test configuration takes {per * 1e3:.1f} ms: "
-              f"{reads / per / 1e9:.2f} GB/s of history reads ({reads / per / 1e9 / bandwidth:.0%}"
-              f" of the measured copy bandwidth) and {ops / per / 1e9:.2f} G simple ops/s "
-              f"({ops / per / 1e9 / flops:.1%} of the matmul rate).", ""]
+    lines += [
+        f"At k_max = 64 one test configuration takes {per * 1e3:.1f} ms: "
+        f"{reads / per / 1e9:.2f} GB/s of history reads ({reads / per / 1e9 / bandwidth:.0%}"
+        f" of the measured copy bandwidth) and {ops / per / 1e9:.2f} G simple ops/s "
+        f"({ops / per / 1e9 / flops:.1%} of the matmul rate).",
+        "",
+    ]
 
     def table(title, name, rows, unit_key):
-        out = [f"### {title}", "", f"| {name} | per test config | compile | peak RSS |",
-               "| --- | --- | --- | --- |"]
+        out = [
+            f"### {title}",
+            "",
+            f"| {name} | per test config | compile | peak RSS |",
+            "| --- | --- | --- | --- |",
+        ]
         xs, ys = [], []
         for x, res in rows:
             if "error" in res:
@@ -323,14 +423,19 @@ def main():
                 continue
             xs.append(x)
             ys.append(res["per_config"])
-            out.append(f"| {x} | {fmt(res['per_config'] * 1e3, 'ms')} | "
-                       f"{fmt(res['first'] - res['median'])} | {res['maxrss_mb']:.0f} MB |")
+            out.append(
+                f"| {x} | {fmt(res['per_config'] * 1e3, 'ms')} | "
+                f"{fmt(res['first'] - res['median'])} | {res['maxrss_mb']:.0f} MB |"
+            )
         if len(xs) >= 2:
             out += ["", f"Measured exponent (log-log fit): {fit_exponent(xs, ys):.2f}.", ""]
         return out, (xs, ys)
 
-    lines += ["## Scaling (search + predict via `gamma_for_jobs`, chunks of 8, "
-              f"{scale_jobs} test configurations, median of {reps})", ""]
+    lines += [
+        "## Scaling (search + predict via `gamma_for_jobs`, chunks of 8, "
+        f"{scale_jobs} test configurations, median of {reps})",
+        "",
+    ]
     t1, c1 = table("Time against N (n = 487, k = 13)", "N", by_n_configs, "N")
     t2, c2 = table("Time against n (N = 10100, k = 13)", "n", by_n, "n")
     t3, c3 = table("Time against k_max (n = 487, N = 10100)", "k_max", by_k, "k")
@@ -342,8 +447,9 @@ def main():
         import matplotlib.pyplot as plt
 
         fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
-        for ax, (xs, ys), label in zip(axes, (c1, c2, c3), ("N (configurations)", "n (robots)",
-                                                             "k_max"), strict=True):
+        for ax, (xs, ys), label in zip(
+            axes, (c1, c2, c3), ("N (configurations)", "n (robots)", "k_max"), strict=True
+        ):
             ax.loglog(xs, np.asarray(ys) * 1e3, "o-")
             ax.set_xlabel(label)
             ax.set_ylabel("ms per test configuration")
@@ -354,11 +460,15 @@ def main():
     except Exception as error:  # noqa: BLE001
         lines += [f"(plot failed: {error})", ""]
     big = dict(by_n_configs).get(100000, {})
-    lines += ["## Memory at N = 100k, n = 487", "",
-              f"Peak RSS of the whole process (data generation included): "
-              f"{big.get('maxrss_mb', float('nan')):.0f} MB (limit 8 GB). The search processes "
-              "the training axis in chunks of 8M / n rows and merges the partial top-k "
-              "exactly.", ""]
+    lines += [
+        "## Memory at N = 100k, n = 487",
+        "",
+        f"Peak RSS of the whole process (data generation included): "
+        f"{big.get('maxrss_mb', float('nan')):.0f} MB (limit 8 GB). The search processes "
+        "the training axis in chunks of 8M / n rows and merges the partial top-k "
+        "exactly.",
+        "",
+    ]
     lines += ["## float32 against float64 (paper-scale workload, k_max = 64)", ""]
     if "error" in precision:
         lines.append(f"error: {precision['error'][-300:]}")
@@ -369,10 +479,17 @@ def main():
             f"in {precision['topk_sets_differ']}, the order within it in "
             f"{precision['topk_order_differ']}.",
             f"- {precision['decisions']} decisions (k = 64, alpha = beta = 1, q = 0.5): "
-            f"{precision['decisions_differ']} differ.", ""]
+            f"{precision['decisions_differ']} differ.",
+            "",
+        ]
     lines += NOTES.splitlines() + [""]
-    lines += ["## Simulator", "",
-              "(placeholder: filled from bench/bench_simulate.py, written by another session)", ""]
+    repeats = "1" if args.quick else "3"
+    simulator = subprocess.run(
+        [sys.executable, str(HERE / "bench_simulate.py"), "--repeats", repeats],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    lines += ["## Simulator", "", f"`python bench/bench_simulate.py --repeats {repeats}`:", ""]
+    lines += (simulator.stdout or f"error: {simulator.stderr[-300:]}").splitlines() + [""]
     (HERE / "RESULTS.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     print(command, "done")
