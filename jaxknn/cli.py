@@ -378,6 +378,46 @@ def _grid_from_args(args: argparse.Namespace):
     return Grid(*arrays, paired=args.alpha_equals_beta)
 
 
+def _sweep_baselines(args, swarm, nb, neighbours, history, splits, grid, best) -> dict:
+    """The baselines on the sweep's own splits: always converges; each robot's training rate
+    against its best threshold in 0:1:0.01 (by pooled balanced accuracy: robots' rates mostly
+    exceed any q of the method's grid, so the threshold gets its own sweep); and the paper's
+    global distance at the sweep's best balanced-accuracy setting."""
+    from jaxknn.baselines import training_rate_prediction
+    from jaxknn.cv import cross_validate
+    from jaxknn.metrics import metric_block
+    from jaxknn.predict import Setting
+    from jaxknn.sweep import parse_range
+
+    test_rows = np.asarray(splits.test_rows)
+    truth, counted = swarm.converged[test_rows], swarm.assigned[test_rows]
+
+    def block(prediction):
+        return metric_block(prediction, truth, counted, nb.neighbour_count)
+
+    rate_blocks = [
+        (float(q), block(training_rate_prediction(swarm.converged, swarm.assigned, test_rows, q)))
+        for q in parse_range("0:1:0.01")
+    ]
+    scores = [b["pooled"]["balanced_accuracy"] for _, b in rate_blocks]
+    best_q = int(np.argmax([-1.0 if v is None else v for v in scores]))
+    baselines = {
+        "always_converges": block(np.ones_like(truth)),
+        "training_rate": {"q": rate_blocks[best_q][0], "metrics": rate_blocks[best_q][1]},
+    }
+    if best is not None and not args.global_distance:
+        setting = Setting(best["k"], best["alpha"], best["beta"], best["q"])
+        unlocalised = cross_validate(
+            swarm.targets, swarm.converged, swarm.assigned, history, neighbours, setting,
+            args.iterations, args.test_size, args.seed, localised=False, chunk=args.chunk,
+        )  # fmt: skip
+        baselines["global_distance"] = {
+            "setting": setting._asdict(),
+            "metrics": block(unlocalised.prediction),
+        }
+    return baselines
+
+
 def cmd_sweep(args: argparse.Namespace) -> dict:
     from jaxknn.cv import make_splits, split_keys
     from jaxknn.dataset import read_swarm
@@ -419,6 +459,8 @@ def cmd_sweep(args: argparse.Namespace) -> dict:
         )
     seconds = time.perf_counter() - started
     summary = sweep_summary(counts, grid, groups, args.tpr_floor, records=args.json is not None)
+    summary["baselines"] = _sweep_baselines(args, swarm, nb, neighbours, history, splits, grid,
+                                            summary["best"]["balanced_accuracy"])  # fmt: skip
     if args.out is not None:
         write_sweep(args.out, summary)
     plots = []
@@ -433,6 +475,7 @@ def cmd_sweep(args: argparse.Namespace) -> dict:
         "test_size": args.test_size,
         "seconds": seconds,
         "best": summary["best"],
+        "baselines": summary["baselines"],
         "auc": summary.get("auc"),
         "plots": plots,
     }

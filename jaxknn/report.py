@@ -272,6 +272,22 @@ def print_sweep(path: Path, payload: dict, tpr_floor: float, quiet: bool) -> Non
             _fmt(pooled["f1"]),
         )
     console().print(table)
+    baselines = payload["baselines"]
+    rows = {
+        "always converges": baselines["always_converges"],
+        f"robot's training rate > {baselines['training_rate']['q']:g}": baselines["training_rate"][
+            "metrics"
+        ],
+    }
+    if "global_distance" in baselines:
+        rows["global distance at the best setting"] = baselines["global_distance"]["metrics"]
+    base = Table(title="baselines on the same splits (pooled)")
+    for column in ("baseline", "TPR", "TNR", "balanced acc.", "F1"):
+        base.add_column(column, justify="right")
+    for label, block in rows.items():
+        pooled = block["pooled"]
+        base.add_row(label, *(_fmt(pooled[m]) for m in ("tpr", "tnr", "balanced_accuracy", "f1")))
+    console().print(base)
 
 
 def write_evaluation_plots(directory: Path, swarm, result, payload: dict, neighbour_count) -> list:

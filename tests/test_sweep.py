@@ -205,3 +205,19 @@ def test_threshold_bins_count_exactly_the_q_below(q_text):
     for uniform in (True, False):
         got = np.asarray(threshold_bins(jnp.asarray(gamma), q, uniform))
         np.testing.assert_array_equal(got, expected)
+
+
+def test_sweep_reports_baselines_on_the_same_splits(tmp_path):
+    data = tmp_path / "d.h5"
+    write_foreign(data)
+    out = tmp_path / "s.json"
+    argv = ["sweep", str(data), "--k", "3:7:2", "--q", "0.5", "--iterations", "3",
+            "--test-size", "9", "--seed", "4", "--quiet", "--json", str(out)]
+    assert main(argv) == 0
+    baselines = json.loads(out.read_text())["baselines"]
+    always = baselines["always_converges"]["pooled"]
+    assert always["tpr"] == 1.0 and always["tnr"] == 0.0
+    assert 0.0 <= baselines["training_rate"]["q"] <= 1.0
+    evaluated = _evaluate(tmp_path, data, 3, 1.0, 1.0, 0.5, "e")  # the same splits
+    assert always["tp"] + always["fn"] == evaluated["pooled"]["tp"] + evaluated["pooled"]["fn"]
+    assert "global_distance" in baselines
