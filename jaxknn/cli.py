@@ -143,9 +143,11 @@ def _clearance(path: Path) -> dict | None:
     import h5py
 
     with h5py.File(path, "r") as handle:
-        if "meta/min_distance" not in handle:
-            return None
-        closest = handle["meta/min_distance"][()]
+        node = handle.get("meta/min_distance")
+        numeric = isinstance(node, h5py.Dataset) and np.issubdtype(node.dtype, np.number)
+        if not numeric or node.ndim != 1 or node.shape[0] == 0:
+            return None  # another tool's meta/ content: ignored, never an error
+        closest = node[()]
     return {
         "clearance_mm": FIBRE_CLEARANCE_MM,
         "configurations_below_clearance": float(np.mean(closest < FIBRE_CLEARANCE_MM)),
@@ -195,7 +197,6 @@ def cmd_info(args: argparse.Namespace) -> dict:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> dict:
-    from jaxknn.baselines import training_rate_prediction
     from jaxknn.cv import cross_validate
     from jaxknn.dataset import read_swarm
     from jaxknn.metrics import metric_block, observation_summary
@@ -237,38 +238,16 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
         result.truth.reshape(-1, n),
         result.counted.reshape(-1, n),
     )
-    baselines = {
-        "always_converges": metric_block(
-            np.ones_like(result.prediction), result.truth, result.counted, nb.neighbour_count
-        ),
-        "training_rate": metric_block(
-            training_rate_prediction(swarm.converged, swarm.assigned, result.test_rows, args.q),
-            result.truth,
-            result.counted,
-            nb.neighbour_count,
-        ),
-    }
-    if not args.no_baselines and not args.global_distance:
-        with progress(
-            "baseline: global distance", args.iterations * args.test_size, args.quiet
-        ) as tick:
-            unlocalised = cross_validate(
-                swarm.targets,
-                swarm.converged,
-                swarm.assigned,
-                history,
-                neighbours,
-                setting,
-                args.iterations,
-                args.test_size,
-                args.seed,
-                localised=False,
-                chunk=args.chunk,
-                on_chunk=tick,
-            )
-        baselines["global_distance"] = metric_block(
-            unlocalised.prediction, result.truth, result.counted, nb.neighbour_count
-        )
+    baselines = compute_baselines(
+        args,
+        swarm,
+        nb,
+        neighbours,
+        history,
+        result.test_rows,
+        setting,
+        skip_global=args.no_baselines,
+    )
     payload = {
         "setting": setting._asdict(),
         "iterations": args.iterations,
@@ -277,6 +256,8 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
         "metrics": metrics,
         "observation": observation,
         "baselines": baselines,
+        "robots": swarm.n_robots,
+        "configurations": swarm.n_configs,
         "seconds": elapsed,
     }
     if args.plots is not None:
@@ -363,7 +344,9 @@ def _grid_from_args(args: argparse.Namespace):
     try:
         k = parse_range(args.k, integer=True)
         alpha = parse_range(args.alpha)
-        beta = alpha if args.alpha_equals_beta else parse_range(args.beta)
+        if args.alpha_equals_beta and args.beta is not None:
+            raise UsageError("--alpha-equals-beta sweeps beta with alpha: drop --beta")
+        beta = alpha if args.alpha_equals_beta else parse_range(args.beta or "1")
         q = parse_range(args.q)
     except ValueError as error:
         raise UsageError(str(error)) from None
@@ -378,39 +361,44 @@ def _grid_from_args(args: argparse.Namespace):
     return Grid(*arrays, paired=args.alpha_equals_beta)
 
 
-def _sweep_baselines(args, swarm, nb, neighbours, history, splits, grid, best) -> dict:
-    """The baselines on the sweep's own splits: always converges; each robot's training rate
-    against its best threshold in 0:1:0.01 (by pooled balanced accuracy: robots' rates mostly
-    exceed any q of the method's grid, so the threshold gets its own sweep); and the paper's
-    global distance at the sweep's best balanced-accuracy setting."""
+def compute_baselines(
+    args, swarm, nb, neighbours, history, test_rows, setting, skip_global: bool
+) -> dict:
+    """The baselines on the method's own splits (``test_rows`` (I, S)), each
+    ``{"metrics": block, ...}``: always converges; each robot's training convergence rate
+    against its own best threshold in 0:1:0.01 (chosen by pooled balanced accuracy on these
+    same folds, which can only flatter it; robots' rates mostly exceed any q the method uses);
+    and the paper's global distance at ``setting`` (skipped with ``skip_global``)."""
     from jaxknn.baselines import training_rate_prediction
     from jaxknn.cv import cross_validate
     from jaxknn.metrics import metric_block
-    from jaxknn.predict import Setting
+    from jaxknn.report import progress
     from jaxknn.sweep import parse_range
 
-    test_rows = np.asarray(splits.test_rows)
+    test_rows = np.asarray(test_rows)
     truth, counted = swarm.converged[test_rows], swarm.assigned[test_rows]
 
     def block(prediction):
         return metric_block(prediction, truth, counted, nb.neighbour_count)
 
     rate_blocks = [
-        (float(q), block(training_rate_prediction(swarm.converged, swarm.assigned, test_rows, q)))
+        (q, block(training_rate_prediction(swarm.converged, swarm.assigned, test_rows, q)))
         for q in parse_range("0:1:0.01")
     ]
     scores = [b["pooled"]["balanced_accuracy"] for _, b in rate_blocks]
     best_q = int(np.argmax([-1.0 if v is None else v for v in scores]))
     baselines = {
-        "always_converges": block(np.ones_like(truth)),
+        "always_converges": {"metrics": block(np.ones_like(truth))},
         "training_rate": {"q": rate_blocks[best_q][0], "metrics": rate_blocks[best_q][1]},
     }
-    if best is not None and not args.global_distance:
-        setting = Setting(best["k"], best["alpha"], best["beta"], best["q"])
-        unlocalised = cross_validate(
-            swarm.targets, swarm.converged, swarm.assigned, history, neighbours, setting,
-            args.iterations, args.test_size, args.seed, localised=False, chunk=args.chunk,
-        )  # fmt: skip
+    if not skip_global and not args.global_distance:
+        iterations, test_size = test_rows.shape
+        with progress("baseline: global distance", test_rows.size, args.quiet) as tick:
+            unlocalised = cross_validate(
+                swarm.targets, swarm.converged, swarm.assigned, history, neighbours, setting,
+                iterations, test_size, args.seed, localised=False, chunk=args.chunk,
+                on_chunk=tick,
+            )  # fmt: skip
         baselines["global_distance"] = {
             "setting": setting._asdict(),
             "metrics": block(unlocalised.prediction),
@@ -421,6 +409,7 @@ def _sweep_baselines(args, swarm, nb, neighbours, history, splits, grid, best) -
 def cmd_sweep(args: argparse.Namespace) -> dict:
     from jaxknn.cv import make_splits, split_keys
     from jaxknn.dataset import read_swarm
+    from jaxknn.predict import Setting
     from jaxknn.report import print_sweep, progress, write_sweep
     from jaxknn.sweep import make_groups, sweep_counts, sweep_summary
 
@@ -459,8 +448,12 @@ def cmd_sweep(args: argparse.Namespace) -> dict:
         )
     seconds = time.perf_counter() - started
     summary = sweep_summary(counts, grid, groups, args.tpr_floor, records=args.json is not None)
-    summary["baselines"] = _sweep_baselines(args, swarm, nb, neighbours, history, splits, grid,
-                                            summary["best"]["balanced_accuracy"])  # fmt: skip
+    best = summary["best"]["balanced_accuracy"]
+    summary["baselines"] = compute_baselines(
+        args, swarm, nb, neighbours, history, splits.test_rows,
+        Setting(best["k"], best["alpha"], best["beta"], best["q"]) if best else None,
+        skip_global=args.no_baselines or best is None,
+    )  # fmt: skip
     if args.out is not None:
         write_sweep(args.out, summary)
     plots = []
@@ -622,6 +615,8 @@ def cmd_tune(args: argparse.Namespace) -> dict:
 
     path = _dataset_arg(args)
     swarm = read_swarm(path, require_labels=True)
+    if not 0.0 < args.holdout < 1.0:
+        raise UsageError(f"--holdout {args.holdout}: the held-out fraction must lie in (0, 1)")
     holdout_size = max(1, int(round(args.holdout * swarm.n_configs)))
     n_tuning = swarm.n_configs - holdout_size
     if n_tuning - args.test_size < args.k:
@@ -809,7 +804,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("data", nargs="?", type=Path, help="dataset (default: the embedded one)")
     sweep.add_argument("--k", default="1:64", help="range a:b[:step], b included (default 1:64)")
     sweep.add_argument("--alpha", default="1", help="range (default 1)")
-    sweep.add_argument("--beta", default="1", help="range (default 1)")
+    sweep.add_argument("--beta", help="range (default 1)")
     sweep.add_argument("--q", default="0.5", help="range (default 0.5)")
     sweep.add_argument("--alpha-equals-beta", action="store_true", help="sweep alpha = beta")
     sweep.add_argument("--iterations", type=positive_int, default=15)
@@ -818,6 +813,9 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--tpr-floor", type=unit_interval, default=0.8)
     sweep.add_argument("--out", type=Path, metavar="FILE.h5", help="metrics as HDF5 grid arrays")
     sweep.add_argument("--plots", type=Path, metavar="DIR", help="write PNG figures here")
+    sweep.add_argument(
+        "--no-baselines", action="store_true", help="skip the global-distance baseline run"
+    )
     sweep.add_argument("--global-distance", action="store_true")
     sweep.add_argument("--float64", action="store_true")
     sweep.add_argument("--chunk", type=positive_int, default=4)
@@ -886,6 +884,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exit_:  # usage errors (one line, code 2), --help, --version
         return int(exit_.code or 0)
     from jaxknn.dataset import DatasetError
+    from jaxknn.sweep import GridTooLarge
 
     if getattr(args, "float64", False):
         import jax
@@ -896,8 +895,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         datasets = payload.pop("_datasets", {})
         if args.json is not None:
             write_json(args.json, {"provenance": provenance(args, datasets), **payload})
-    except (DatasetError, UsageError) as error:
+    except (DatasetError, UsageError, GridTooLarge) as error:
         sys.stderr.write(f"jaxknn {args.command}: error: {error}\n")
+        return EXIT_USAGE
+    except OSError as error:  # an output path that cannot be written, a vanished input
+        where = error.filename or "file"
+        sys.stderr.write(f"jaxknn {args.command}: error: {where}: {error.strerror or error}\n")
         return EXIT_USAGE
     except KeyboardInterrupt:
         sys.stderr.write(f"jaxknn {args.command}: interrupted\n")

@@ -143,16 +143,22 @@ def neighbour_table(metrics: dict) -> Table:
     return table
 
 
+def baseline_rows(baselines: dict) -> list[tuple[str, dict]]:
+    """(label, metric block) of each baseline."""
+    rows = [("always converges", baselines["always_converges"]["metrics"])]
+    rate = baselines["training_rate"]
+    rows.append((f"robot's training rate > {rate['q']:g}", rate["metrics"]))
+    if "global_distance" in baselines:
+        rows.append(("global distance (paper's Delta)", baselines["global_distance"]["metrics"]))
+    return rows
+
+
 def baseline_table(metrics: dict, baselines: dict) -> Table:
     table = Table(title="the method beside baselines on the same splits (pooled)")
     for column in ("predictor", "TPR", "TNR", "balanced acc.", "precision", "F1"):
         table.add_column(column, justify="right")
-    names = {
-        "always_converges": "always converges",
-        "training_rate": "robot's training rate > q",
-        "global_distance": "global distance (paper's Delta)",
-    }
-    for label, block in [("this method", metrics), *((names[k], v) for k, v in baselines.items())]:
+    rows = [("this method", metrics), *baseline_rows(baselines)]
+    for label, block in rows:
         pooled = block["pooled"]
         table.add_row(
             label,
@@ -228,6 +234,9 @@ def write_sweep(path: Path, summary: dict) -> None:
             blocks = {part: summary["arrays"][part] for part in ("pooled", "mean", "std")}
             for count, group in summary["by_neighbour_count"].items():
                 blocks[f"by_neighbour_count/{count}"] = group
+                handle.require_group(f"by_neighbour_count/{count}").attrs["robots"] = summary[
+                    "group_sizes"
+                ][count]
             for prefix, arrays in blocks.items():
                 for metric, array in arrays.items():
                     handle.create_dataset(
@@ -272,19 +281,10 @@ def print_sweep(path: Path, payload: dict, tpr_floor: float, quiet: bool) -> Non
             _fmt(pooled["f1"]),
         )
     console().print(table)
-    baselines = payload["baselines"]
-    rows = {
-        "always converges": baselines["always_converges"],
-        f"robot's training rate > {baselines['training_rate']['q']:g}": baselines["training_rate"][
-            "metrics"
-        ],
-    }
-    if "global_distance" in baselines:
-        rows["global distance at the best setting"] = baselines["global_distance"]["metrics"]
     base = Table(title="baselines on the same splits (pooled)")
     for column in ("baseline", "TPR", "TNR", "balanced acc.", "F1"):
         base.add_column(column, justify="right")
-    for label, block in rows.items():
+    for label, block in baseline_rows(payload["baselines"]):
         pooled = block["pooled"]
         base.add_row(label, *(_fmt(pooled[m]) for m in ("tpr", "tnr", "balanced_accuracy", "f1")))
     console().print(base)

@@ -29,6 +29,10 @@ from jaxknn.predict import robot_probability, robot_view, training_weights
 from jaxknn.search import History, NeighbourArrays, search
 
 
+class GridTooLarge(ValueError):
+    """A grid whose histogram would not fit 32-bit segment indices."""
+
+
 def parse_range(text: str, integer: bool = False) -> list:
     """``a``, ``a:b`` (step 1) or ``a:b:step``, b included; decimal strings parsed exactly."""
     parts = text.split(":")
@@ -258,6 +262,12 @@ def sweep_counts(
     betas, qs = np.asarray(grid.beta), np.asarray(grid.q)
     g_total, g_partial = groups.total_onehot.shape[1], groups.partial_onehot.shape[1]
     n_q = len(qs)
+    cells = iterations * len(k_values) * max(len(alphas), len(betas)) * 2 * (n_q + 1)
+    if cells * max(g_total, g_partial) >= 2**31:
+        raise GridTooLarge(
+            f"the grid is too large for one pass ({cells} histogram cells per group, over 2^31): "
+            "split it, e.g. into ranges of q"
+        )
     accumulator = (
         jnp.zeros((iterations, len(k_values), len(alphas), g_total, 2, n_q + 1), jnp.int32),
         jnp.zeros((iterations, len(k_values), len(betas), g_partial, 2, n_q + 1), jnp.int32),
@@ -405,6 +415,14 @@ def sweep_summary(
         count: {**group, **rate_arrays(group["tp"], group["fp"], group["tn"], group["fn"])}
         for count, group in group_confusion(counts, grid, groups).items()
     }
+    group_sizes = {
+        str(c): int(onehot[:, g].sum())
+        for counts_of, onehot in (
+            (groups.total_counts, groups.total_onehot),
+            (groups.partial_counts, groups.partial_onehot),
+        )
+        for g, c in enumerate(counts_of)
+    }
     axes = dict(zip(grid.axes, (grid.k, grid.alpha, grid.q) if grid.paired else grid, strict=False))
     axes = {name: np.asarray(values).tolist() for name, values in axes.items()}
 
@@ -422,7 +440,10 @@ def sweep_summary(
             for part in ("pooled", "mean", "std")
         }
         block["by_neighbour_count"] = {
-            count: {name: as_json_number(a[index]) for name, a in group.items()}
+            count: {
+                **{name: as_json_number(a[index]) for name, a in group.items()},
+                "robots": group_sizes[count],
+            }
             for count, group in by_group.items()
         }
         return {**setting_at(flat), "metrics": block}
@@ -438,6 +459,7 @@ def sweep_summary(
         "axes": axes,
         "arrays": arrays,
         "by_neighbour_count": by_group,
+        "group_sizes": group_sizes,
         "best": {
             "balanced_accuracy": best(pooled["balanced_accuracy"]),
             "balanced_accuracy_at_tpr_floor": best(floor_ok),

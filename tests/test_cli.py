@@ -54,7 +54,8 @@ def test_info(tmp_path, capsys):
     data = tmp_path / "d.h5"
     _, converged, assigned, _ = write_foreign(data)
     code, out, _ = run(capsys, "info", data, "--json", tmp_path / "i.json")
-    assert code == 0 and "19" in out
+    rows = [[cell.strip() for cell in line.split("│")[1:3]] for line in out.splitlines()]
+    assert code == 0 and ["robots", "19"] in rows
     info = json.loads((tmp_path / "i.json").read_text())
     assert info["dataset"]["robots"] == N_ROBOTS
     assert info["dataset"]["configurations"] == N_CONFIGS
@@ -221,6 +222,11 @@ def test_merge(tmp_path, capsys):
         (["predict", "--history", "{data}", "--plan", "{other_layout}"], "layout differs"),
         (["predict", "--history", "{data}", "--plan", "{plan}", "--k", "81"], "larger than"),
         (["merge", "{data}", "{other_layout}", "-o", "{out}"], "layout"),
+        (["merge", "{data}", "{data}", "-o", "{nowhere}"], "No such file or directory"),
+        (["evaluate", "{data}", "--test-size", "10", "--json", "{nowhere}"], "cannot write"),
+        (["sweep", "{data}", "--k", "3", "--test-size", "10", "--out", "{nowhere}"], "nowhere"),
+        (["sweep", "{data}", "--alpha-equals-beta", "--beta", "0.9"], "drop --beta"),
+        (["tune", "{data}", "--holdout", "1"], "(0, 1)"),
     ],
 )
 def test_refusals_are_one_line_and_exit_2(tmp_path, capsys, argv, needle):
@@ -231,6 +237,7 @@ def test_refusals_are_one_line_and_exit_2(tmp_path, capsys, argv, needle):
         "garbage": tmp_path / "garbage.h5",
         "missing": tmp_path / "missing.h5",
         "out": tmp_path / "out.h5",
+        "nowhere": tmp_path / "nowhere" / "x.h5",
     }
     write_foreign(paths["data"])
     write_foreign(paths["plan"], n_configs=3, labelled=False)

@@ -158,7 +158,8 @@ def test_sweep_refusals(tmp_path, capsys, argv, needle):
     data = tmp_path / "d.h5"
     write_foreign(data)
     assert main(["sweep", str(data), "--test-size", "9", *argv]) == 2
-    assert needle in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1 and "Traceback" not in err
 
 
 def test_figures_are_written(tmp_path):
@@ -166,18 +167,60 @@ def test_figures_are_written(tmp_path):
     write_foreign(data)
     common = ["--iterations", "2", "--test-size", "9", "--quiet"]
     assert main(["evaluate", str(data), *common, "--plots", str(tmp_path / "e")]) == 0
-    assert main(["sweep", str(data), "--k", "1:9:2", "--alpha", "0.9:1.1:0.1", "--beta",
-                 "0.9:1.1:0.1", "--q", "0.3:0.7:0.1", *common, "--plots", str(tmp_path / "s"),
-                 "--json", str(tmp_path / "s.json")]) == 0
+    assert (
+        main(
+            [
+                "sweep",
+                str(data),
+                "--k",
+                "1:9:2",
+                "--alpha",
+                "0.9:1.1:0.1",
+                "--beta",
+                "0.9:1.1:0.1",
+                "--q",
+                "0.3:0.7:0.1",
+                *common,
+                "--plots",
+                str(tmp_path / "s"),
+                "--json",
+                str(tmp_path / "s.json"),
+            ]
+        )
+        == 0
+    )
     plan = tmp_path / "plan.h5"
     write_foreign(plan, n_configs=2, labelled=False, seed=5)
-    assert main(["predict", "--history", str(data), "--plan", str(plan), "--quiet", "--plot",
-                 str(tmp_path / "p.png")]) == 0
+    assert (
+        main(
+            [
+                "predict",
+                "--history",
+                str(data),
+                "--plan",
+                str(plan),
+                "--quiet",
+                "--plot",
+                str(tmp_path / "p.png"),
+            ]
+        )
+        == 0
+    )
     expected = {
-        "e": {"confusion.png", "by_neighbour_count.png", "focal_plane_balanced_accuracy.png",
-              "observation.png", "calibration.png", "roc_q.png"},
-        "s": {"rates_vs_k.png", "precision_recall_f1_vs_k.png", "rates_vs_alpha_beta.png",
-              "roc.png"},
+        "e": {
+            "confusion.png",
+            "by_neighbour_count.png",
+            "focal_plane_balanced_accuracy.png",
+            "observation.png",
+            "calibration.png",
+            "roc_q.png",
+        },
+        "s": {
+            "rates_vs_k.png",
+            "precision_recall_f1_vs_k.png",
+            "rates_vs_alpha_beta.png",
+            "roc.png",
+        },
     }
     for folder, names in expected.items():
         assert {p.name for p in (tmp_path / folder).iterdir()} == names
@@ -197,8 +240,15 @@ def test_threshold_bins_count_exactly_the_q_below(q_text):
 
     q = jnp.asarray(parse_range(q_text), jnp.float32)
     rng = np.random.default_rng(0)
-    gamma = np.concatenate([rng.random(5000), np.asarray(q), np.nextafter(np.asarray(q), 2),
-                            np.nextafter(np.asarray(q), -1), [0.0, 1.0]]).astype(np.float32)
+    gamma = np.concatenate(
+        [
+            rng.random(5000),
+            np.asarray(q),
+            np.nextafter(np.asarray(q), 2),
+            np.nextafter(np.asarray(q), -1),
+            [0.0, 1.0],
+        ]
+    ).astype(np.float32)
     gamma = gamma[(gamma == 0) | (np.abs(gamma) > 1e-30)]  # XLA on CPU flushes subnormals
     expected = (gamma[:, None] > np.asarray(q)[None, :]).sum(axis=1)
     assert is_uniform(np.asarray(q))
@@ -211,13 +261,38 @@ def test_sweep_reports_baselines_on_the_same_splits(tmp_path):
     data = tmp_path / "d.h5"
     write_foreign(data)
     out = tmp_path / "s.json"
-    argv = ["sweep", str(data), "--k", "3:7:2", "--q", "0.5", "--iterations", "3",
-            "--test-size", "9", "--seed", "4", "--quiet", "--json", str(out)]
+    argv = [
+        "sweep",
+        str(data),
+        "--k",
+        "3:7:2",
+        "--q",
+        "0.5",
+        "--iterations",
+        "3",
+        "--test-size",
+        "9",
+        "--seed",
+        "4",
+        "--quiet",
+        "--json",
+        str(out),
+    ]
     assert main(argv) == 0
-    baselines = json.loads(out.read_text())["baselines"]
-    always = baselines["always_converges"]["pooled"]
+    sweep = json.loads(out.read_text())
+    baselines = sweep["baselines"]
+    always = baselines["always_converges"]["metrics"]["pooled"]
     assert always["tpr"] == 1.0 and always["tnr"] == 0.0
     assert 0.0 <= baselines["training_rate"]["q"] <= 1.0
-    evaluated = _evaluate(tmp_path, data, 3, 1.0, 1.0, 0.5, "e")  # the same splits
-    assert always["tp"] + always["fn"] == evaluated["pooled"]["tp"] + evaluated["pooled"]["fn"]
-    assert "global_distance" in baselines
+    best = sweep["best"]["balanced_accuracy"]
+    assert baselines["global_distance"]["setting"]["k"] == best["k"]
+    evaluated = tmp_path / "g.json"
+    assert main(["evaluate", str(data), "--k", str(best["k"]), "--q", "0.5", "--iterations", "3",
+                 "--test-size", "9", "--seed", "4", "--quiet", "--global-distance",
+                 "--json", str(evaluated)]) == 0  # fmt: skip
+    unlocalised = json.loads(evaluated.read_text())
+    assert baselines["global_distance"]["metrics"]["pooled"] == unlocalised["metrics"]["pooled"]
+    assert baselines["always_converges"] == unlocalised["baselines"]["always_converges"]
+    assert baselines["training_rate"] == unlocalised["baselines"]["training_rate"]
+    for group in sweep["records"][0]["metrics"]["by_neighbour_count"].values():
+        assert group["robots"] > 0
