@@ -144,18 +144,15 @@ def main() -> int:
     for swarm in swarms:
         data = args.datasets / f"moons{swarm}_10100.h5"
         if not data.exists():
-            subprocess.run(
-                [
-                    sys.executable,
-                    str(ROOT / "scripts" / "make_datasets.py"),
-                    "--out",
-                    str(args.datasets),
-                    "--only",
-                    swarm,
-                ],
-                check=True,
-            )
+            make = [sys.executable, str(ROOT / "scripts" / "make_datasets.py")]
+            subprocess.run([*make, "--out", str(args.datasets), "--only", swarm], check=True)
         lines = reproduce(swarm, data, args.out)
+        (args.out / f"moons{swarm}" / "report.json").write_text(json.dumps(lines) + "\n")
+    for swarm in ("116", "487"):  # every swarm reproduced so far, by this run or an earlier one
+        cached = args.out / f"moons{swarm}" / "report.json"
+        if not cached.exists():
+            continue
+        lines = json.loads(cached.read_text())
         split = lines.index("")
         sections += lines[:split]
         table += lines[split + 1 :]
