@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -876,7 +877,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+PARALLEL_COMMANDS = ("evaluate", "predict", "sweep", "tune")
+
+
+def use_every_core(argv: Sequence[str]) -> None:
+    """Expose each CPU core as a host device for the predictor's commands (test configurations
+    are split over devices, see jaxknn.parallel), unless JAX is already running or the user set
+    the device count. The simulator keeps one device (its batch is one program)."""
+    if "jax" in sys.modules or not any(command in argv for command in PARALLEL_COMMANDS):
+        return
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" not in flags:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        count = f"--xla_force_host_platform_device_count={max(1, cores or 1)}"
+        os.environ["XLA_FLAGS"] = f"{flags} {count}".strip()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    use_every_core(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

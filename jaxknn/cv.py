@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxknn.parallel import device_count, job_mesh, over_jobs, replicate
 from jaxknn.predict import Setting, probability, training_weights
 from jaxknn.search import History, NeighbourArrays, search
 
@@ -65,27 +66,32 @@ def make_splits(keys: jax.Array, n_configs: int, test_size: int) -> Splits:
     return Splits(test_rows, mask)
 
 
-@partial(jax.jit, static_argnames=("k_max", "localised"))
+@partial(jax.jit, static_argnames=("k_max", "localised", "mesh"))
 def _gamma_chunk(
     history: History,
     neighbours: NeighbourArrays,
-    test_targets: jax.Array,
-    job_split: jax.Array,
     train_masks: jax.Array,
     weights: jax.Array,
     setting: Setting,
+    test_targets: jax.Array,
+    job_split: jax.Array,
     k_max: int,
     localised: bool,
+    mesh=None,
 ) -> jax.Array:
     """Gamma (C, n) for C jobs; job c tests ``test_targets[c]`` on split ``job_split[c]``."""
 
-    def one(targets: jax.Array, split: jax.Array) -> jax.Array:
-        result = search(targets, train_masks[split], history, neighbours, k_max, localised)
-        return probability(
-            result, weights[split], neighbours, setting.k, setting.alpha, setting.beta
-        )
+    def jobs(history, neighbours, train_masks, weights, setting, test_targets, job_split):
+        def one(targets: jax.Array, split: jax.Array) -> jax.Array:
+            result = search(targets, train_masks[split], history, neighbours, k_max, localised)
+            return probability(
+                result, weights[split], neighbours, setting.k, setting.alpha, setting.beta
+            )
 
-    return jax.vmap(one)(test_targets, job_split)
+        return jax.vmap(one)(test_targets, job_split)
+
+    run = over_jobs(jobs, mesh, n_shared=5, n_per_job=2)
+    return run(history, neighbours, train_masks, weights, setting, test_targets, job_split)
 
 
 def run_in_chunks(
@@ -127,8 +133,10 @@ def gamma_for_jobs(
     localised: bool = True,
     chunk: int = DEFAULT_CHUNK,
     on_chunk: Callable[[int, int], None] | None = None,
+    devices: int | None = None,
 ) -> np.ndarray:
-    """Final probabilities Gamma (J, n) for J jobs, in fixed chunks of ``chunk`` jobs.
+    """Final probabilities Gamma (J, n) for J jobs, in fixed chunks of ``chunk`` jobs, each chunk
+    split over ``devices`` local devices (default all; see :mod:`jaxknn.parallel`).
 
     ``test_targets`` (J, n, 2); ``job_split`` (J,) picks the row of ``train_masks`` (I, N) that
     is the job's training set; weights come from that same training set. ``setting.alpha`` and
@@ -136,22 +144,17 @@ def gamma_for_jobs(
     """
     k_max = int(np.max(setting.k)) if k_max is None else k_max
     dtype = history.x.dtype
+    mesh = job_mesh(devices)
     weights = jax.vmap(lambda mask: training_weights(history, mask, dtype))(train_masks)
-    device_setting = _device_setting(setting, dtype)
+    shared = replicate(
+        (history, neighbours, train_masks, weights, _device_setting(setting, dtype)), mesh
+    )
 
     def chunk_fn(targets: np.ndarray, split: np.ndarray) -> jax.Array:
-        return _gamma_chunk(
-            history,
-            neighbours,
-            jnp.asarray(targets, dtype),
-            jnp.asarray(split, jnp.int32),
-            train_masks,
-            weights,
-            device_setting,
-            k_max,
-            localised,
-        )
+        per_job = (jnp.asarray(targets, dtype), jnp.asarray(split, jnp.int32))
+        return _gamma_chunk(*shared, *per_job, k_max=k_max, localised=localised, mesh=mesh)
 
+    chunk = -(-chunk // device_count(mesh)) * device_count(mesh)
     return run_in_chunks(chunk_fn, (test_targets, job_split), chunk, on_chunk)
 
 
@@ -216,6 +219,7 @@ def cross_validate(
     localised: bool = True,
     chunk: int = DEFAULT_CHUNK,
     on_chunk: Callable[[int, int], None] | None = None,
+    devices: int | None = None,
 ) -> CrossValidation:
     """The paper's experiment: ``iterations`` random splits, each predicting its test rows."""
     n_configs = targets.shape[0]
@@ -233,6 +237,7 @@ def cross_validate(
         localised=localised,
         chunk=chunk,
         on_chunk=on_chunk,
+        devices=devices,
     )
     shape = (iterations, test_size, targets.shape[1])
     gamma = gamma.reshape(shape)

@@ -25,6 +25,7 @@ import numpy as np
 
 from jaxknn.cv import Splits
 from jaxknn.metrics import as_json_number, grid_metrics_traced, rate_arrays
+from jaxknn.parallel import device_count, job_mesh, over_jobs, replicate
 from jaxknn.predict import robot_probability, robot_view, training_weights
 from jaxknn.search import History, NeighbourArrays, search
 
@@ -170,16 +171,13 @@ def _histogram(bins, code, split, n_splits, n_correctors, n_groups, n_q):
 
 @partial(
     jax.jit,
-    static_argnames=("k_max", "localised", "uniform", "n_splits"),
+    static_argnames=("k_max", "localised", "uniform", "n_splits", "group_counts", "mesh"),
     donate_argnames=("accumulator",),
 )
 def _sweep_chunk(
     accumulator: tuple,
     history: History,
     neighbours: NeighbourArrays,
-    test_targets: jax.Array,
-    codes: tuple,
-    job_split: jax.Array,
     train_masks: jax.Array,
     weights: jax.Array,
     grid_k: jax.Array,
@@ -187,44 +185,52 @@ def _sweep_chunk(
     grid_beta: jax.Array,
     grid_q: jax.Array,
     robots: tuple,
+    test_targets: jax.Array,
+    codes: tuple,
+    job_split: jax.Array,
     k_max: int,
     localised: bool,
     uniform: bool,
     n_splits: int,
+    group_counts: tuple,
+    mesh=None,
 ) -> tuple:
-    total_robots, partial_robots = robots
+    """Add a chunk's histograms to ``accumulator``; the chunk's jobs are split over ``mesh``."""
 
-    def one(targets, split):
-        result = search(targets, train_masks[split], history, neighbours, k_max, localised)
-        hits, valid = (
-            jnp.moveaxis(jnp.take(c, grid_k - 1, axis=-1), -1, 0)  # (K, n, M)
-            for c in robot_view(result, neighbours)
-        )
+    def jobs(history, neighbours, train_masks, weights, grid_k, grid_alpha, grid_beta, grid_q,
+             robots, test_targets, codes, job_split):  # fmt: skip
+        total_robots, partial_robots = robots
 
-        def part(robots, correctors):
-            h, v = hits[:, robots], valid[:, robots]
-            w, mask, eta = weights[split][robots], neighbours.mask[robots], neighbours.eta[robots]
-            gamma = jax.vmap(lambda c: robot_probability(h, v, w * c, mask, eta), out_axes=1)(
-                correctors
-            )  # (K, C, robots)
-            return threshold_bins(gamma, grid_q, uniform)
+        def one(targets, split):
+            result = search(targets, train_masks[split], history, neighbours, k_max, localised)
+            hits, valid = (
+                jnp.moveaxis(jnp.take(c, grid_k - 1, axis=-1), -1, 0)  # (K, n, M)
+                for c in robot_view(result, neighbours)
+            )
 
-        return part(total_robots, grid_alpha), part(partial_robots, grid_beta)
+            def part(robots, correctors):
+                h, v = hits[:, robots], valid[:, robots]
+                w, mask = weights[split][robots], neighbours.mask[robots]
+                eta = neighbours.eta[robots]
+                gamma = jax.vmap(lambda c: robot_probability(h, v, w * c, mask, eta), out_axes=1)(
+                    correctors
+                )  # (K, C, robots)
+                return threshold_bins(gamma, grid_q, uniform)
 
-    safe_split = jnp.maximum(job_split, 0)
-    bins = jax.vmap(one)(test_targets, safe_split)
-    updated = []
-    for acc, part_bins, code, correctors in zip(
-        accumulator, bins, codes, (grid_alpha, grid_beta), strict=True
-    ):
-        n_groups = acc.shape[3]
-        updated.append(
-            acc
-            + _histogram(
-                part_bins, code, job_split, n_splits, len(correctors), n_groups, len(grid_q)
+            return part(total_robots, grid_alpha), part(partial_robots, grid_beta)
+
+        bins = jax.vmap(one)(test_targets, jnp.maximum(job_split, 0))
+        return tuple(
+            _histogram(part_bins, code, job_split, n_splits, len(correctors), groups, len(grid_q))
+            for part_bins, code, correctors, groups in zip(
+                bins, codes, (grid_alpha, grid_beta), group_counts, strict=True
             )
         )
-    return tuple(updated)
+
+    run = over_jobs(jobs, mesh, n_shared=9, n_per_job=3, summed=True)
+    histograms = run(history, neighbours, train_masks, weights, grid_k, grid_alpha, grid_beta,
+                     grid_q, robots, test_targets, codes, job_split)  # fmt: skip
+    return tuple(acc + h for acc, h in zip(accumulator, histograms, strict=True))
 
 
 def _class_codes(truth, counted, robots, group_of_robot):
@@ -245,6 +251,7 @@ def sweep_counts(
     localised: bool = True,
     chunk: int = 8,
     on_chunk: Callable[[int, int], None] | None = None,
+    devices: int | None = None,
 ) -> SweepCounts:
     """Confusion counts of every grid point and iteration, one search per test configuration.
 
@@ -278,24 +285,33 @@ def sweep_counts(
         _class_codes(truth, counted, groups.partial_robots, groups.partial_onehot.argmax(axis=1)),
     )
     device_q = jnp.asarray(qs, dtype)
-    fixed = dict(
-        history=history,
-        neighbours=neighbours,
-        train_masks=splits.train_mask,
-        weights=weights,
-        grid_k=jnp.asarray(k_values, jnp.int32),
-        grid_alpha=jnp.asarray(alphas, dtype),
-        grid_beta=jnp.asarray(betas, dtype),
-        grid_q=device_q,
-        robots=(
-            jnp.asarray(groups.total_robots, jnp.int32),
-            jnp.asarray(groups.partial_robots, jnp.int32),
+    mesh = job_mesh(devices)
+    shared = replicate(
+        (
+            history,
+            neighbours,
+            splits.train_mask,
+            weights,
+            jnp.asarray(k_values, jnp.int32),
+            jnp.asarray(alphas, dtype),
+            jnp.asarray(betas, dtype),
+            device_q,
+            (
+                jnp.asarray(groups.total_robots, jnp.int32),
+                jnp.asarray(groups.partial_robots, jnp.int32),
+            ),
         ),
+        mesh,
+    )
+    fixed = dict(
         k_max=int(k_values.max()),
         localised=localised,
         uniform=is_uniform(np.asarray(device_q)),
         n_splits=iterations,
+        group_counts=(g_total, g_partial),
+        mesh=mesh,
     )
+    chunk = -(-chunk // device_count(mesh)) * device_count(mesh)
     n_jobs = len(flat_rows)
     for start in range(0, n_jobs, chunk):
         stop = min(start + chunk, n_jobs)
@@ -303,9 +319,10 @@ def sweep_counts(
         split = np.where(np.arange(start, start + chunk) < n_jobs, job_split[take], -1)
         accumulator = _sweep_chunk(
             accumulator,
-            test_targets=jnp.asarray(targets[flat_rows[take]], dtype),
-            codes=tuple(jnp.asarray(c[take]) for c in codes),
-            job_split=jnp.asarray(split, jnp.int32),
+            *shared,
+            jnp.asarray(targets[flat_rows[take]], dtype),
+            tuple(jnp.asarray(c[take]) for c in codes),
+            jnp.asarray(split, jnp.int32),
             **fixed,
         )
         if on_chunk is not None:

@@ -1,4 +1,5 @@
-"""The sharded search equals the single-device search exactly, on 4 forced host devices.
+"""On 4 forced host devices: the sharded search equals the single-device search exactly, and
+test configurations split over devices give the numbers of one device.
 
 JAX fixes its device count at start-up, so the check runs in a fresh interpreter with
 XLA_FLAGS=--xla_force_host_platform_device_count=4 (this proves correctness, not speed).
@@ -49,6 +50,30 @@ SCRIPT = textwrap.dedent(
         for a, b in zip(single, multi):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     print("SHARDED-EQUALS-SINGLE")
+
+    # test configurations split over the 4 devices (jaxknn.parallel) give the same numbers
+    from jaxknn.cv import cross_validate
+    from jaxknn.layout import neighbourhoods as layout_neighbourhoods
+    from jaxknn.predict import Setting
+    from jaxknn.sweep import Grid, make_groups, sweep_counts
+    rng = np.random.default_rng(9)
+    centers = layout("holes", 25, rng)
+    targets, converged, assigned = history(centers, 70, rng, duplicates=10)
+    hist = history_from_arrays(targets, converged, assigned)
+    nbh = layout_neighbourhoods(centers, PITCH)
+    nb = neighbour_arrays(nbh)
+    runs = [cross_validate(targets, converged, assigned, hist, nb, Setting(7, 0.9, 1.1, 0.5), 3,
+                           10, seed=2, chunk=6, devices=d) for d in (1, None)]
+    np.testing.assert_array_equal(runs[0].gamma, runs[1].gamma)
+    grid = Grid(np.arange(1, 9), np.array([0.8, 1.0, 1.2]), np.array([0.9, 1.1]),
+                np.array([0.4, 0.5, 0.6]))
+    splits = make_splits(split_keys(2, 3), 70, 10)
+    groups = make_groups(nbh.neighbour_count, nbh.total)
+    counts = [sweep_counts(hist, nb, groups, targets, converged, assigned, splits, grid, chunk=6,
+                           devices=d) for d in (1, None)]
+    for a, b in zip(*counts):
+        np.testing.assert_array_equal(a, b)
+    print("PARALLEL-JOBS-EQUAL")
     """
 )
 
@@ -61,3 +86,4 @@ def test_sharded_search_equals_single_device():
                           text=True, timeout=600)  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
     assert "SHARDED-EQUALS-SINGLE" in done.stdout
+    assert "PARALLEL-JOBS-EQUAL" in done.stdout

@@ -1,0 +1,54 @@
+"""Test configurations split over local devices (the cores of a CPU, or several accelerators).
+
+Every job (one test configuration) is independent, so a chunk of jobs is split evenly over a
+one-axis mesh with ``shard_map``; the history and the other shared arrays are replicated once.
+XLA's CPU TopK runs on one thread, so on a CPU exposed as several host devices
+(``--xla_force_host_platform_device_count``, which the ``jaxknn`` command sets to the number of
+cores) the cores work on different test configurations at once. Each job runs the same program
+as on one device, so results do not depend on the device count (tested).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+JOBS = "jobs"
+
+
+def job_mesh(devices: int | None = None) -> Mesh | None:
+    """A mesh over the first ``devices`` local devices (default all); None for a single one."""
+    local = jax.local_devices()
+    count = len(local) if devices is None else max(1, min(devices, len(local)))
+    return None if count == 1 else Mesh(np.asarray(local[:count]), (JOBS,))
+
+
+def device_count(mesh: Mesh | None) -> int:
+    return 1 if mesh is None else mesh.devices.size
+
+
+def replicate(tree, mesh: Mesh | None):
+    """Put shared arrays on every device of the mesh once (not once per chunk)."""
+    if mesh is None:
+        return tree
+    return jax.device_put(tree, NamedSharding(mesh, PartitionSpec()))
+
+
+def over_jobs(
+    function: Callable, mesh: Mesh | None, n_shared: int, n_per_job: int, summed: bool = False
+) -> Callable:
+    """``function(*shared, *per_job)`` with the per-job arguments' leading axis split over the
+    mesh; outputs are split the same way, or summed over devices with ``summed``."""
+    if mesh is None:
+        return function
+    specs = (PartitionSpec(),) * n_shared + (PartitionSpec(JOBS),) * n_per_job
+
+    def local(*args):
+        out = function(*args)
+        return jax.lax.psum(out, JOBS) if summed else out
+
+    out_spec = PartitionSpec() if summed else PartitionSpec(JOBS)
+    return jax.shard_map(local, mesh=mesh, in_specs=specs, out_specs=out_spec, check_vma=False)
