@@ -205,8 +205,12 @@ def one(spec):
     return out
 
 
+DEVICES = [os.cpu_count() or 1]  # host devices per JAX measurement, as the jaxknn command uses
+
+
 def run_one(spec, timeout=3600):
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    flags = f"--xla_force_host_platform_device_count={DEVICES[0]}"
+    env = dict(os.environ, PYTHONPATH=str(ROOT), XLA_FLAGS=flags)
     proc = subprocess.run(
         [sys.executable, str(HERE / "run.py"), "--one", json.dumps(spec)],
         capture_output=True,
@@ -245,8 +249,13 @@ def fit_exponent(xs, ys):
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument(
+        "--devices", type=int, default=os.cpu_count() or 1,
+        help="host devices for JAX (test configurations are split over them; default: cores)",
+    )  # fmt: skip
     parser.add_argument("--one")
     args = parser.parse_args()
+    DEVICES[0] = args.devices
     if args.one:
         print(json.dumps(one(json.loads(args.one))))
         return
@@ -254,7 +263,7 @@ def main():
     reps = 3 if quick else 5
     iterations = 3 if quick else 15
     lines = []
-    command = "python bench/run.py" + (" --quick" if quick else "")
+    command = "python bench/run.py" + (" --quick" if quick else "") + f" --devices {args.devices}"
     started = time.time()
     import jax
 
