@@ -72,11 +72,15 @@ def main() -> None:
         )  # fmt: skip
 
     def metrics():
-        grid_metrics(counts_holder["counts"], grid)
+        grid_metrics(counts_holder["counts"], grid, spread=False)
+
+    def metrics_spread():
+        grid_metrics(counts_holder["counts"], grid, spread=True)
 
     rows = []
     for name, fn in (("evaluate, k = 64", evaluate), ("sweep counts", sweep),
-                     ("sweep metric arrays", metrics)):  # fmt: skip
+                     ("sweep pooled metrics over the grid", metrics),
+                     ("mean / std arrays over the grid (for --out)", metrics_spread)):  # fmt: skip
         first, runs = timed(fn, args.repeats)
         rows.append((name, first, statistics.median(runs), runs))
     points = int(np.prod(grid.shape))
@@ -90,8 +94,9 @@ def main() -> None:
         print(f"| {name} | {first:.2f} | {median:.2f} | {', '.join(f'{r:.2f}' for r in runs)} |")
     evaluate_s = rows[0][2]
     sweep_s = rows[1][2] + rows[2][2]
-    print(f"\nsweep / evaluate = {sweep_s / evaluate_s:.2f} (counts alone "
-          f"{rows[1][2] / evaluate_s:.2f})")  # fmt: skip
+    print(f"\nsweep / evaluate = {sweep_s / evaluate_s:.2f} (counts and pooled metrics; "
+          f"counts alone {rows[1][2] / evaluate_s:.2f}; with the mean / std arrays of --out "
+          f"{(sweep_s + rows[3][2]) / evaluate_s:.2f})")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -448,7 +448,10 @@ def cmd_sweep(args: argparse.Namespace) -> dict:
             on_chunk=tick,
         )
     seconds = time.perf_counter() - started
-    summary = sweep_summary(counts, grid, groups, args.tpr_floor, records=args.json is not None)
+    summary = sweep_summary(
+        counts, grid, groups, args.tpr_floor, records=args.json is not None,
+        spread=args.json is not None or args.out is not None,
+    )  # fmt: skip
     best = summary["best"]["balanced_accuracy"]
     summary["baselines"] = compute_baselines(
         args, swarm, nb, neighbours, history, splits.test_rows,

@@ -65,7 +65,8 @@ def counts_and_rates(counts: dict[str, np.ndarray]) -> dict[str, float | int | N
     return {**values, **rates(*(values[name] for name in COUNT_NAMES))}
 
 
-def _mean_std(records: list[dict]) -> tuple[dict, dict]:
+def mean_std(records: list[dict]) -> tuple[dict, dict]:
+    """Mean and sample std (ddof = 1) of each metric over per-iteration records (None-aware)."""
     mean, std = {}, {}
     for name in METRIC_NAMES:
         values = [r[name] for r in records if r[name] is not None]
@@ -86,7 +87,7 @@ def metric_block(
         counts_and_rates({name: per_iteration[name][r] for name in COUNT_NAMES})
         for r in range(prediction.shape[0])
     ]
-    mean, std = _mean_std(iteration_records)
+    mean, std = mean_std(iteration_records)
     per_robot = confusion_counts(prediction, truth, counted, axis=(0, 1))
     robot_records = [
         rates(*(per_robot[name][j] for name in COUNT_NAMES)) for j in range(prediction.shape[2])
@@ -195,12 +196,16 @@ def rate_arrays(tp, fp, tn, fn, xp=np) -> dict:
     }
 
 
-def grid_metrics_traced(per_iteration: dict) -> dict:
-    """The body of :func:`grid_metric_arrays`, traceable inside a jitted program."""
+def grid_metrics_traced(per_iteration: dict, spread: bool = True) -> dict:
+    """From counts over (I, *grid): pooled counts and rates, and (with ``spread``) mean / std
+    across iterations (NaN-aware, ddof = 1, NaN with fewer than two defined values), each over
+    the grid. Traceable: run it inside a jitted program (see ``jaxknn.sweep.grid_metrics``)."""
     import jax.numpy as jnp
 
     pooled_counts = {name: jnp.sum(per_iteration[name], axis=0) for name in COUNT_NAMES}
     pooled = {**pooled_counts, **rate_arrays(*(pooled_counts[n] for n in COUNT_NAMES), xp=jnp)}
+    if not spread:
+        return {"pooled": pooled}
     values = {
         **{name: per_iteration[name].astype(jnp.float64) for name in COUNT_NAMES},
         **rate_arrays(*(per_iteration[n] for n in COUNT_NAMES), xp=jnp),
@@ -214,20 +219,6 @@ def grid_metrics_traced(per_iteration: dict) -> dict:
         squares = jnp.nansum((array - mean[name]) ** 2, axis=0)
         std[name] = jnp.where(defined > 1, jnp.sqrt(squares / jnp.maximum(defined - 1, 1)), jnp.nan)
     return {"pooled": pooled, "mean": mean, "std": std}
-
-
-def grid_metric_arrays(per_iteration: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
-    """From counts over (I, *grid): pooled counts and rates, and mean / std across iterations
-    (NaN-aware, ddof = 1, NaN with fewer than two defined values), each over the grid.
-
-    One fused XLA program in float64 (grids of millions of points take seconds, not minutes)."""
-    import jax
-
-    with jax.enable_x64(True):
-        arrays = jax.jit(grid_metrics_traced)(
-            {n: np.asarray(per_iteration[n]) for n in COUNT_NAMES}
-        )
-        return jax.tree_util.tree_map(np.asarray, arrays)
 
 
 def as_json_number(value) -> float | int | None:

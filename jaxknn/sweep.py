@@ -24,7 +24,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxknn.cv import Splits
-from jaxknn.metrics import as_json_number, grid_metrics_traced, rate_arrays
+from jaxknn.metrics import (
+    COUNT_NAMES,
+    as_json_number,
+    counts_and_rates,
+    grid_metrics_traced,
+    mean_std,
+    rate_arrays,
+)
 from jaxknn.parallel import device_count, job_mesh, over_jobs, replicate
 from jaxknn.predict import robot_probability, robot_view, training_weights
 from jaxknn.search import History, NeighbourArrays, search
@@ -369,11 +376,13 @@ def grid_confusion(counts: SweepCounts, grid: Grid) -> dict[str, np.ndarray]:
     return {"tp": tp, "fp": fp, "tn": negatives - fp, "fn": positives - tp}
 
 
-def grid_metrics(counts: SweepCounts, grid: Grid) -> dict[str, dict[str, np.ndarray]]:
-    """Pooled, mean and std metrics over (I, *grid.shape) as one fused float64 XLA program:
-    the (alpha, beta) grid is only ever formed inside it, never materialised per iteration."""
+def grid_metrics(
+    counts: SweepCounts, grid: Grid, spread: bool = True
+) -> dict[str, dict[str, np.ndarray]]:
+    """Pooled (and with ``spread`` mean and std) metrics over the grid as one fused float64 XLA
+    program: the (alpha, beta) grid is only formed inside it, never materialised per iteration."""
     with jax.enable_x64(True):
-        program = jax.jit(lambda c: grid_metrics_traced(grid_confusion(c, grid)))
+        program = jax.jit(lambda c: grid_metrics_traced(grid_confusion(c, grid), spread))
         arrays = program(SweepCounts(*(np.asarray(part) for part in counts)))
         return jax.tree_util.tree_map(np.asarray, arrays)
 
@@ -423,11 +432,34 @@ def group_confusion(counts: SweepCounts, grid: Grid, groups: Groups) -> dict[str
     return dict(sorted(result.items(), key=lambda item: int(item[0])))
 
 
+def point_iteration_counts(counts: SweepCounts, grid: Grid, index: tuple) -> dict:
+    """TP, FP, TN, FN per iteration (I,) at one grid index."""
+    if grid.paired:
+        k, a, q = index
+        b = a
+    else:
+        k, a, b, q = index
+    tp = counts.tp_total[:, k, a, q].sum(-1) + counts.tp_partial[:, k, b, q].sum(-1)
+    fp = counts.fp_total[:, k, a, q].sum(-1) + counts.fp_partial[:, k, b, q].sum(-1)
+    positives = counts.positives_total.sum(-1) + counts.positives_partial.sum(-1)
+    negatives = counts.negatives_total.sum(-1) + counts.negatives_partial.sum(-1)
+    return {"tp": tp, "fp": fp, "tn": negatives - fp, "fn": positives - tp}
+
+
 def sweep_summary(
-    counts: SweepCounts, grid: Grid, groups: Groups, tpr_floor: float, records: bool
+    counts: SweepCounts,
+    grid: Grid,
+    groups: Groups,
+    tpr_floor: float,
+    records: bool,
+    spread: bool | None = None,
 ) -> dict:
-    """Metric arrays over the grid, the best settings, and (optionally) one record per point."""
-    arrays = grid_metrics(counts, grid)
+    """Metric arrays over the grid, the best settings, and (optionally) one record per point.
+
+    Mean / std arrays over the whole grid are made with ``spread`` (default: with ``records``);
+    without them a record's mean and std are computed for that point alone."""
+    spread = records if spread is None else spread
+    arrays = grid_metrics(counts, grid, spread)
     by_group = {
         count: {**group, **rate_arrays(group["tp"], group["fp"], group["tn"], group["fn"])}
         for count, group in group_confusion(counts, grid, groups).items()
@@ -454,8 +486,16 @@ def sweep_summary(
         index = np.unravel_index(flat, grid.shape)
         block = {
             part: {name: as_json_number(a[index]) for name, a in arrays[part].items()}
-            for part in ("pooled", "mean", "std")
+            for part in arrays
         }
+        if not spread:
+            per_iteration = point_iteration_counts(counts, grid, index)
+            block["mean"], block["std"] = mean_std(
+                [
+                    counts_and_rates({name: per_iteration[name][r] for name in COUNT_NAMES})
+                    for r in range(len(per_iteration["tp"]))
+                ]
+            )
         block["by_neighbour_count"] = {
             count: {
                 **{name: as_json_number(a[index]) for name, a in group.items()},

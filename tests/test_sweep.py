@@ -296,3 +296,31 @@ def test_sweep_reports_baselines_on_the_same_splits(tmp_path):
     assert baselines["training_rate"] == unlocalised["baselines"]["training_rate"]
     for group in sweep["records"][0]["metrics"]["by_neighbour_count"].values():
         assert group["robots"] > 0
+
+
+def test_best_records_without_grid_spread_arrays_are_the_same(tmp_path):
+    from jaxknn.cv import make_splits, split_keys
+    from jaxknn.dataset import read_swarm
+    from jaxknn.layout import neighbourhoods
+    from jaxknn.search import history_from_arrays, neighbour_arrays
+    from jaxknn.sweep import Grid, make_groups, sweep_counts, sweep_summary
+
+    data = tmp_path / "d.h5"
+    write_foreign(data)
+    swarm = read_swarm(data)
+    nb = neighbourhoods(swarm.centers, swarm.pitch_mm)
+    history = history_from_arrays(swarm.targets, swarm.converged, swarm.assigned)
+    grid = Grid(np.arange(1, 8), np.array([0.8, 1.0, 1.2]), np.array([0.9, 1.1]),
+                np.array([0.4, 0.5, 0.6]))  # fmt: skip
+    groups = make_groups(nb.neighbour_count, nb.total)
+    counts = sweep_counts(history, neighbour_arrays(nb), groups, swarm.targets, swarm.converged,
+                          swarm.assigned, make_splits(split_keys(0, 4), 80, 9), grid)  # fmt: skip
+    full = sweep_summary(counts, grid, groups, 0.8, records=False, spread=True)
+    lean = sweep_summary(counts, grid, groups, 0.8, records=False, spread=False)
+    assert "mean" not in lean["arrays"]
+    for key, record in full["best"].items():
+        other = lean["best"][key]
+        assert other["metrics"]["pooled"] == record["metrics"]["pooled"]
+        for part in ("mean", "std"):
+            for name, value in record["metrics"][part].items():
+                assert other["metrics"][part][name] == pytest.approx(value, rel=1e-12), name
