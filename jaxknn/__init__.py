@@ -19,7 +19,9 @@ The three functions named like their modules are reached through them: ``jaxknn.
     sweep:    Grid, parse_range, make_groups, sweep_counts, grid_confusion
     tune:     TuningCounts, gamma_from_counts, soft_objective, (tune.tune)
     scale:    training_mesh, shard_history, sharded_search
-    simulate: simulate_batch, SimulationResult, random_targets, forward, inverse
+    simulate: simulate_batch, SimulationResult, controller_context, initial_state,
+              controller_step (one pure time step), controller_result, random_targets,
+              forward, inverse
 """
 
 from __future__ import annotations
@@ -46,7 +48,10 @@ _EXPORTS = {
     "jaxknn.sweep": ("Grid", "parse_range", "make_groups", "sweep_counts", "grid_confusion"),
     "jaxknn.tune": ("TuningCounts", "gamma_from_counts", "soft_objective"),
     "jaxknn.distributed": ("training_mesh", "shard_history", "sharded_search"),
-    "jaxknn.simulate": ("simulate_batch", "SimulationResult"),
+    "jaxknn.simulate": (
+        "simulate_batch", "SimulationResult", "ControllerContext", "ControllerState",
+        "controller_context", "initial_state", "controller_step", "controller_result",
+    ),
     "jaxknn.kinematics": ("random_targets", "forward", "inverse"),
 }  # fmt: skip
 _WHERE = {name: module for module, names in _EXPORTS.items() for name in names}

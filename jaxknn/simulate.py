@@ -7,7 +7,11 @@ function of the whole swarm's state; ``lax.scan`` runs the 208 steps of 0.25 s; 
 are processed together along a trailing batch axis, so every per-robot array is robot-major
 ``(n, B)`` and every per-neighbour array is ``(n, K, B)`` (a neighbour gather is then a row
 read).  ``simulate_batch`` is the public entry for arrays, ``simulate_to_file`` the resumable,
-chunked HDF5 writer of ``jaxknn.swarm/1`` files.
+chunked HDF5 writer of ``jaxknn.swarm/1`` files.  The step itself is public too, for use inside
+a caller's own ``jit`` / ``vmap`` / ``lax.scan``: ``controller_context`` (the fixed part of a
+run, a ``ControllerContext``), ``initial_state`` (a ``ControllerState``), ``controller_step``
+(one update) and ``controller_result`` (labels of the final state); ``simulate_batch`` is
+exactly these four composed.
 
 Controller, per robot ``i`` and step ``t`` (synchronous: everything reads step ``t``)
 -----------------------------------------------------------------------------------
@@ -106,6 +110,7 @@ Readings (where the spec or the original leaves a choice)
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -123,6 +128,12 @@ from . import kinematics as kin
 
 __all__ = [
     "SimulationResult",
+    "ControllerContext",
+    "ControllerState",
+    "controller_context",
+    "initial_state",
+    "controller_step",
+    "controller_result",
     "neighbour_arrays",
     "simulate_batch",
     "simulate_to_file",
@@ -204,25 +215,78 @@ class SimulationResult(NamedTuple):
     guard_hits: Array  # int32 (B,): how often the pole guard clamped delta^2 - 1
 
 
-class _State(NamedTuple):
-    a: Array
-    b: Array
-    va: Array
+class ControllerState(NamedTuple):
+    """State of the controller between two time steps; every field is robot-major ``(n, B)``.
+
+    Produced by ``initial_state`` and advanced by ``controller_step``; a pytree (``jit``,
+    ``vmap`` and ``lax.scan`` carry it as is).  ``controller_result`` turns the state after the
+    last step into a ``SimulationResult``.
+    """
+
+    a: Array  # float32, first joint angle (rad)
+    b: Array  # float32, second joint angle (rad)
+    va: Array  # float32, last commanded rate of the first joint (rad/s, unclamped)
     vb: Array
-    buf_a: Array  # (7, n, B) last commanded rates
+    buf_a: Array  # float32 (7, n, B) last commanded rates (reading 4)
     buf_b: Array
-    mean_a: Array
+    mean_a: Array  # float32, "6-step mean" speeds (reading 4)
     mean_b: Array
-    add_a: Array
+    add_a: Array  # float32, anti-stall offsets (reading 5)
     add_b: Array
-    arrived: Array
+    arrived: Array  # bool (reading 8)
     yield_to: Array  # int32, -1 = attracted
-    mem_pr: Array
+    mem_pr: Array  # float32, pressure remembered while yielding
     partner: Array  # int32, -1 = no deadlock
-    winner: Array
-    conv_since: Array
+    winner: Array  # bool, winner of its deadlock pair
+    conv_since: Array  # int32, steps after which it stayed converged, -1 = not converged
     min_d2: Array  # per robot, reduced over robots at the end
-    hits: Array
+    hits: Array  # int32, pole-guard clamps so far
+
+
+_State = ControllerState  # former private name
+
+
+_CONTEXT_DATA = (
+    "nbr", "nmask", "cx", "cy", "tx", "ty", "at", "bt", "ops", "assigned",
+    "opsN", "assignedN", "coefN", "txN", "tyN",
+)  # fmt: skip
+
+
+@partial(jax.tree_util.register_dataclass, data_fields=_CONTEXT_DATA, meta_fields=("l1", "l2"))
+@dataclasses.dataclass(frozen=True)
+class ControllerContext:
+    """Everything a run of the controller holds fixed: geometry, targets, priorities.
+
+    Robot-major, with the configurations along a *trailing* batch axis ``B``: per-robot
+    arrays are ``(n, B)``, per-neighbour arrays ``(n, K, B)`` (``K`` neighbour slots of
+    ``neighbour_arrays``).  A pytree whose array fields are leaves and whose arm lengths
+    ``l1, l2`` are static (part of the tree structure, so they stay Python floats under
+    ``jit``/``vmap``).  Build it with ``controller_context``; the ``*N`` fields are derived
+    (neighbour gathers of the others) and kept so that a step does not recompute them.
+
+    Batching: the ``B`` axis is the batch axis of one context (``controller_context`` takes
+    ``B`` configurations at once).  Contexts of the same swarm can also be stacked along a new
+    *leading* axis (``jax.tree.map(lambda *x: jnp.stack(x), *contexts)``, with the states
+    likewise) and mapped with ``jax.vmap`` over that axis.
+    """
+
+    nbr: Array  # int32 (n, K) neighbour indices (padding = the robot itself)
+    nmask: Array  # bool (n, K) valid neighbour slots
+    cx: Array  # float32 (n, 1) centres, mm
+    cy: Array
+    tx: Array  # float32 (n, B) target tips, mm (unassigned robots: the folded tip)
+    ty: Array
+    at: Array  # float32 (n, B) target angles, rad (unassigned robots: 0)
+    bt: Array
+    ops: Array  # float32 (n, B) dataset priorities
+    assigned: Array  # bool (n, B)
+    opsN: Array  # float32 (n, K, B) = ops[nbr]
+    assignedN: Array  # bool (n, K, B) = assigned[nbr]
+    coefN: Array  # float32 (n, K, B) = (ops[nbr] + CSTE_FORCE)^2 - D2_SQ, repulsion weights
+    txN: Array  # float32 (n, K, B) = tx[nbr]
+    tyN: Array
+    l1: float  # static, mm
+    l2: float
 
 
 class _Pts(NamedTuple):
@@ -316,33 +380,8 @@ def _deadlock_geometry(A: _Pts, N: _Pts, dist2=None) -> tuple[Array, Array, Arra
     return dead_a, dead_n, closest
 
 
-def _run(
-    nbr: Array,
-    nmask: Array,
-    cx: Array,
-    cy: Array,
-    tx: Array,
-    ty: Array,
-    at: Array,
-    bt: Array,
-    ops: Array,
-    assigned: Array,
-    *,
-    l1: float,
-    l2: float,
-    priority_layer: bool,
-    n_steps: int,
-    symmetric_dead_band: bool,
-    anti_stall: str,
-) -> SimulationResult:
-    """Simulate robot-major inputs: ``cx, cy (n, 1)``; targets etc. ``(n, B)``."""
-    n, B = tx.shape
-    f32 = jnp.float32
-    ridx = jnp.arange(n, dtype=jnp.int32)[:, None]  # (n, 1)
-    nbr3 = jnp.broadcast_to(nbr[:, :, None], (*nbr.shape, B))  # (n, K, B)
-    m3 = nmask[:, :, None]  # (n, K, 1)
-    K = nbr.shape[1]
-    kslot = jnp.arange(K, dtype=jnp.int32)[None, :, None]
+def _context_from_robot_major(nbr, nmask, cx, cy, tx, ty, at, bt, ops, assigned, *, l1, l2):
+    """The context of robot-major inputs ``cx, cy (n, 1)``; targets etc. ``(n, B)``."""
 
     def G(x):
         return x[nbr]  # (n, K, B)
@@ -352,268 +391,332 @@ def _run(
     coefN = (opsN + CSTE_FORCE) ** 2 - D2_SQ
     txN = G(tx)
     tyN = G(ty)
-    z_on2 = f32(Z_ON * Z_ON)
-    z_off2 = f32(Z_OFF * Z_OFF)
+    return ControllerContext(
+        nbr, nmask, cx, cy, tx, ty, at, bt, ops, assigned, opsN, assignedN, coefN, txN, tyN,
+        l1=float(l1), l2=float(l2),
+    )  # fmt: skip
 
-    def step(s: _State, t: Array):
-        a, b = s.a, s.b
-        ca, sa = jnp.cos(a), jnp.sin(a)
-        ang = a + b + jnp.pi
-        cs, ss = jnp.cos(ang), jnp.sin(ang)
-        jx = cx + l1 * ca
-        jy = cy + l1 * sa
-        mx = jx + 0.5 * l2 * cs
-        my = jy + 0.5 * l2 * ss
-        ex = jx + l2 * cs
-        ey = jy + l2 * ss
-        jax_ = -l1 * sa - l2 * ss  # J_a
-        jay = l1 * ca + l2 * cs
-        jbx = -l2 * ss  # J_b
-        jby = l2 * cs
-        ea = a - at
-        eb = b - bt
-        abs_eb = jnp.abs(eb)
-        mxN, myN, exN, eyN = G(mx), G(my), G(ex), G(ey)
-        own = ((jx, jy), (mx, my), (ex, ey))
-        cache = {}
 
-        def pair(p, q):
-            """(dx, dy, d^2) between own point p and every neighbour's point q (0 j, 1 m, 2 e)."""
-            if (p, q) not in cache:
-                nx, ny = ((jxN, jyN), (mxN, myN), (exN, eyN))[q]
-                dx = own[p][0][:, None] - nx
-                dy = own[p][1][:, None] - ny
-                cache[p, q] = (dx, dy, dx * dx + dy * dy)
-            return cache[p, q]
+def _check_anti_stall(anti_stall: str) -> None:
+    if anti_stall not in ("original", "second_joint"):
+        raise ValueError(f"anti_stall must be 'original' or 'second_joint', got {anti_stall!r}")
 
-        def dist2(p, q):
-            return pair(p, q)[2]
 
-        jxN, jyN = (G(jx), G(jy)) if priority_layer else (None, None)
-
-        yield_to, mem_pr, partner, winner = s.yield_to, s.mem_pr, s.partner, s.winner
-        attracted_prev = yield_to < 0
-        arrived = (
-            jnp.where(
-                abs_eb < ARRIVE_IN,
-                True,
-                jnp.where((abs_eb > ARRIVE_OUT) & attracted_prev, False, s.arrived),
-            )
-            & assigned
-        )
-
-        if priority_layer:
-            self_pts = _Pts(jx, jy, mx, my, ex, ey, tx, ty)
-            # -- end of existing deadlocks (evaluated from the winner's side) --
-            has_p = partner >= 0
-            pidx = jnp.where(has_p, partner, ridx)
-            P = _Pts(*(_take(v, pidx) for v in self_pts))
-            mutual = has_p & (_take(partner, pidx) == ridx)
-            Aw = _Pts(*(jnp.where(winner, u, v) for u, v in zip(self_pts, P, strict=True)))
-            Nl = _Pts(*(jnp.where(winner, v, u) for u, v in zip(self_pts, P, strict=True)))
-            dead_w, _, close_p = _deadlock_geometry(Aw, Nl)
-            end = (~dead_w) | (arrived & _take(arrived, pidx)) | (close_p > STOP_DEADLOCK**2)
-            end = end | ~mutual
-            ended = has_p & end
-            yield_to = jnp.where(ended & (yield_to == partner), -1, yield_to)
-            mem_pr = jnp.where(yield_to < 0, 0.0, mem_pr)
-            partner = jnp.where(ended, -1, partner)
-            winner = winner & (partner >= 0)
-            attracted1 = yield_to < 0
-
-            # -- new deadlocks between equal priorities --
-            free = (partner < 0) & assigned & attracted1
-            freeN = G(free)
-            amb = jnp.abs(s.mean_b)
-            slow_both = (amb < STALL_SPEED)[:, None] & (G(amb) < STALL_SPEED)
-            N = _Pts(jxN, jyN, mxN, myN, exN, eyN, txN, tyN)
-            S3 = _Pts(*(v[:, None, :] for v in self_pts))
-            dead_i, dead_j, close = _deadlock_geometry(S3, N, dist2)
-            z2 = z_on2
-            close_ij = (dist2(2, 0) < z2) & (dist2(2, 1) < z2)
-            close_ji = (dist2(0, 2) < z2) & (dist2(1, 2) < z2)
-            arrivedN = G(arrived)
-            base = m3 & free[:, None] & freeN & (ops[:, None] == opsN) & (t > DEADLOCK_FROM_STEP)
-            base = base & (close <= STOP_DEADLOCK**2)
-            cand = base & (
-                ((~arrived)[:, None] & (slow_both | close_ij) & dead_i)
-                | ((~arrivedN) & (slow_both | close_ji) & dead_j)
-            )
-            kc = jnp.min(jnp.where(cand, kslot, K), axis=1)
-            any_c = kc < K
-            kc = jnp.minimum(kc, K - 1)
-            choice = jnp.where(any_c, jnp.take_along_axis(nbr3, kc[:, None], 1)[:, 0], -1)
-            cidx = jnp.where(any_c, choice, ridx)
-            form = any_c & (_take(choice, cidx) == ridx)
-            dist_t = jnp.sqrt((ex - tx) ** 2 + (ey - ty) ** 2)
-            dist_c = _take(dist_t, cidx)
-            win = (dist_t > dist_c) | ((dist_t == dist_c) & (ridx < choice))
-            partner = jnp.where(form, choice, partner)
-            winner = jnp.where(form, win, winner)
-
-            # -- yielding to higher priorities (with chains) --
-            yielding1 = yield_to >= 0
-            rz = jnp.where(yielding1, STATUS_ZONE + STATUS_MARGIN, STATUS_ZONE)[:, None]
-            dz = jnp.minimum(
-                jnp.minimum(
-                    jnp.minimum(dist2(0, 2), dist2(0, 1)), jnp.minimum(dist2(1, 2), dist2(1, 1))
-                ),
-                jnp.minimum(dist2(2, 2), dist2(2, 1)),
-            )
-            yieldingN = G(yielding1)
-            eligible = (
-                m3 & (dz < rz * rz) & assignedN & ((~arrivedN) | yieldingN) & assigned[:, None]
-            )
-            pseudo = ops + winner.astype(f32)
-            is_partner = nbr3 == partner[:, None, :]
-            pres = jnp.where(yieldingN, G(mem_pr), jnp.where(is_partner, G(pseudo), opsN))
-            y_slot = nbr3 == yield_to[:, None, :]
-            stay = yielding1 & (eligible & y_slot).any(axis=1)
-            resist = jnp.where(
-                stay[:, None],
-                mem_pr[:, None],
-                jnp.where(is_partner, pseudo[:, None], ops[:, None]),
-            )
-            press = eligible & (pres > resist)
-            pm = jnp.where(press, pres, -jnp.inf)
-            best = jnp.max(pm, axis=1)
-            kp = jnp.min(jnp.where(press & (pm == best[:, None]), kslot, K), axis=1)
-            any_p = kp < K
-            kp = jnp.minimum(kp, K - 1)
-            new_y = jnp.where(
-                any_p,
-                jnp.take_along_axis(nbr3, kp[:, None], 1)[:, 0],
-                jnp.where(stay, yield_to, -1),
-            )
-            new_mem = jnp.where(any_p, best, jnp.where(stay, mem_pr, 0.0))
-            # a robot of a deadlock pair that yields to a third robot leaves the pair
-            partner = jnp.where((new_y >= 0) & (new_y != partner), -1, partner)
-            released = yielding1 & (new_y < 0)
-            for _ in range(CHAIN_DEPTH):
-                yv = new_y >= 0
-                yi = jnp.where(yv, new_y, ridx)
-                rel = yv & _take(released, yi) & (new_y == yield_to)
-                new_y = jnp.where(rel, -1, new_y)
-                new_mem = jnp.where(rel, 0.0, new_mem)
-                released = released | rel
-            yield_to, mem_pr = new_y, new_mem
-            # deadlock pairs are mutual
-            has_p = partner >= 0
-            pidx = jnp.where(has_p, partner, ridx)
-            partner = jnp.where(has_p & (_take(partner, pidx) == ridx), partner, -1)
-            winner = winner & (partner >= 0)
-            attracted = yield_to < 0
-        else:
-            attracted = jnp.ones_like(arrived)
-
-        # ---------------- rates ----------------
-        loser = (partner >= 0) & ~winner
-        pseudo = ops + winner.astype(f32)
-        fac = K_ATTR * (pseudo + CONST_ATTRACTIVE) / 2
-        on = attracted & ~loser & assigned
-        va = jnp.where(on & (jnp.abs(ea) > ATTR_TOL_A), -jnp.sign(ea) * fac, 0.0)
-        vb = jnp.where(on & (abs_eb > ATTR_TOL_B), -jnp.sign(eb) * fac, 0.0)
-
-        zone2 = jnp.where(G(arrived) & G(attracted), z_off2, z_on2)
-        fx = jnp.zeros_like(a)
-        fy = jnp.zeros_like(a)
-        hits = jnp.zeros((n, B), jnp.int32)
-        dmin2 = s.min_d2
-        for p_own, q_nbr, rep in ((2, 2, True), (2, 1, True), (1, 1, True), (1, 2, False)):
-            dx, dy, dd = pair(p_own, q_nbr)
-            dmin2 = jnp.minimum(dmin2, jnp.min(jnp.where(m3, dd, jnp.inf), axis=1))
-            if rep:
-                act = m3 & (dd < zone2)
-                q = dd - 1.0
-                hit = act & (q < GUARD_FLOOR)
-                q = jnp.maximum(q, GUARD_FLOOR)
-                w = jnp.where(act, coefN / (q * q), 0.0)
-                fx = fx + jnp.sum(w * dx, axis=1)
-                fy = fy + jnp.sum(w * dy, axis=1)
-                hits = hits + jnp.sum(hit, axis=1, dtype=jnp.int32)
-        va = va + K_REP * (fx * jax_ + fy * jay)
-        vb = vb + K_REP * (fx * jbx + fy * jby)
-
-        if priority_layer:
-            pidx = jnp.where(partner >= 0, partner, ridx)
-            ux = _take(tx, pidx) - ex
-            uy = _take(ty, pidx) - ey
-            un = jnp.sqrt(ux * ux + uy * uy)
-            ux = ux / un
-            uy = uy / un
-            ka = (VMAX_A + VMIN_A) / REPULSIVE_TARGET_FACTOR
-            kb = (VMAX_B + VMIN_B) / REPULSIVE_TARGET_FACTOR
-            va = jnp.where(loser, va - ka * (ux * jax_ + uy * jay), va)
-            vb = jnp.where(loser, vb - kb * (ux * jbx + uy * jby), vb)
-
-        # anti-stall
-        far = abs_eb > STALL_FAR
-        add_a, add_b = s.add_a, s.add_b
-        if anti_stall == "original":
-            slow_a = jnp.abs(s.mean_a) < STALL_SPEED
-            va = jnp.where(far & slow_a, va + add_a, va)
-            add_a = jnp.where(far & ~slow_a, s.mean_a + jnp.sign(s.mean_a) * STALL_SPEED, add_a)
-        slow_b = jnp.abs(s.mean_b) < STALL_SPEED
-        vb = jnp.where(far & slow_b, vb + add_b, vb)
-        add_b = jnp.where(far & ~slow_b, s.mean_b + jnp.sign(s.mean_b) * STALL_SPEED, add_b)
-
-        def shape_rate(v, prev, vmin, vmax):
-            rev = ((prev < 0) & (v > 0)) | ((prev > 0) & (v < 0))
-            v = jnp.where(rev, 0.0, v)
-            big = jnp.abs(prev) >= vmin
-            sp = jnp.where(big, prev, 1.0)
-            up = big & (jnp.abs(v) > jnp.abs(prev)) & ((v - prev) / sp > 0.2)
-            down = (
-                big
-                & (jnp.abs(v) > vmin / 2)
-                & (jnp.abs(v) < jnp.abs(prev))
-                & ((prev - v) / sp > 0.4)
-            )
-            v = jnp.where(up, 1.2 * prev, jnp.where(down, 0.8 * prev, v))
-            v = jnp.where(prev == 0, jnp.sign(v) * vmin, v)
-            v = jnp.where(t == 0, jnp.sign(v) * vmin, v)
-            v = jnp.clip(v, -vmax, vmax)
-            pos0 = (v >= 0) & (v < vmin / 2)
-            posm = (v > vmin / 2) & (v <= vmin)
-            if symmetric_dead_band:
-                neg0 = (v <= 0) & (v > -vmin / 2)
-                negm = (v < -vmin / 2) & (v >= -vmin)
-                return jnp.where(pos0 | neg0, 0.0, jnp.where(posm, vmin, jnp.where(negm, -vmin, v)))
-            neg0 = (v > -vmin) & (v <= 0)
-            return jnp.where(pos0 | neg0, 0.0, jnp.where(posm, vmin, v))
-
-        va = shape_rate(va, s.va, VMIN_A, VMAX_A)
-        vb = shape_rate(vb, s.vb, VMIN_B, VMAX_B)
-        va = jnp.where(assigned, va, 0.0)
-        vb = jnp.where(assigned, vb, 0.0)
-
-        a_new = jnp.clip(a + DT * va, *A_LIMITS)
-        b_new = jnp.clip(b + DT * vb, *B_LIMITS)
-        late = t >= MEAN_WINDOW + 1
-        mean_a = jnp.where(late, jnp.sum(s.buf_a, axis=0) / MEAN_WINDOW, s.mean_a)
-        mean_b = jnp.where(late, jnp.sum(s.buf_b, axis=0) / MEAN_WINDOW, s.mean_b)
-        buf_a = jnp.concatenate([s.buf_a[1:], va[None]], axis=0)
-        buf_b = jnp.concatenate([s.buf_b[1:], vb[None]], axis=0)
-        crit = (jnp.abs(a_new - at) < LABEL_TOL) & (jnp.abs(b_new - bt) < LABEL_TOL)
-        conv_since = jnp.where(crit, jnp.where(s.conv_since < 0, t + 1, s.conv_since), -1)
-        new = _State(
-            a_new, b_new, va, vb, buf_a, buf_b, mean_a, mean_b, add_a, add_b, arrived,
-            yield_to, mem_pr, partner, winner, conv_since,
-            dmin2, s.hits + hits,
-        )  # fmt: skip
-        return new, None
-
+def initial_state(context: ControllerContext) -> ControllerState:
+    """The state before the first step: all robots folded (angles 0), at rest, attracted."""
+    n, B = context.tx.shape
+    f32 = jnp.float32
     z = jnp.zeros((n, B), f32)
     buf0 = jnp.zeros((MEAN_WINDOW + 1, n, B), f32)
-    s0 = _State(
+    return ControllerState(
         z, z, z, z, buf0, buf0, z, z, z, z, jnp.zeros((n, B), bool),
         jnp.full((n, B), -1, jnp.int32), z, jnp.full((n, B), -1, jnp.int32),
         jnp.zeros((n, B), bool), jnp.full((n, B), -1, jnp.int32),
         jnp.full((n, B), jnp.inf, f32), jnp.zeros((n, B), jnp.int32),
     )  # fmt: skip
-    s, _ = lax.scan(step, s0, jnp.arange(n_steps, dtype=jnp.int32))
 
-    # final pose: closest approach and labels
+
+def controller_step(
+    context: ControllerContext,
+    state: ControllerState,
+    t: Array | int,
+    *,
+    priority_layer: bool = True,
+    symmetric_dead_band: bool = False,
+    anti_stall: str = "original",
+) -> ControllerState:
+    """One synchronous update of 0.25 s of the whole swarm: ``state`` at step ``t`` -> ``t + 1``.
+
+    A pure function (no side effects, no Python state), traceable under the user's ``jit``,
+    ``vmap`` and ``lax.scan``; ``t`` is the 0-based step index (an int32 scalar, may be traced).
+    ``simulate_batch`` is exactly ``lax.scan`` of this function over ``t = 0..n_steps-1`` from
+    ``initial_state(context)``, followed by ``controller_result``::
+
+        step = lambda s, t: (controller_step(ctx, s, t), None)
+        s, _ = lax.scan(step, initial_state(ctx), jnp.arange(N_STEPS, dtype=jnp.int32))
+        result = controller_result(ctx, s)
+
+    ``priority_layer``, ``symmetric_dead_band`` and ``anti_stall`` (``"original"`` or
+    ``"second_joint"``) are static Python options, as in ``simulate_batch``.  Shapes follow
+    ``ControllerContext``: robot-major ``(n, B)``, configurations along the trailing axis.
+    """
+    _check_anti_stall(anti_stall)
+    t = jnp.asarray(t, jnp.int32)
+    ctx = context
+    s = state
+    l1, l2 = ctx.l1, ctx.l2
+    nbr, nmask = ctx.nbr, ctx.nmask
+    cx, cy, tx, ty, at, bt = ctx.cx, ctx.cy, ctx.tx, ctx.ty, ctx.at, ctx.bt
+    ops, assigned = ctx.ops, ctx.assigned
+    opsN, assignedN, coefN, txN, tyN = ctx.opsN, ctx.assignedN, ctx.coefN, ctx.txN, ctx.tyN
+    n, B = tx.shape
+    f32 = jnp.float32
+    ridx = jnp.arange(n, dtype=jnp.int32)[:, None]  # (n, 1)
+    nbr3 = jnp.broadcast_to(nbr[:, :, None], (*nbr.shape, B))  # (n, K, B)
+    m3 = nmask[:, :, None]  # (n, K, 1)
+    K = nbr.shape[1]
+    kslot = jnp.arange(K, dtype=jnp.int32)[None, :, None]
+    z_on2 = f32(Z_ON * Z_ON)
+    z_off2 = f32(Z_OFF * Z_OFF)
+
+    def G(x):
+        return x[nbr]  # (n, K, B)
+
+    a, b = s.a, s.b
+    ca, sa = jnp.cos(a), jnp.sin(a)
+    ang = a + b + jnp.pi
+    cs, ss = jnp.cos(ang), jnp.sin(ang)
+    jx = cx + l1 * ca
+    jy = cy + l1 * sa
+    mx = jx + 0.5 * l2 * cs
+    my = jy + 0.5 * l2 * ss
+    ex = jx + l2 * cs
+    ey = jy + l2 * ss
+    jax_ = -l1 * sa - l2 * ss  # J_a
+    jay = l1 * ca + l2 * cs
+    jbx = -l2 * ss  # J_b
+    jby = l2 * cs
+    ea = a - at
+    eb = b - bt
+    abs_eb = jnp.abs(eb)
+    mxN, myN, exN, eyN = G(mx), G(my), G(ex), G(ey)
+    own = ((jx, jy), (mx, my), (ex, ey))
+    cache = {}
+
+    def pair(p, q):
+        """(dx, dy, d^2) between own point p and every neighbour's point q (0 j, 1 m, 2 e)."""
+        if (p, q) not in cache:
+            nx, ny = ((jxN, jyN), (mxN, myN), (exN, eyN))[q]
+            dx = own[p][0][:, None] - nx
+            dy = own[p][1][:, None] - ny
+            cache[p, q] = (dx, dy, dx * dx + dy * dy)
+        return cache[p, q]
+
+    def dist2(p, q):
+        return pair(p, q)[2]
+
+    jxN, jyN = (G(jx), G(jy)) if priority_layer else (None, None)
+
+    yield_to, mem_pr, partner, winner = s.yield_to, s.mem_pr, s.partner, s.winner
+    attracted_prev = yield_to < 0
+    arrived = (
+        jnp.where(
+            abs_eb < ARRIVE_IN,
+            True,
+            jnp.where((abs_eb > ARRIVE_OUT) & attracted_prev, False, s.arrived),
+        )
+        & assigned
+    )
+
+    if priority_layer:
+        self_pts = _Pts(jx, jy, mx, my, ex, ey, tx, ty)
+        # -- end of existing deadlocks (evaluated from the winner's side) --
+        has_p = partner >= 0
+        pidx = jnp.where(has_p, partner, ridx)
+        P = _Pts(*(_take(v, pidx) for v in self_pts))
+        mutual = has_p & (_take(partner, pidx) == ridx)
+        Aw = _Pts(*(jnp.where(winner, u, v) for u, v in zip(self_pts, P, strict=True)))
+        Nl = _Pts(*(jnp.where(winner, v, u) for u, v in zip(self_pts, P, strict=True)))
+        dead_w, _, close_p = _deadlock_geometry(Aw, Nl)
+        end = (~dead_w) | (arrived & _take(arrived, pidx)) | (close_p > STOP_DEADLOCK**2)
+        end = end | ~mutual
+        ended = has_p & end
+        yield_to = jnp.where(ended & (yield_to == partner), -1, yield_to)
+        mem_pr = jnp.where(yield_to < 0, 0.0, mem_pr)
+        partner = jnp.where(ended, -1, partner)
+        winner = winner & (partner >= 0)
+        attracted1 = yield_to < 0
+
+        # -- new deadlocks between equal priorities --
+        free = (partner < 0) & assigned & attracted1
+        freeN = G(free)
+        amb = jnp.abs(s.mean_b)
+        slow_both = (amb < STALL_SPEED)[:, None] & (G(amb) < STALL_SPEED)
+        N = _Pts(jxN, jyN, mxN, myN, exN, eyN, txN, tyN)
+        S3 = _Pts(*(v[:, None, :] for v in self_pts))
+        dead_i, dead_j, close = _deadlock_geometry(S3, N, dist2)
+        z2 = z_on2
+        close_ij = (dist2(2, 0) < z2) & (dist2(2, 1) < z2)
+        close_ji = (dist2(0, 2) < z2) & (dist2(1, 2) < z2)
+        arrivedN = G(arrived)
+        base = m3 & free[:, None] & freeN & (ops[:, None] == opsN) & (t > DEADLOCK_FROM_STEP)
+        base = base & (close <= STOP_DEADLOCK**2)
+        cand = base & (
+            ((~arrived)[:, None] & (slow_both | close_ij) & dead_i)
+            | ((~arrivedN) & (slow_both | close_ji) & dead_j)
+        )
+        kc = jnp.min(jnp.where(cand, kslot, K), axis=1)
+        any_c = kc < K
+        kc = jnp.minimum(kc, K - 1)
+        choice = jnp.where(any_c, jnp.take_along_axis(nbr3, kc[:, None], 1)[:, 0], -1)
+        cidx = jnp.where(any_c, choice, ridx)
+        form = any_c & (_take(choice, cidx) == ridx)
+        dist_t = jnp.sqrt((ex - tx) ** 2 + (ey - ty) ** 2)
+        dist_c = _take(dist_t, cidx)
+        win = (dist_t > dist_c) | ((dist_t == dist_c) & (ridx < choice))
+        partner = jnp.where(form, choice, partner)
+        winner = jnp.where(form, win, winner)
+
+        # -- yielding to higher priorities (with chains) --
+        yielding1 = yield_to >= 0
+        rz = jnp.where(yielding1, STATUS_ZONE + STATUS_MARGIN, STATUS_ZONE)[:, None]
+        dz = jnp.minimum(
+            jnp.minimum(
+                jnp.minimum(dist2(0, 2), dist2(0, 1)), jnp.minimum(dist2(1, 2), dist2(1, 1))
+            ),
+            jnp.minimum(dist2(2, 2), dist2(2, 1)),
+        )
+        yieldingN = G(yielding1)
+        eligible = m3 & (dz < rz * rz) & assignedN & ((~arrivedN) | yieldingN) & assigned[:, None]
+        pseudo = ops + winner.astype(f32)
+        is_partner = nbr3 == partner[:, None, :]
+        pres = jnp.where(yieldingN, G(mem_pr), jnp.where(is_partner, G(pseudo), opsN))
+        y_slot = nbr3 == yield_to[:, None, :]
+        stay = yielding1 & (eligible & y_slot).any(axis=1)
+        resist = jnp.where(
+            stay[:, None],
+            mem_pr[:, None],
+            jnp.where(is_partner, pseudo[:, None], ops[:, None]),
+        )
+        press = eligible & (pres > resist)
+        pm = jnp.where(press, pres, -jnp.inf)
+        best = jnp.max(pm, axis=1)
+        kp = jnp.min(jnp.where(press & (pm == best[:, None]), kslot, K), axis=1)
+        any_p = kp < K
+        kp = jnp.minimum(kp, K - 1)
+        new_y = jnp.where(
+            any_p,
+            jnp.take_along_axis(nbr3, kp[:, None], 1)[:, 0],
+            jnp.where(stay, yield_to, -1),
+        )
+        new_mem = jnp.where(any_p, best, jnp.where(stay, mem_pr, 0.0))
+        # a robot of a deadlock pair that yields to a third robot leaves the pair
+        partner = jnp.where((new_y >= 0) & (new_y != partner), -1, partner)
+        released = yielding1 & (new_y < 0)
+        for _ in range(CHAIN_DEPTH):
+            yv = new_y >= 0
+            yi = jnp.where(yv, new_y, ridx)
+            rel = yv & _take(released, yi) & (new_y == yield_to)
+            new_y = jnp.where(rel, -1, new_y)
+            new_mem = jnp.where(rel, 0.0, new_mem)
+            released = released | rel
+        yield_to, mem_pr = new_y, new_mem
+        # deadlock pairs are mutual
+        has_p = partner >= 0
+        pidx = jnp.where(has_p, partner, ridx)
+        partner = jnp.where(has_p & (_take(partner, pidx) == ridx), partner, -1)
+        winner = winner & (partner >= 0)
+        attracted = yield_to < 0
+    else:
+        attracted = jnp.ones_like(arrived)
+
+    # ---------------- rates ----------------
+    loser = (partner >= 0) & ~winner
+    pseudo = ops + winner.astype(f32)
+    fac = K_ATTR * (pseudo + CONST_ATTRACTIVE) / 2
+    on = attracted & ~loser & assigned
+    va = jnp.where(on & (jnp.abs(ea) > ATTR_TOL_A), -jnp.sign(ea) * fac, 0.0)
+    vb = jnp.where(on & (abs_eb > ATTR_TOL_B), -jnp.sign(eb) * fac, 0.0)
+
+    zone2 = jnp.where(G(arrived) & G(attracted), z_off2, z_on2)
+    fx = jnp.zeros_like(a)
+    fy = jnp.zeros_like(a)
+    hits = jnp.zeros((n, B), jnp.int32)
+    dmin2 = s.min_d2
+    for p_own, q_nbr, rep in ((2, 2, True), (2, 1, True), (1, 1, True), (1, 2, False)):
+        dx, dy, dd = pair(p_own, q_nbr)
+        dmin2 = jnp.minimum(dmin2, jnp.min(jnp.where(m3, dd, jnp.inf), axis=1))
+        if rep:
+            act = m3 & (dd < zone2)
+            q = dd - 1.0
+            hit = act & (q < GUARD_FLOOR)
+            q = jnp.maximum(q, GUARD_FLOOR)
+            w = jnp.where(act, coefN / (q * q), 0.0)
+            fx = fx + jnp.sum(w * dx, axis=1)
+            fy = fy + jnp.sum(w * dy, axis=1)
+            hits = hits + jnp.sum(hit, axis=1, dtype=jnp.int32)
+    va = va + K_REP * (fx * jax_ + fy * jay)
+    vb = vb + K_REP * (fx * jbx + fy * jby)
+
+    if priority_layer:
+        pidx = jnp.where(partner >= 0, partner, ridx)
+        ux = _take(tx, pidx) - ex
+        uy = _take(ty, pidx) - ey
+        un = jnp.sqrt(ux * ux + uy * uy)
+        ux = ux / un
+        uy = uy / un
+        ka = (VMAX_A + VMIN_A) / REPULSIVE_TARGET_FACTOR
+        kb = (VMAX_B + VMIN_B) / REPULSIVE_TARGET_FACTOR
+        va = jnp.where(loser, va - ka * (ux * jax_ + uy * jay), va)
+        vb = jnp.where(loser, vb - kb * (ux * jbx + uy * jby), vb)
+
+    # anti-stall
+    far = abs_eb > STALL_FAR
+    add_a, add_b = s.add_a, s.add_b
+    if anti_stall == "original":
+        slow_a = jnp.abs(s.mean_a) < STALL_SPEED
+        va = jnp.where(far & slow_a, va + add_a, va)
+        add_a = jnp.where(far & ~slow_a, s.mean_a + jnp.sign(s.mean_a) * STALL_SPEED, add_a)
+    slow_b = jnp.abs(s.mean_b) < STALL_SPEED
+    vb = jnp.where(far & slow_b, vb + add_b, vb)
+    add_b = jnp.where(far & ~slow_b, s.mean_b + jnp.sign(s.mean_b) * STALL_SPEED, add_b)
+
+    def shape_rate(v, prev, vmin, vmax):
+        rev = ((prev < 0) & (v > 0)) | ((prev > 0) & (v < 0))
+        v = jnp.where(rev, 0.0, v)
+        big = jnp.abs(prev) >= vmin
+        sp = jnp.where(big, prev, 1.0)
+        up = big & (jnp.abs(v) > jnp.abs(prev)) & ((v - prev) / sp > 0.2)
+        down = (
+            big & (jnp.abs(v) > vmin / 2) & (jnp.abs(v) < jnp.abs(prev)) & ((prev - v) / sp > 0.4)
+        )
+        v = jnp.where(up, 1.2 * prev, jnp.where(down, 0.8 * prev, v))
+        v = jnp.where(prev == 0, jnp.sign(v) * vmin, v)
+        v = jnp.where(t == 0, jnp.sign(v) * vmin, v)
+        v = jnp.clip(v, -vmax, vmax)
+        pos0 = (v >= 0) & (v < vmin / 2)
+        posm = (v > vmin / 2) & (v <= vmin)
+        if symmetric_dead_band:
+            neg0 = (v <= 0) & (v > -vmin / 2)
+            negm = (v < -vmin / 2) & (v >= -vmin)
+            return jnp.where(pos0 | neg0, 0.0, jnp.where(posm, vmin, jnp.where(negm, -vmin, v)))
+        neg0 = (v > -vmin) & (v <= 0)
+        return jnp.where(pos0 | neg0, 0.0, jnp.where(posm, vmin, v))
+
+    va = shape_rate(va, s.va, VMIN_A, VMAX_A)
+    vb = shape_rate(vb, s.vb, VMIN_B, VMAX_B)
+    va = jnp.where(assigned, va, 0.0)
+    vb = jnp.where(assigned, vb, 0.0)
+
+    a_new = jnp.clip(a + DT * va, *A_LIMITS)
+    b_new = jnp.clip(b + DT * vb, *B_LIMITS)
+    late = t >= MEAN_WINDOW + 1
+    mean_a = jnp.where(late, jnp.sum(s.buf_a, axis=0) / MEAN_WINDOW, s.mean_a)
+    mean_b = jnp.where(late, jnp.sum(s.buf_b, axis=0) / MEAN_WINDOW, s.mean_b)
+    buf_a = jnp.concatenate([s.buf_a[1:], va[None]], axis=0)
+    buf_b = jnp.concatenate([s.buf_b[1:], vb[None]], axis=0)
+    crit = (jnp.abs(a_new - at) < LABEL_TOL) & (jnp.abs(b_new - bt) < LABEL_TOL)
+    conv_since = jnp.where(crit, jnp.where(s.conv_since < 0, t + 1, s.conv_since), -1)
+    return ControllerState(
+        a_new, b_new, va, vb, buf_a, buf_b, mean_a, mean_b, add_a, add_b, arrived,
+        yield_to, mem_pr, partner, winner, conv_since,
+        dmin2, s.hits + hits,
+    )  # fmt: skip
+
+
+def controller_result(context: ControllerContext, state: ControllerState) -> SimulationResult:
+    """Labels and statistics of ``state`` after the last step, batch-major like ``simulate_batch``.
+
+    Adds the final pose to the closest approach and applies the ``LABEL_TOL`` criterion.
+    """
+    ctx, s = context, state
+    l1, l2 = ctx.l1, ctx.l2
+    cx, cy, at, bt, nbr = ctx.cx, ctx.cy, ctx.at, ctx.bt, ctx.nbr
+    m3 = ctx.nmask[:, :, None]
+
+    def G(x):
+        return x[nbr]
+
     ang = s.a + s.b + jnp.pi
     jx = cx + l1 * jnp.cos(s.a)
     jy = cy + l1 * jnp.sin(s.a)
@@ -637,22 +740,104 @@ def _run(
     )
 
 
+def _run(
+    ctx: ControllerContext,
+    *,
+    priority_layer: bool,
+    n_steps: int,
+    symmetric_dead_band: bool,
+    anti_stall: str,
+) -> SimulationResult:
+    """Scan ``controller_step`` over ``n_steps`` steps and label the final pose."""
+    kw = dict(
+        priority_layer=priority_layer, symmetric_dead_band=symmetric_dead_band,
+        anti_stall=anti_stall,
+    )  # fmt: skip
+
+    def step(s: ControllerState, t: Array):
+        return controller_step(ctx, s, t, **kw), None
+
+    s, _ = lax.scan(step, initial_state(ctx), jnp.arange(n_steps, dtype=jnp.int32))
+    return controller_result(ctx, s)
+
+
 _STATIC = ("l1", "l2", "priority_layer", "n_steps", "symmetric_dead_band", "anti_stall")
 
 
-@partial(jax.jit, static_argnames=_STATIC)
-def _simulate_jit(nbr, nmask, centers, targets, priority, parity, assigned, **kw):
-    l1, l2 = kw["l1"], kw["l2"]
+def _context_arrays(nbr, nmask, centers, targets, priority, parity, assigned, *, l1, l2):
+    """``ControllerContext`` of batch-major inputs: targets ``(B, n, 2)``, the others ``(B, n)``."""
     c = centers.astype(jnp.float32)
     folded = kin.folded_tip(c, l1, l2)
     tgt = jnp.where(assigned[..., None], targets.astype(jnp.float32), folded[None])
     at, bt = kin.inverse(c[None], tgt, l1, l2, parity)
     at = jnp.where(assigned, at, 0.0)
     bt = jnp.where(assigned, bt, 0.0)
-    return _run(
+    return _context_from_robot_major(
         nbr, nmask, c[:, 0:1], c[:, 1:2], tgt[..., 0].T, tgt[..., 1].T, at.T, bt.T,
-        priority.astype(jnp.float32).T, assigned.T, **kw,
+        priority.astype(jnp.float32).T, assigned.T, l1=l1, l2=l2,
     )  # fmt: skip
+
+
+_context_jit = jax.jit(_context_arrays, static_argnames=("l1", "l2"))
+
+
+@partial(jax.jit, static_argnames=_STATIC)
+def _simulate_jit(nbr, nmask, centers, targets, priority, parity, assigned, **kw):
+    l1, l2 = kw.pop("l1"), kw.pop("l2")
+    ctx = _context_arrays(nbr, nmask, centers, targets, priority, parity, assigned, l1=l1, l2=l2)
+    return _run(ctx, **kw)
+
+
+def _prepare(targets, centers, l1, l2, priority, parity, assigned, anti_stall=None):
+    """Validated inputs and neighbour lists of ``simulate_batch`` / ``controller_context``."""
+    targets = jnp.asarray(targets, jnp.float32)
+    if targets.ndim != 3 or targets.shape[-1] != 2:
+        raise ValueError(f"targets must have shape (B, n, 2), got {targets.shape}")
+    B, n, _ = targets.shape
+    centers_np = np.asarray(centers, np.float64)
+    if centers_np.shape != (n, 2):
+        raise ValueError(f"centers must have shape ({n}, 2), got {centers_np.shape}")
+    if anti_stall is not None:
+        _check_anti_stall(anti_stall)
+
+    def opt(x, default, dtype):
+        if x is None:
+            return jnp.full((B, n), default, dtype)
+        x = jnp.asarray(x, dtype)
+        if x.shape != (B, n):
+            raise ValueError(f"expected shape ({B}, {n}), got {x.shape}")
+        return x
+
+    priority = opt(priority, 1, jnp.int32)
+    parity = opt(parity, 1, jnp.int32)
+    assigned = opt(assigned, True, bool)
+    nbr, nmask = neighbour_arrays(centers_np, neighbour_radius(l1, l2))
+    return (
+        jnp.asarray(nbr), jnp.asarray(nmask), jnp.asarray(centers_np, jnp.float32),
+        targets, priority, parity, assigned,
+    )  # fmt: skip
+
+
+def controller_context(
+    targets: np.ndarray | Array,
+    centers: np.ndarray | Array,
+    l1: float,
+    l2: float,
+    priority: np.ndarray | Array | None = None,
+    parity: np.ndarray | Array | None = None,
+    assigned: np.ndarray | Array | None = None,
+) -> ControllerContext:
+    """The fixed part of a run of ``B`` configurations, for ``controller_step``.
+
+    Arguments as ``simulate_batch``: ``targets (B, n, 2)`` mm; ``centers (n, 2)``;
+    ``priority (B, n)`` 1..4 (default 1); ``parity (B, n)`` +1 / -1 (default +1);
+    ``assigned (B, n)`` bool (default True).  ``centers``, ``l1`` and ``l2`` must be concrete
+    (the neighbour lists are built with NumPy); ``targets``, ``priority``, ``parity`` and
+    ``assigned`` may be traced.  The result is robot-major: configurations along the trailing
+    axis (see ``ControllerContext``).
+    """
+    args = _prepare(targets, centers, l1, l2, priority, parity, assigned)
+    return _context_jit(*args, l1=float(l1), l2=float(l2))
 
 
 def simulate_batch(
@@ -674,32 +859,12 @@ def simulate_batch(
     ``targets (B, n, 2)`` mm; ``centers (n, 2)``; ``priority (B, n)`` 1..4 (default 1);
     ``parity (B, n)`` +1 right-armed / -1 left-armed (default +1); ``assigned (B, n)`` bool
     (default True; unassigned robots stay folded).  One compilation per ``(B, n)`` shape.
+    The same run, step by step: ``controller_context``, ``initial_state``, ``controller_step``
+    (``n_steps`` times) and ``controller_result``.
     """
-    targets = jnp.asarray(targets, jnp.float32)
-    if targets.ndim != 3 or targets.shape[-1] != 2:
-        raise ValueError(f"targets must have shape (B, n, 2), got {targets.shape}")
-    B, n, _ = targets.shape
-    centers_np = np.asarray(centers, np.float64)
-    if centers_np.shape != (n, 2):
-        raise ValueError(f"centers must have shape ({n}, 2), got {centers_np.shape}")
-    if anti_stall not in ("original", "second_joint"):
-        raise ValueError(f"anti_stall must be 'original' or 'second_joint', got {anti_stall!r}")
-
-    def opt(x, default, dtype):
-        if x is None:
-            return jnp.full((B, n), default, dtype)
-        x = jnp.asarray(x, dtype)
-        if x.shape != (B, n):
-            raise ValueError(f"expected shape ({B}, {n}), got {x.shape}")
-        return x
-
-    priority = opt(priority, 1, jnp.int32)
-    parity = opt(parity, 1, jnp.int32)
-    assigned = opt(assigned, True, bool)
-    nbr, nmask = neighbour_arrays(centers_np, neighbour_radius(l1, l2))
+    args = _prepare(targets, centers, l1, l2, priority, parity, assigned, anti_stall)
     return _simulate_jit(
-        jnp.asarray(nbr), jnp.asarray(nmask), jnp.asarray(centers_np, jnp.float32),
-        targets, priority, parity, assigned,
+        *args,
         l1=float(l1), l2=float(l2), priority_layer=bool(priority_layer), n_steps=int(n_steps),
         symmetric_dead_band=bool(symmetric_dead_band), anti_stall=anti_stall,
     )  # fmt: skip
