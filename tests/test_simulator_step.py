@@ -7,18 +7,9 @@ import pytest
 from jax import lax
 
 from jaxknn import simulate as sim
+from jaxknn.layout import hex_lattice
 
 L1, L2, PITCH = 8.0, 17.0, 25.26
-
-
-def hex_lattice(n, pitch=PITCH):
-    """The n points of a hexagonal lattice nearest the origin (test-local helper)."""
-    r = int(np.ceil(np.sqrt(n))) + 3
-    i, j = np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1))
-    pts = np.stack([pitch * (i + 0.5 * j), pitch * np.sqrt(3) / 2 * j], -1).reshape(-1, 2)
-    d = np.round(np.hypot(pts[:, 0], pts[:, 1]), 6)
-    order = np.lexsort((np.arctan2(pts[:, 1], pts[:, 0]), d))
-    return pts[order[:n]]
 
 
 @pytest.fixture(scope="module")
