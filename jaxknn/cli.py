@@ -896,6 +896,22 @@ def use_every_core(argv: Sequence[str]) -> None:
         os.environ["XLA_FLAGS"] = f"{flags} {count}".strip()
 
 
+def use_compilation_cache() -> None:
+    """JAX's persistent compilation cache, on by default in a user cache folder
+    (``$JAXKNN_COMPILATION_CACHE``, or ``$XDG_CACHE_HOME/jaxknn/xla``, or ``~/.cache/jaxknn/xla``;
+    ``JAXKNN_COMPILATION_CACHE=off`` disables it), so repeated commands skip compilation."""
+    import jax
+
+    folder = os.environ.get("JAXKNN_COMPILATION_CACHE")
+    if folder == "off" or jax.config.jax_compilation_cache_dir:
+        return
+    if folder is None:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        folder = os.path.join(base, "jaxknn", "xla")
+    jax.config.update("jax_compilation_cache_dir", folder)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     use_every_core(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
@@ -907,6 +923,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from jaxknn.dataset import DatasetError
     from jaxknn.sweep import GridTooLarge
 
+    if args.command in PARALLEL_COMMANDS:
+        use_compilation_cache()
     if getattr(args, "float64", False):
         import jax
 
