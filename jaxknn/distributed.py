@@ -26,8 +26,7 @@ from jaxknn.search import (
     History,
     NeighbourArrays,
     SearchResult,
-    neighbourhood_distances,
-    robot_distances,
+    masked_distances,
 )
 
 AXIS = "train"
@@ -88,12 +87,7 @@ def _sharded(test_targets, train_masks, history, neighbours, k_max, mesh, locali
         offset = jax.lax.axis_index(AXIS) * local_rows
 
         def one(targets, mask):
-            distances = robot_distances(targets, history)
-            if localised:
-                delta = neighbourhood_distances(distances, neighbours)
-            else:
-                delta = jnp.sum(distances, axis=0, keepdims=True)
-            delta = jnp.where(mask[None, :], delta, jnp.inf)
+            delta = masked_distances(targets, mask, history, neighbours, localised)
             values, rows = jax.lax.top_k(-delta, k_local)
             rows = jnp.broadcast_to(rows, (targets.shape[0], k_local))
             values = jnp.broadcast_to(values, rows.shape)

@@ -146,13 +146,15 @@ def _merge_smallest(
     return jnp.take_along_axis(both, keep, axis=-1), merged_rows
 
 
-def _delta(
+def masked_distances(
     test_targets: jax.Array,
     train_mask: jax.Array,
     history: History,
     neighbours: NeighbourArrays,
     localised: bool,
 ) -> jax.Array:
+    """Delta_p(T, i) over all N rows, ``(n, N)`` (``(1, N)`` for the global Delta), +inf on the
+    rows outside ``train_mask``: what every top-k here (and the sharded one) selects from."""
     distances = robot_distances(test_targets, history)
     if localised:
         delta = neighbourhood_distances(distances, neighbours)
@@ -192,7 +194,7 @@ def _chunked_rows(
 
     def step(carry, item):
         x, y, mask, start = item
-        delta = _delta(test_targets, mask, part._replace(x=x, y=y), neighbours, localised)
+        delta = masked_distances(test_targets, mask, part._replace(x=x, y=y), neighbours, localised)
         local = smallest_rows(delta, min(k_max, chunk))
         values = jnp.take_along_axis(delta, local, axis=-1)
         if local.shape[-1] < k_max:
@@ -239,7 +241,7 @@ def search(
     if n_configs > chunk:
         rows = _chunked_rows(test_targets, train_mask, history, neighbours, k_max, localised, chunk)
     else:
-        delta = _delta(test_targets, train_mask, history, neighbours, localised)
+        delta = masked_distances(test_targets, train_mask, history, neighbours, localised)
         rows = smallest_rows(delta, k_max)
     rows = jnp.broadcast_to(rows, (n, k_max))
     members = neighbours.index[:, :, None]

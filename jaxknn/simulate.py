@@ -951,7 +951,7 @@ def simulate_to_file(
             raise ValueError(f"targets must have shape (N, {n}, 2), got {targets.shape}")
         N = targets.shape[0]
 
-    def opt(x, default, dtype):
+    def opt(x, dtype):
         if x is None:
             return None
         x = np.asarray(x, dtype)
@@ -959,9 +959,9 @@ def simulate_to_file(
             raise ValueError(f"expected shape ({N}, {n}), got {x.shape}")
         return x
 
-    parity = opt(parity, 1, np.int8)
-    priority = opt(priority, 1, np.int8)
-    assigned = opt(assigned, True, bool)
+    parity = opt(parity, np.int8)  # None: the format's default, filled in per chunk
+    priority = opt(priority, np.int8)
+    assigned = opt(assigned, bool)
     if N <= 0 or n <= 0:
         raise ValueError(f"need at least one configuration and one robot, got N={N}, n={n}")
     if chunk < 1 or batch < 1:
