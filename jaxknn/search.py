@@ -15,12 +15,14 @@ Training arrays are robot-major, ``(n, N)``: a neighbourhood's gather is a conti
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxknn import native
 from jaxknn.layout import Neighbourhoods
 
 
@@ -208,6 +210,49 @@ def _chunked_rows(
     return rows
 
 
+def xla_nearest_rows(
+    test_targets: jax.Array,
+    train_mask: jax.Array,
+    history: History,
+    neighbours: NeighbourArrays,
+    k_max: int,
+    localised: bool = True,
+) -> jax.Array:
+    """The top-``k_max`` rows as XLA array operations (any platform): ``(n, k_max)``, or
+    ``(1, k_max)`` for the global Delta; the training axis in chunks when N is large."""
+    n, n_configs = history.x.shape
+    chunk = max(_CHUNK_ELEMENTS // n, 4 * k_max)
+    if n_configs > chunk:
+        return _chunked_rows(test_targets, train_mask, history, neighbours, k_max, localised, chunk)
+    delta = masked_distances(test_targets, train_mask, history, neighbours, localised)
+    return smallest_rows(delta, k_max)
+
+
+def nearest_rows(
+    test_targets: jax.Array,
+    train_mask: jax.Array,
+    history: History,
+    neighbours: NeighbourArrays,
+    k_max: int,
+    localised: bool = True,
+) -> jax.Array:
+    """The top-``k_max`` rows of every neighbourhood: on a CPU by the fused kernel of
+    :mod:`jaxknn.native` when it is available, else (and on accelerators) by
+    :func:`xla_nearest_rows`. Both give the same rows."""
+    xla = partial(
+        xla_nearest_rows, history=history, neighbours=neighbours, k_max=k_max, localised=localised
+    )
+    if not (localised and native.available()):
+        return xla(test_targets, train_mask)
+
+    def fused(test_targets: jax.Array, train_mask: jax.Array) -> jax.Array:
+        return native.nearest_rows(
+            test_targets, train_mask, history.x, history.y, neighbours.index, neighbours.mask, k_max
+        )
+
+    return jax.lax.platform_dependent(test_targets, train_mask, cpu=fused, default=xla)
+
+
 def _cumulative(flags: jax.Array) -> jax.Array:
     """Inclusive running count along the last axis, as int32 (a small matmul for short rows)."""
     k = flags.shape[-1]
@@ -236,13 +281,8 @@ def search(
     (see :func:`smallest_rows`); for large N the training axis is processed in chunks whose
     partial results are merged exactly, so memory does not grow with n * N.
     """
-    n, n_configs = history.x.shape
-    chunk = max(_CHUNK_ELEMENTS // n, 4 * k_max)
-    if n_configs > chunk:
-        rows = _chunked_rows(test_targets, train_mask, history, neighbours, k_max, localised, chunk)
-    else:
-        delta = masked_distances(test_targets, train_mask, history, neighbours, localised)
-        rows = smallest_rows(delta, k_max)
+    n = history.x.shape[0]
+    rows = nearest_rows(test_targets, train_mask, history, neighbours, k_max, localised)
     rows = jnp.broadcast_to(rows, (n, k_max))
     members = neighbours.index[:, :, None]
     assigned = history.assigned[members, rows[:, None, :]]

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxknn import native
 from jaxknn import search as search_module
 from jaxknn.layout import neighbourhoods
 from jaxknn.search import (
@@ -70,15 +71,17 @@ CASES = [
 
 
 @pytest.mark.parametrize("kind,n,n_configs,tied,localised,dtype", CASES)
-@pytest.mark.parametrize("chunked", [False, True])
-def test_search_equals_plain_top_k(
-    kind, n, n_configs, tied, localised, dtype, chunked, monkeypatch
-):
+@pytest.mark.parametrize("path", ["native", "xla", "xla-chunked"])
+def test_search_equals_plain_top_k(kind, n, n_configs, tied, localised, dtype, path, monkeypatch):
     hist, nb, tests, masks = _case(kind, n, n_configs, tied, n + n_configs, dtype)
-    if chunked:  # force training chunks of max(elements // n, 4 k) rows, merged exactly
+    if path == "native" and not native.available():
+        pytest.skip("the fused CPU kernel could not be built here")
+    if path != "native":
+        monkeypatch.setattr(native, "available", lambda: False)
+    if path == "xla-chunked":  # force training chunks of max(elements // n, 4 k) rows, merged exactly
         monkeypatch.setattr(search_module, "_CHUNK_ELEMENTS", 37 * n)
     min_train = int(np.asarray(masks).sum(axis=1).min())
-    for k in (1, 13, min_train):
+    for k in (1, 13, min_train, min_train + 3):  # beyond the training rows: masked rows, in order
         fast = jax.jit(jax.vmap(lambda t, m, k=k: search(t, m, hist, nb, k, localised)))
         slow = jax.jit(jax.vmap(lambda t, m, k=k: plain_search(t, m, hist, nb, k, localised)))
         _assert_same(fast(tests, masks), slow(tests, masks))
