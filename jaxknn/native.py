@@ -1,4 +1,4 @@
-"""The fused CPU search kernel (``native/nearest.cc``): built on first use, called through XLA's FFI.
+"""The fused CPU search kernel (``native/nearest.cc``), built on first use, called through XLA FFI.
 
 On a CPU, XLA runs the search as separate passes over (n, N) arrays (distances, one gather per
 neighbourhood member, the mask) and a single-threaded TopK; the kernel does distances,

@@ -14,8 +14,22 @@ from jaxknn.layout import hex_lattice
 
 def test_simulate_info_show_and_refusals(tmp_path, capsys):
     out = tmp_path / "sim.h5"
-    argv = ["simulate", "--swarm", "7", "--configs", "6", "--seed", "2", "--chunk", "4",
-            "-o", str(out), "--quiet", "--json", str(tmp_path / "s.json")]
+    argv = [
+        "simulate",
+        "--swarm",
+        "7",
+        "--configs",
+        "6",
+        "--seed",
+        "2",
+        "--chunk",
+        "4",
+        "-o",
+        str(out),
+        "--quiet",
+        "--json",
+        str(tmp_path / "s.json"),
+    ]
     assert main(argv) == 0
     swarm = read_swarm(out, require_labels=True)
     assert swarm.n_configs == 6 and swarm.n_robots == 7 and swarm.seed == 2
@@ -34,21 +48,61 @@ def test_simulate_info_show_and_refusals(tmp_path, capsys):
 
     # an unfinished file made with other arguments is refused, not mixed in
     partial = tmp_path / "other.h5.partial"
-    assert main(["simulate", "--swarm", "7", "--configs", "6", "--seed", "2", "-o",
-                 str(tmp_path / "other.h5"), "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--swarm",
+                "7",
+                "--configs",
+                "6",
+                "--seed",
+                "2",
+                "-o",
+                str(tmp_path / "other.h5"),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     (tmp_path / "other.h5").rename(partial)
     with h5py.File(partial, "r+") as f:
         f.attrs["completed_configs"] = 2
-    code = main(["simulate", "--swarm", "7", "--configs", "6", "--seed", "3", "-o",
-                 str(tmp_path / "other.h5"), "--quiet"])
+    code = main(
+        [
+            "simulate",
+            "--swarm",
+            "7",
+            "--configs",
+            "6",
+            "--seed",
+            "3",
+            "-o",
+            str(tmp_path / "other.h5"),
+            "--quiet",
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 2 and "seed" in err and err.count("\n") == 1
     # the same arguments resume it, and give the file an uninterrupted run gives
-    assert main(["simulate", "--swarm", "7", "--configs", "6", "--seed", "2", "-o",
-                 str(tmp_path / "other.h5"), "--quiet"]) == 0
-    np.testing.assert_array_equal(
-        read_swarm(tmp_path / "other.h5").converged, swarm.converged
+    assert (
+        main(
+            [
+                "simulate",
+                "--swarm",
+                "7",
+                "--configs",
+                "6",
+                "--seed",
+                "2",
+                "-o",
+                str(tmp_path / "other.h5"),
+                "--quiet",
+            ]
+        )
+        == 0
     )
+    np.testing.assert_array_equal(read_swarm(tmp_path / "other.h5").converged, swarm.converged)
 
 
 def test_simulate_plan_honours_assigned_and_layout(tmp_path):

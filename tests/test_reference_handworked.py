@@ -192,18 +192,48 @@ def test_predict_top_k_exact_tie_goes_to_lower_row():
     test = np.array([[[0.0, 0.0]]])
     assigned = np.ones((3, 1), dtype=bool)
     # labels 0, 1, 1: u = 2, v = 1, w = 2. Row 0 only: c1 = 0, c0 = 1 -> 0 / (0 + 2) = 0
-    g, y = ref.predict(train, np.array([[0], [1], [1]]), assigned, test, centers, 1.0,
-                       k=1, alpha=1.0, beta=1.0, q=0.5)
+    g, y = ref.predict(
+        train,
+        np.array([[0], [1], [1]]),
+        assigned,
+        test,
+        centers,
+        1.0,
+        k=1,
+        alpha=1.0,
+        beta=1.0,
+        q=0.5,
+    )
     np.testing.assert_array_equal(g, [[0.0]])
     np.testing.assert_array_equal(y, [[0]])
     # labels 1, 0, 1: same weights. Row 0 only: c1 = 1, c0 = 0 -> 1
-    g, y = ref.predict(train, np.array([[1], [0], [1]]), assigned, test, centers, 1.0,
-                       k=1, alpha=1.0, beta=1.0, q=0.5)
+    g, y = ref.predict(
+        train,
+        np.array([[1], [0], [1]]),
+        assigned,
+        test,
+        centers,
+        1.0,
+        k=1,
+        alpha=1.0,
+        beta=1.0,
+        q=0.5,
+    )
     np.testing.assert_array_equal(g, [[1.0]])
     np.testing.assert_array_equal(y, [[1]])
     # k = 2 takes rows 0, 1 (not 2): labels 1, 0 -> c1 = 1, c0 = 1, w = 2 -> 1 / 3
-    g, _ = ref.predict(train, np.array([[1], [0], [1]]), assigned, test, centers, 1.0,
-                       k=2, alpha=1.0, beta=1.0, q=0.5)
+    g, _ = ref.predict(
+        train,
+        np.array([[1], [0], [1]]),
+        assigned,
+        test,
+        centers,
+        1.0,
+        k=2,
+        alpha=1.0,
+        beta=1.0,
+        q=0.5,
+    )
     assert g[0, 0] == 1.0 / 3.0
 
 
@@ -211,12 +241,14 @@ def test_predict_k_validation():
     train, labels, assigned = line_train()
     for k in (0, 5):
         with pytest.raises(ValueError, match="k"):
-            ref.predict(train, labels, assigned, line_test(), LINE, 1.0,
-                        k=k, alpha=1.0, beta=1.0, q=0.5)
+            ref.predict(
+                train, labels, assigned, line_test(), LINE, 1.0, k=k, alpha=1.0, beta=1.0, q=0.5
+            )
     # k = N = 4 is allowed: every neighbourhood takes all rows, Gamma_hat = u / (u + w v)
     # = 1 / (1 + w') when w = u / v: robots 0, 2 -> 1/2; robot 1: 3 / (3 + 3 * 1) = 1/2
-    g, _ = ref.predict(train, labels, assigned, line_test(), LINE, 1.0,
-                       k=4, alpha=1.0, beta=1.0, q=0.5)
+    g, _ = ref.predict(
+        train, labels, assigned, line_test(), LINE, 1.0, k=4, alpha=1.0, beta=1.0, q=0.5
+    )
     np.testing.assert_array_equal(g, [[0.5, 0.5, 0.5]])
 
 
@@ -231,8 +263,9 @@ def test_line_localised_k2():
     # nu(2): j1 labels 1,1 -> 1; j2 labels 1,0 -> 1/(1+1) = 1/2
     # Gamma = [(1/2 + 1/2)/2, (1/4 + 1/4 + 1)/3, (1 + 1/2)/2] = [1/2, 1/2, 3/4]
     train, labels, assigned = line_train()
-    g, y = ref.predict(train, labels, assigned, line_test(), LINE, 1.0,
-                       k=2, alpha=7.0, beta=1.0, q=0.49)
+    g, y = ref.predict(
+        train, labels, assigned, line_test(), LINE, 1.0, k=2, alpha=7.0, beta=1.0, q=0.49
+    )
     assert g.dtype == np.float64
     np.testing.assert_array_equal(g, [[0.5, 0.5, 0.75]])
     np.testing.assert_array_equal(y, [[1, 1, 1]])
@@ -241,10 +274,10 @@ def test_line_localised_k2():
 def test_decision_filter_is_strict():
     # same case, q = 0.5: Gamma == q gives 0 -> y = [0, 0, 1]; q = 0.75 -> all 0; q = 0 -> all 1
     train, labels, assigned = line_train()
-    for q, expected in ((0.5, [0, 0, 1]), (0.75, [0, 0, 0]), (0.0, [1, 1, 1]),
-                        (1.0, [0, 0, 0])):
-        _, y = ref.predict(train, labels, assigned, line_test(), LINE, 1.0,
-                           k=2, alpha=7.0, beta=1.0, q=q)
+    for q, expected in ((0.5, [0, 0, 1]), (0.75, [0, 0, 0]), (0.0, [1, 1, 1]), (1.0, [0, 0, 0])):
+        _, y = ref.predict(
+            train, labels, assigned, line_test(), LINE, 1.0, k=2, alpha=7.0, beta=1.0, q=q
+        )
         np.testing.assert_array_equal(y, [expected])
 
 
@@ -255,8 +288,9 @@ def test_line_beta_scales_partial_weights():
     # nu(2): j1 1; j2 2/3
     # Gamma = [2/3, (2/5 + 2/5 + 1)/3 = 3/5, (1 + 2/3)/2 = 5/6]
     train, labels, assigned = line_train()
-    g, y = ref.predict(train, labels, assigned, line_test(), LINE, 1.0,
-                       k=2, alpha=7.0, beta=0.5, q=0.61)
+    g, y = ref.predict(
+        train, labels, assigned, line_test(), LINE, 1.0, k=2, alpha=7.0, beta=0.5, q=0.61
+    )
     np.testing.assert_allclose(g, [[2 / 3, 3 / 5, 5 / 6]], rtol=1e-15, atol=0)
     np.testing.assert_array_equal(y, [[1, 0, 1]])
 
@@ -267,8 +301,19 @@ def test_line_global_delta():
     # j1: labels 0,1 -> 1/4 in all three -> 1/4
     # j2: labels 1,1 -> 1 -> 1
     train, labels, assigned = line_train()
-    g, y = ref.predict(train, labels, assigned, line_test(), LINE, 1.0,
-                       k=2, alpha=7.0, beta=1.0, q=0.3, localised=False)
+    g, y = ref.predict(
+        train,
+        labels,
+        assigned,
+        line_test(),
+        LINE,
+        1.0,
+        k=2,
+        alpha=7.0,
+        beta=1.0,
+        q=0.3,
+        localised=False,
+    )
     np.testing.assert_array_equal(g, [[0.5, 0.25, 1.0]])
     np.testing.assert_array_equal(y, [[1, 0, 1]])
 
@@ -280,8 +325,9 @@ def test_line_k1_localised():
     # nu(2) row 2: j1 g=1 -> 1; j2 g=0 -> 0
     # Gamma = [(1+0)/2, (0+1+1)/3, (1+0)/2] = [1/2, 2/3, 1/2]
     train, labels, assigned = line_train()
-    g, y = ref.predict(train, labels, assigned, line_test(), LINE, 1.0,
-                       k=1, alpha=1.0, beta=1.0, q=0.5)
+    g, y = ref.predict(
+        train, labels, assigned, line_test(), LINE, 1.0, k=1, alpha=1.0, beta=1.0, q=0.5
+    )
     np.testing.assert_allclose(g, [[0.5, 2 / 3, 0.5]], rtol=1e-15, atol=0)
     np.testing.assert_array_equal(y, [[0, 1, 0]])
 
@@ -300,8 +346,7 @@ def test_several_test_configurations_are_independent():
     # Gamma = [(1 + 1/2)/2, (1/4 + 1 + 1)/3, (1/2 + 1/2)/2] = [3/4, 3/4, 1/2]
     train, labels, assigned = line_train()
     test = np.concatenate([line_test(), train[2:3]], axis=0)
-    g, _ = ref.predict(train, labels, assigned, test, LINE, 1.0,
-                       k=2, alpha=1.0, beta=1.0, q=0.5)
+    g, _ = ref.predict(train, labels, assigned, test, LINE, 1.0, k=2, alpha=1.0, beta=1.0, q=0.5)
     np.testing.assert_array_equal(g, [[0.5, 0.5, 0.75], [0.75, 0.75, 0.5]])
 
 
@@ -318,8 +363,9 @@ def test_unassigned_label_ignored_in_counts():
     assigned[1, 2] = False
     for flipped in (1, 0):  # the label of an unassigned entry must not matter
         labels[1, 2] = flipped
-        g, _ = ref.predict(train, labels, assigned, line_test(), LINE, 1.0,
-                           k=2, alpha=1.0, beta=1.0, q=0.5)
+        g, _ = ref.predict(
+            train, labels, assigned, line_test(), LINE, 1.0, k=2, alpha=1.0, beta=1.0, q=0.5
+        )
         np.testing.assert_array_equal(g, [[0.5, 0.5, 0.5]])
 
 
@@ -333,8 +379,9 @@ def test_unassigned_target_still_enters_distance():
     # Gamma[2] = (1 + 2/3)/2 = 5/6
     train, labels, assigned = line_train()
     assigned[0, 2] = False
-    g, _ = ref.predict(train, labels, assigned, line_test(), LINE, 1.0,
-                       k=2, alpha=1.0, beta=1.0, q=0.5)
+    g, _ = ref.predict(
+        train, labels, assigned, line_test(), LINE, 1.0, k=2, alpha=1.0, beta=1.0, q=0.5
+    )
     np.testing.assert_allclose(g, [[0.5, 0.5, 5 / 6]], rtol=1e-15, atol=0)
 
 
@@ -342,15 +389,17 @@ def test_zero_denominator_gives_zero():
     # robot 2 never assigned: w = 0, c1 = c0 = 0 everywhere -> 0, not NaN
     train, labels, assigned = line_train()
     assigned[:, 2] = False
-    g, y = ref.predict(train, labels, assigned, line_test(), LINE, 1.0,
-                       k=2, alpha=1.0, beta=1.0, q=0.0)
+    g, y = ref.predict(
+        train, labels, assigned, line_test(), LINE, 1.0, k=2, alpha=1.0, beta=1.0, q=0.0
+    )
     np.testing.assert_array_equal(g, [[0.5, 0.5, 0.0]])
     np.testing.assert_array_equal(y, [[1, 1, 0]])
     # robot 2 never converged: u = 0 -> w = 0; c1 = 0 -> denominator 0 + 0 * c0 = 0 -> 0
     train, labels, assigned = line_train()
     labels[:, 2] = 0
-    g, _ = ref.predict(train, labels, assigned, line_test(), LINE, 1.0,
-                       k=2, alpha=1.0, beta=1.0, q=0.5)
+    g, _ = ref.predict(
+        train, labels, assigned, line_test(), LINE, 1.0, k=2, alpha=1.0, beta=1.0, q=0.5
+    )
     assert g[0, 2] == 0.0
     assert not np.isnan(g).any()
 
@@ -369,12 +418,10 @@ def test_alpha_beta_by_own_status_hexagon():
     labels = np.array([[1] * 7, [0] * 7])
     assigned = np.ones((2, 7), dtype=bool)
     test = centers[None]
-    g, y = ref.predict(train, labels, assigned, test, centers, 1.0,
-                       k=2, alpha=3.0, beta=1.0, q=0.4)
+    g, y = ref.predict(train, labels, assigned, test, centers, 1.0, k=2, alpha=3.0, beta=1.0, q=0.4)
     np.testing.assert_array_equal(g, [[0.25] + [0.5] * 6])
     np.testing.assert_array_equal(y, [[0] + [1] * 6])
-    g, y = ref.predict(train, labels, assigned, test, centers, 1.0,
-                       k=2, alpha=1.0, beta=3.0, q=0.4)
+    g, y = ref.predict(train, labels, assigned, test, centers, 1.0, k=2, alpha=1.0, beta=3.0, q=0.4)
     np.testing.assert_array_equal(g, [[0.5] + [0.25] * 6])
     np.testing.assert_array_equal(y, [[1] + [0] * 6])
 
@@ -388,8 +435,18 @@ def test_hexagon_k1_all_or_nothing():
     train = np.stack([centers + 0.1, centers + 5.0])
     labels = np.array([[1] * 7, [0] * 7])
     assigned = np.ones((2, 7), dtype=bool)
-    g, _ = ref.predict(train, labels, assigned, np.stack([centers, centers + 5.0]), centers,
-                       1.0, k=1, alpha=0.3, beta=2.0, q=0.5)
+    g, _ = ref.predict(
+        train,
+        labels,
+        assigned,
+        np.stack([centers, centers + 5.0]),
+        centers,
+        1.0,
+        k=1,
+        alpha=0.3,
+        beta=2.0,
+        q=0.5,
+    )
     np.testing.assert_array_equal(g, [[1.0] * 7, [0.0] * 7])
 
 
@@ -417,8 +474,9 @@ def test_cross_validate_excludes_test_rows():
     labels = np.concatenate([labels, [[1, 1, 1]]], axis=0)
     assigned = np.ones(labels.shape, dtype=bool)
     splits = [np.array([4, 3]), np.array([3, 4])]
-    g, y = ref.cross_validate(targets, labels, assigned, LINE, 1.0, splits,
-                              k=2, alpha=1.0, beta=1.0, q=0.5)
+    g, y = ref.cross_validate(
+        targets, labels, assigned, LINE, 1.0, splits, k=2, alpha=1.0, beta=1.0, q=0.5
+    )
     assert g.shape == (2, 2, 3) and y.shape == (2, 2, 3)
     expected = np.array([[1 / 3, 5 / 9, 2 / 3], [1 / 3, 1 / 3, 1.0]])
     np.testing.assert_allclose(g[0], expected, rtol=1e-15, atol=0)
@@ -433,10 +491,21 @@ def test_cross_validate_matches_predict_on_explicit_split():
     targets = np.concatenate([train, line_test()], axis=0)
     labels = np.concatenate([labels, [[1, 1, 1]]], axis=0)
     assigned = np.ones(labels.shape, dtype=bool)
-    g_cv, y_cv = ref.cross_validate(targets, labels, assigned, LINE, 1.0, [np.array([0])],
-                                    k=2, alpha=1.0, beta=0.5, q=0.5)
+    g_cv, y_cv = ref.cross_validate(
+        targets, labels, assigned, LINE, 1.0, [np.array([0])], k=2, alpha=1.0, beta=0.5, q=0.5
+    )
     rows = [1, 2, 3, 4]
-    g, y = ref.predict(targets[rows], labels[rows], assigned[rows], targets[[0]], LINE, 1.0,
-                       k=2, alpha=1.0, beta=0.5, q=0.5)
+    g, y = ref.predict(
+        targets[rows],
+        labels[rows],
+        assigned[rows],
+        targets[[0]],
+        LINE,
+        1.0,
+        k=2,
+        alpha=1.0,
+        beta=0.5,
+        q=0.5,
+    )
     np.testing.assert_array_equal(g_cv[0], g)
     np.testing.assert_array_equal(y_cv[0], y)

@@ -78,7 +78,7 @@ def test_search_equals_plain_top_k(kind, n, n_configs, tied, localised, dtype, p
         pytest.skip("the fused CPU kernel could not be built here")
     if path != "native":
         monkeypatch.setattr(native, "available", lambda: False)
-    if path == "xla-chunked":  # force training chunks of max(elements // n, 4 k) rows, merged exactly
+    if path == "xla-chunked":  # training chunks of max(elements // n, 4 k) rows, merged exactly
         monkeypatch.setattr(search_module, "_CHUNK_ELEMENTS", 37 * n)
     min_train = int(np.asarray(masks).sum(axis=1).min())
     for k in (1, 13, min_train, min_train + 3):  # beyond the training rows: masked rows, in order
