@@ -4,11 +4,16 @@
 //   Delta_p(b, i) = sum_{slot m} [mask[p, m]] d[index[p, m], i],  d[r, i] = |T_b[r] - P[i, r]|,
 // over the training rows i with train_mask[b, i] (every other row counts as +inf), in ascending
 // (Delta, i) order: exactly what lax.top_k(-Delta, k) gives, ties to the lower row included.
-// Slot 0 is the robot itself; members are added in slot order, as jaxknn.search does.
+// Slot 0 is the robot itself; members are added in slot order, as jaxknn.search does (a masked
+// slot adds +0, which changes no sum).
 //
-// The training axis is processed in tiles whose distances (n x kTile) stay in the L2 cache, and
-// each neighbourhood keeps its k best (value, row) pairs in a sorted array, so one pass over the
-// history does the distances, the sums and the selection; nothing (n, N)-sized is written.
+// How: the training axis is processed in tiles of kTile rows for kGroup test configurations at
+// once (each tile of the history is read from memory once for the group; their distances,
+// kGroup x n x kTile, stay in the L2 cache). A sample of tiles gives each neighbourhood a bound
+// that about max(3k, 128) rows of the whole set are expected to meet; one pass then keeps the
+// rows within their bound (checked sixteen at a time, as the sums are made) and selects the k
+// best of those. A neighbourhood left with fewer than k is searched again keeping every row, so
+// the result never depends on the sample. Nothing (n, N)-sized is written.
 //
 // Shapes (leading batch dimensions flattened; a batch of one is broadcast):
 //   targets (B, n, 2), train_mask (B or 1, N), x and y (n, N), index and slot_mask (n, M)
@@ -27,85 +32,239 @@ namespace ffi = xla::ffi;
 
 namespace {
 
-constexpr int64_t kTile = 256;  // training rows per tile: n * kTile distances in cache
-constexpr int64_t kBlock = 16;  // rows checked against the k-th best at once (one vector)
+constexpr int64_t kTile = 256;       // training rows per tile
+constexpr int64_t kGroup = 4;        // test configurations sharing each read of the history
+constexpr int64_t kLanes = 16;       // a tile's rows l, l + 16, l + 32, ... are checked together
+constexpr int64_t kSampleEvery = 8;  // tiles 0, 8, 16, ... are the sample for the bounds
 
-// The k best (value, row) pairs of one neighbourhood, kept sorted in (value, row) order.
-// Rows arrive in increasing order, so a new pair goes after every kept pair of equal value
-// (except the initial (inf, sentinel) fill, which keeps lax.top_k's order for masked rows).
 template <typename T>
-struct Best {
-  T* value;
-  int32_t* row;
-  int64_t k;
-
-  void insert(T v, int32_t r) {
-    int64_t at = 0;
-    if (v < std::numeric_limits<T>::infinity()) {
-      for (int64_t j = 0; j < k; ++j) at += value[j] <= v;  // one vector pass (sorted values)
-    } else {
-      while (at < k && (value[at] < v || row[at] < r)) ++at;
-    }
-    std::copy_backward(value + at, value + k - 1, value + k);
-    std::copy_backward(row + at, row + k - 1, row + k);
-    value[at] = v;
-    row[at] = r;
+struct Pair {
+  T value;
+  int32_t row;
+  bool operator<(const Pair& other) const {  // (value, row) order: ties to the lower row
+    return value < other.value || (value == other.value && row < other.row);
   }
 };
 
+// The rows kept for one (test configuration, neighbourhood): all rows with Delta <= bound (all
+// rows when keep_all). When the buffer is full, nth_element keeps the k best and the bound
+// drops to the k-th of them: a row dropped or refused then has k rows before it.
 template <typename T>
-void search_one(const T* target, const bool* train_mask, const T* x, const T* y,
-                const int32_t* index, const bool* slot_mask, int64_t n, int64_t n_rows,
-                int64_t n_slots, int64_t k, int32_t* rows_out) {
-  const T inf = std::numeric_limits<T>::infinity();
-  std::vector<T> distance(n * kTile);
-  std::vector<T> excluded(kTile);  // 0 on training rows, +inf elsewhere
-  std::vector<T> delta(kTile);
-  std::vector<T> best_value(n * k, inf);
-  std::vector<int32_t> best_row(n * k, std::numeric_limits<int32_t>::max());
+struct Kept {
+  Pair<T>* pair;
+  int64_t count;
+  T bound;
+  bool keep_all;
 
-  for (int64_t start = 0; start < n_rows; start += kTile) {
-    const int64_t width = std::min(kTile, n_rows - start);
-    for (int64_t i = 0; i < width; ++i) excluded[i] = train_mask[start + i] ? T(0) : inf;
-    for (int64_t r = 0; r < n; ++r) {
-      const T tx = target[2 * r], ty = target[2 * r + 1];
-      const T* __restrict xr = x + r * n_rows + start;
-      const T* __restrict yr = y + r * n_rows + start;
-      const T* __restrict off = excluded.data();
-      T* __restrict dr = distance.data() + r * kTile;
-      for (int64_t i = 0; i < width; ++i) {
-        const T dx = xr[i] - tx, dy = yr[i] - ty;
-        dr[i] = std::sqrt(dx * dx + dy * dy) + off[i];  // +inf carries into every Delta
-      }
+  void add(T value, int32_t row, int64_t k, int64_t capacity) {
+    if (count == capacity) {
+      std::nth_element(pair, pair + k - 1, pair + count);
+      count = k;
+      bound = std::min(bound, pair[k - 1].value);
     }
-    for (int64_t p = 0; p < n; ++p) {
-      T* __restrict sum = delta.data();
-      const T* __restrict own = distance.data() + p * kTile;
-      for (int64_t i = 0; i < width; ++i) sum[i] = own[i];
-      for (int64_t m = 1; m < n_slots; ++m) {
-        if (!slot_mask[p * n_slots + m]) continue;
-        const T* __restrict member =
-            distance.data() + static_cast<int64_t>(index[p * n_slots + m]) * kTile;
-        for (int64_t i = 0; i < width; ++i) sum[i] += member[i];
-      }
+    pair[count++] = {value, row};
+  }
+};
 
-      Best<T> best{best_value.data() + p * k, best_row.data() + p * k, k};
-      for (int64_t i0 = 0; i0 < width; i0 += kBlock) {
-        const int64_t i1 = std::min(width, i0 + kBlock);
-        const T worst = best.value[k - 1];
-        int candidates = 0;
-        for (int64_t i = i0; i < i1; ++i) candidates += sum[i] <= worst;
-        if (candidates == 0) continue;
-        for (int64_t i = i0; i < i1; ++i) {
-          const int32_t row = static_cast<int32_t>(start + i);
-          const T last = best.value[k - 1];
-          if (sum[i] < last || (sum[i] == last && row < best.row[k - 1])) best.insert(sum[i], row);
-        }
-      }
+// A bound that between `rank` and 2 * rank of the sample's values meet, by bisection (the sample
+// is only an estimate: exactness never depends on it). +inf when the sample has too few finite.
+template <typename T>
+T sample_bound(const T* sample, int64_t size, int64_t rank) {
+  T low = 0, high = 0;
+  int64_t finite = 0;
+  for (int64_t i = 0; i < size; ++i) {
+    const bool ok = sample[i] < std::numeric_limits<T>::infinity();
+    finite += ok;
+    high = ok ? std::max(high, sample[i]) : high;
+  }
+  if (finite < rank) return std::numeric_limits<T>::infinity();
+  for (int step = 0; step < 24; ++step) {
+    const T middle = low + (high - low) / 2;
+    int64_t below = 0;
+    for (int64_t i = 0; i < size; ++i) below += sample[i] <= middle;
+    if (below < rank) {
+      low = middle;
+    } else {
+      high = middle;
+      if (below <= 2 * rank) break;
     }
   }
-  std::copy(best_row.begin(), best_row.end(), rows_out);
+  return high;
 }
+
+template <typename T>
+class GroupSearch {
+ public:
+  GroupSearch(const T* targets, const bool* const* masks, int64_t group, const T* x, const T* y,
+              const int32_t* index, const bool* slot_mask, int64_t n, int64_t n_rows,
+              int64_t n_slots, int64_t k)
+      : targets_(targets), masks_(masks), group_(group), x_(x), y_(y), index_(index),
+        slot_mask_(slot_mask), n_(n), n_rows_(n_rows), n_slots_(n_slots), k_(k),
+        n_tiles_((n_rows + kTile - 1) / kTile),
+        capacity_(std::max<int64_t>(4 * k, 128)) {
+    distance_.resize(group * n * kTile);
+    excluded_.resize(group * kTile);
+    zero_.assign(kTile, T(0));
+    sums_.resize(kTile);
+    storage_.resize(group * n * capacity_);
+    kept_.resize(group * n);
+  }
+
+  void run(int32_t* rows_out) {
+    choose_bounds();
+    std::vector<int64_t> active(group_ * n_);
+    for (int64_t job = 0; job < group_ * n_; ++job) active[job] = job;
+    while (!active.empty()) {
+      for (int64_t tile = 0; tile < n_tiles_; ++tile) {
+        tile_sums(tile, active, [&](int64_t job, const T* sum, int64_t first, int64_t width) {
+          Kept<T>& kept = kept_[job];
+          if (kept.keep_all) {
+            for (int64_t i = 0; i < width; ++i) {
+              kept.add(sum[i], static_cast<int32_t>(first + i), k_, capacity_);
+            }
+            return;
+          }
+          T lowest[kLanes];  // lane l: the minimum over rows l, l + kLanes, ... of the tile
+          std::copy(sum, sum + kLanes, lowest);
+          for (int64_t i0 = kLanes; i0 < kTile; i0 += kLanes) {
+            for (int64_t l = 0; l < kLanes; ++l) {
+              lowest[l] = sum[i0 + l] < lowest[l] ? sum[i0 + l] : lowest[l];
+            }
+          }
+          int below = 0;
+          for (int64_t l = 0; l < kLanes; ++l) below += lowest[l] <= kept.bound;
+          if (below == 0) return;
+          for (int64_t l = 0; l < kLanes; ++l) {
+            if (!(lowest[l] <= kept.bound)) continue;
+            for (int64_t i = l; i < width; i += kLanes) {
+              if (sum[i] <= kept.bound) {
+                kept.add(sum[i], static_cast<int32_t>(first + i), k_, capacity_);
+              }
+            }
+          }
+        });
+      }
+      std::vector<int64_t> again;  // fewer than k within the bound: keep every row this time
+      for (int64_t job : active) {
+        if (kept_[job].count >= k_) continue;
+        kept_[job] = {kept_[job].pair, 0, std::numeric_limits<T>::infinity(), true};
+        again.push_back(job);
+      }
+      active.swap(again);
+    }
+    for (int64_t job = 0; job < group_ * n_; ++job) {
+      Pair<T>* pair = kept_[job].pair;
+      std::nth_element(pair, pair + k_ - 1, pair + kept_[job].count);
+      std::sort(pair, pair + k_);
+      for (int64_t j = 0; j < k_; ++j) rows_out[job * k_ + j] = pair[j].row;
+    }
+  }
+
+ private:
+  // Delta over one tile (kTile values, +inf past the end) for each job (b * n + p) in `jobs`:
+  // visit(job, sums, first row, rows in the tile).
+  template <typename Visit>
+  void tile_sums(int64_t tile, const std::vector<int64_t>& jobs, Visit&& visit) {
+    const T inf = std::numeric_limits<T>::infinity();
+    const int64_t start = tile * kTile, width = std::min(kTile, n_rows_ - start);
+    for (int64_t b = 0; b < group_; ++b) {
+      for (int64_t i = 0; i < kTile; ++i) {  // past the end counts as excluded too
+        excluded_[b * kTile + i] = i < width && masks_[b][start + i] ? T(0) : inf;
+      }
+    }
+    const int64_t next = start + kTile < n_rows_ ? start + kTile : -1;
+    for (int64_t r = 0; r < n_; ++r) {
+      const T* __restrict xr = x_ + r * n_rows_ + start;
+      const T* __restrict yr = y_ + r * n_rows_ + start;
+      if (next >= 0) {  // each robot's rows of the next tile: n short runs the hardware misses
+        const int64_t ahead = std::min(kTile, n_rows_ - next);
+        for (int64_t i = 0; i < ahead; i += 64 / sizeof(T)) {
+          __builtin_prefetch(x_ + r * n_rows_ + next + i);
+          __builtin_prefetch(y_ + r * n_rows_ + next + i);
+        }
+      }
+      for (int64_t b = 0; b < group_; ++b) {
+        const T tx = targets_[(b * n_ + r) * 2], ty = targets_[(b * n_ + r) * 2 + 1];
+        const T* __restrict off = excluded_.data() + b * kTile;
+        T* __restrict dr = distance_.data() + (b * n_ + r) * kTile;
+        for (int64_t i = 0; i < width; ++i) {
+          const T dx = xr[i] - tx, dy = yr[i] - ty;
+          dr[i] = std::sqrt(dx * dx + dy * dy) + off[i];  // +inf carries into every Delta
+        }
+        for (int64_t i = width; i < kTile; ++i) dr[i] = inf;
+      }
+    }
+    const T* member[8];
+    T* __restrict sum = sums_.data();
+    for (int64_t job : jobs) {
+      const int64_t b = job / n_, p = job % n_;
+      const T* tile_of_b = distance_.data() + b * n_ * kTile;
+      for (int64_t m0 = 0; m0 < n_slots_; m0 += 8) {  // eight members per pass, in slot order
+        for (int64_t j = 0; j < 8; ++j) {
+          const int64_t m = m0 + j;
+          const bool used = m < n_slots_ && (m == 0 || slot_mask_[p * n_slots_ + m]);
+          const int64_t robot = m == 0 ? p : (used ? index_[p * n_slots_ + m] : 0);
+          member[j] = used ? tile_of_b + robot * kTile : zero_.data();
+        }
+        const T* __restrict r0 = member[0];
+        const T* __restrict r1 = member[1];
+        const T* __restrict r2 = member[2];
+        const T* __restrict r3 = member[3];
+        const T* __restrict r4 = member[4];
+        const T* __restrict r5 = member[5];
+        const T* __restrict r6 = member[6];
+        const T* __restrict r7 = member[7];
+        if (m0 == 0) {
+          for (int64_t i = 0; i < kTile; ++i) {
+            sum[i] = ((((((r0[i] + r1[i]) + r2[i]) + r3[i]) + r4[i]) + r5[i]) + r6[i]) + r7[i];
+          }
+        } else {
+          for (int64_t i = 0; i < kTile; ++i) {
+            sum[i] =
+                (((((((sum[i] + r0[i]) + r1[i]) + r2[i]) + r3[i]) + r4[i]) + r5[i]) + r6[i]) + r7[i];
+          }
+        }
+      }
+      visit(job, static_cast<const T*>(sum), start, width);
+    }
+  }
+
+  void choose_bounds() {
+    int64_t sample_rows = 0;
+    for (int64_t tile = 0; tile < n_tiles_; tile += kSampleEvery) {
+      sample_rows += std::min(kTile, n_rows_ - tile * kTile);
+    }
+    const int64_t expected = std::max<int64_t>(3 * k_, 128);
+    const int64_t rank =
+        std::min(sample_rows, std::max<int64_t>(1, expected * sample_rows / n_rows_));
+    std::vector<T> sample(group_ * n_ * sample_rows);
+    std::vector<int64_t> all(group_ * n_);
+    for (int64_t job = 0; job < group_ * n_; ++job) all[job] = job;
+    int64_t filled = 0;
+    for (int64_t tile = 0; tile < n_tiles_; tile += kSampleEvery) {
+      tile_sums(tile, all, [&](int64_t job, const T* sum, int64_t, int64_t width) {
+        std::copy(sum, sum + width, sample.data() + job * sample_rows + filled);
+      });
+      filled += std::min(kTile, n_rows_ - tile * kTile);
+    }
+    for (int64_t job = 0; job < group_ * n_; ++job) {
+      const T bound = sample_bound(sample.data() + job * sample_rows, sample_rows, rank);
+      kept_[job] = {storage_.data() + job * capacity_, 0, bound,
+                    bound == std::numeric_limits<T>::infinity()};
+    }
+  }
+
+  const T* targets_;
+  const bool* const* masks_;
+  int64_t group_;
+  const T *x_, *y_;
+  const int32_t* index_;
+  const bool* slot_mask_;
+  int64_t n_, n_rows_, n_slots_, k_, n_tiles_, capacity_;
+  std::vector<T> distance_, excluded_, zero_, sums_;
+  std::vector<Pair<T>> storage_;
+  std::vector<Kept<T>> kept_;
+};
 
 template <typename Buffer>
 int64_t dim(const Buffer& buffer, int64_t from_end) {
@@ -137,11 +296,16 @@ ffi::Error nearest_rows(ffi::Buffer<D> targets, ffi::Buffer<ffi::PRED> train_mas
       static_cast<int64_t>(rows->element_count()) != batch * n * k || k > n_rows || k < 1) {
     return ffi::Error::InvalidArgument("nearest_rows: inconsistent shapes");
   }
-  for (int64_t b = 0; b < batch; ++b) {
-    search_one<T>(targets.typed_data() + b * n * 2,
-                  train_mask.typed_data() + (mask_batch == 1 ? 0 : b * n_rows), x.typed_data(),
-                  y.typed_data(), index.typed_data(), slot_mask.typed_data(), n, n_rows, n_slots,
-                  k, rows->typed_data() + b * n * k);
+  for (int64_t first = 0; first < batch; first += kGroup) {
+    const int64_t group = std::min(kGroup, batch - first);
+    const bool* masks[kGroup];
+    for (int64_t b = 0; b < group; ++b) {
+      masks[b] = train_mask.typed_data() + (mask_batch == 1 ? 0 : (first + b) * n_rows);
+    }
+    GroupSearch<T>(targets.typed_data() + first * n * 2, masks, group, x.typed_data(),
+                   y.typed_data(), index.typed_data(), slot_mask.typed_data(), n, n_rows,
+                   n_slots, k)
+        .run(rows->typed_data() + first * n * k);
   }
   return ffi::Error::Success();
 }
