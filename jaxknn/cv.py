@@ -154,6 +154,7 @@ def gamma_for_jobs(
         per_job = (jnp.asarray(targets, dtype), jnp.asarray(split, jnp.int32))
         return _gamma_chunk(*shared, *per_job, k_max=k_max, localised=localised, mesh=mesh)
 
+    chunk = min(chunk, len(job_split))  # one plan configuration: no padding jobs to compute
     chunk = -(-chunk // device_count(mesh)) * device_count(mesh)
     return run_in_chunks(chunk_fn, (test_targets, job_split), chunk, on_chunk)
 

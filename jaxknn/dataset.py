@@ -158,7 +158,11 @@ def _read_integer(
         raise DatasetError(file, f"/{name}", f"expected bool or integer values, got {node.dtype}")
     _check_shape(file, name, node.shape, shape)
     values = node[()]
-    bad = ~np.isin(values.astype(np.int64), sorted(allowed))
+    if values.dtype == np.bool_ and allowed >= {0, 1}:
+        return values
+    bad = np.ones(values.shape, bool)  # a few comparisons: much cheaper than np.isin here
+    for value in allowed:
+        bad &= values != value
     if np.any(bad):
         where = tuple(np.argwhere(bad)[0].tolist())
         raise DatasetError(
@@ -247,11 +251,14 @@ def _read_open(file: Path, handle: h5py.File, require_labels: bool) -> Swarm:
 
 def _warn_unreachable(file: Path, swarm: Swarm) -> None:
     """Warn (not fail) where an assigned target lies outside its robot's reach annulus."""
-    radius = np.linalg.norm(swarm.targets - swarm.centers[None], axis=-1)
+    offset = swarm.targets - swarm.centers[None].astype(swarm.targets.dtype)
+    squared = offset[..., 0] ** 2 + offset[..., 1] ** 2  # compared squared: no sqrt pass
     outer = swarm.alpha_arm_mm + swarm.beta_arm_mm
     inner = abs(swarm.beta_arm_mm - swarm.alpha_arm_mm)
     tolerance = 1e-3
-    outside = ((radius > outer + tolerance) | (radius < inner - tolerance)) & swarm.assigned
+    too_far = squared > (outer + tolerance) ** 2
+    too_near = squared < max(inner - tolerance, 0.0) ** 2
+    outside = (too_far | too_near) & swarm.assigned
     if np.any(outside):
         warnings.warn(
             f"{file}: /targets: {int(outside.sum())} assigned targets lie outside their robot's "
