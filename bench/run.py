@@ -38,25 +38,26 @@ def workload(n, n_configs, seed=0):
     return targets, converged, assigned, centers, neighbourhoods(centers, MOONS.pitch_mm)
 
 
-NOTES = """## Targets and what the profile shows
+NOTES = """## What the profile shows
 
-Targets of issue 5 (paper-scale 487 CV under 10 s after compilation, >= 10x the vectorised
-NumPy, >= 50x the reference) are **not met** on this machine: only the reference ratio is. Per
-test configuration (k_max = 64, measured apart, one config of a chunk of 8, contended machine):
-the distances + neighbourhood sum are ~10-15 ms (6 row gathers of the (n, N) distance array,
-each a memory pass of ~1.6 ms; XLA fuses the sqrt into the gathers or materialises it, tiling
-the training axis with lax.map/scan made it slower, 19-40 ms), lax.top_k is ~16 ms at k = 13
-and ~27 ms at k = 64 (XLA's CPU TopK is a single-threaded partial sort, ~2 ns per element plus
-a k-dependent part; splitting its rows into independent TopK ops did not run them in parallel).
-An exact two-stage blocked top-k (block minima -> top-k blocks -> gather -> top-k, with entries
-above the k-th block minimum set to inf; `jaxknn.search.smallest_rows(..., block=B)`, tested
-exactly on tied data) cut the TopK work but its extra passes (pad, block min, gather, sort) cost
-as much as it saved under load (33 vs 16 ms at k = 13), so it is off by default. What is in
-place: the training axis is chunked (8M / n rows per chunk) with an exact merge of partial top-k
-(memory bounded, N = 100k runs in 4 GB) and the cumulative label counts use a small exact matmul
-instead of cumsum (~2x cheaper for that step). The remaining gap is XLA CPU codegen for gathers
-and TopK; a hand-written kernel (XLA FFI custom call fusing distance, neighbour sum and a
-per-row heap) is what would reach the few-ms floor.
+On a CPU the search runs in the fused kernel of `jaxknn/native/nearest.cc` (built on first use
+with the machine's C++ compiler, called through XLA's FFI; `JAXKNN_NATIVE=off` gives the XLA
+path, measured above for comparison). Per group of four test configurations it reads each tile
+of 256 training rows of the history once, computes the distances (four x n x 256, in L2), sums
+each neighbourhood's eight member rows in one pass, and keeps only the rows at or below a bound
+per neighbourhood taken from a sample of one tile in eight (about max(3k, 128) rows expected
+below it; a neighbourhood left with fewer than k is searched again keeping every row, so the
+rows never depend on the sample). Per test configuration (k_max = 64, one core, n = 487,
+N = 10100 uniform synthetic data, timers inside the kernel, a standalone C++ driver): the sample
+and bounds 2.3 ms, the main pass 8.9 ms, the final selection of k among ~140 candidates per
+neighbourhood 1.3 ms. In a `perf` profile of the pass (groups of one) the distance loop takes
+~30 % of the samples (its loads of the 39 MB history, 2 x 487 short runs per tile), the
+member sums ~12 % and the bound checks with candidate collection ~20 %. The same loops alone
+in a minimal driver run at ~3 ms (distances) and ~2-3 ms (sums + checks): what is left is
+mostly memory traffic and the bookkeeping around those loops.
+Tried and not kept: a running max-heap or sorted top-k per neighbourhood (22 / 17 ms: ~190 000
+insertions per test configuration), block minima over the whole row with an (n, N) store
+(18 ms), software prefetch of the next tile (no change), reusing the sample's sums (no change).
 """
 
 
@@ -211,6 +212,8 @@ DEVICES = [os.cpu_count() or 1]  # host devices per JAX measurement, as the jaxk
 def run_one(spec, timeout=3600):
     flags = f"--xla_force_host_platform_device_count={DEVICES[0]}"
     env = dict(os.environ, PYTHONPATH=str(ROOT), XLA_FLAGS=flags)
+    if spec.get("xla_path"):  # the search as XLA array operations, without the fused kernel
+        env["JAXKNN_NATIVE"] = "off"
     proc = subprocess.run(
         [sys.executable, str(HERE / "run.py"), "--one", json.dumps(spec)],
         capture_output=True,
@@ -279,9 +282,12 @@ def main():
     bandwidth, flops = machine_limits()
 
     # Paper-scale workload.
+    from jaxknn import native
+
+    kernel = native.available()
     paper = {}
-    for k in (64, 13):
-        paper[k] = run_one(
+    for label, k, xla_path in ((64, 64, False), (13, 13, False), ("64 xla", 64, True)):
+        paper[label] = run_one(
             {
                 "kind": "jax_cv",
                 "n": 487,
@@ -290,6 +296,7 @@ def main():
                 "iterations": iterations,
                 "test_size": 51,
                 "reps": reps,
+                "xla_path": xla_path,
             }
         )
     check = run_one({"kind": "check", "n": 37, "N": 300, "k": 13})
@@ -357,9 +364,11 @@ def main():
         "",
         f"- CPU: {cpu}, {os.cpu_count()} cores visible; Python {platform.python_version()}, "
         f"JAX {jax.__version__}, NumPy {np.__version__}.",
-        f"- Load average before / after: {' '.join(load_before)} / {' '.join(load_after)}. "
-        "The machine was shared with other jobs (simulations by another session) during these "
-        "runs, so times are inflated and noisy; medians of repeated runs are given.",
+        f"- Load average before / after: {' '.join(load_before)} / {' '.join(load_after)} "
+        "(other jobs may share this machine: medians of repeated runs are given).",
+        f"- JAX host devices: {DEVICES[0]} (test configurations split over them, as the "
+        "`jaxknn` command does). Search on the CPU: "
+        + ("the fused kernel (`jaxknn.native`)." if kernel else "XLA (the kernel did not build)."),
         f"- Measured limits: NumPy copy of 64 MiB {bandwidth:.1f} GB/s (read + write, one "
         f"thread); float32 2048^2 matmul {flops:.0f} GFLOP/s.",
         "- No GPU run was made (no accelerator in this session).",
@@ -371,13 +380,15 @@ def main():
         "| --- | --- | --- | --- | --- | --- |",
     ]
     scale = 15 / iterations
-    for k, res in paper.items():
+    for res in paper.values():
+        k = res["spec"]["k"]
+        name = "XLA path, `JAXKNN_NATIVE=off`" if res["spec"]["xla_path"] else "fused kernel"
         if "error" in res:
-            lines.append(f"| JAX cross_validate | {k} | error | | | |")
+            lines.append(f"| JAX cross_validate ({name}) | {k} | error | | | |")
             continue
         total = res["median"] * scale
         lines.append(
-            f"| JAX `cross_validate` (float32) | {k} | {fmt(total)} | "
+            f"| JAX `cross_validate` (float32, {name}) | {k} | {fmt(total)} | "
             f"{fmt(res['median'] / (iterations * 51) * 1e3, 'ms')} | "
             f"{fmt(res['first'] - res['median'])} | {res['maxrss_mb']:.0f} MB |"
         )
@@ -400,10 +411,12 @@ def main():
         f"= {check.get('max_gamma_diff', float('nan')):.1e}.",
     ]
     jax64 = paper[64].get("median", float("nan")) * scale
+    xla64 = paper["64 xla"].get("median", float("nan")) * scale
     lines += [
         "",
-        f"Ratios (k_max = 64): vectorised NumPy / JAX = {numpy_total / jax64:.1f}x, "
-        f"reference / JAX = {ref_total / jax64:.0f}x.",
+        f"Ratios (k_max = 64, one run): vectorised NumPy / JAX = {numpy_total / jax64:.1f}x, "
+        f"reference / JAX = {ref_total / jax64:.0f}x, XLA path / fused kernel = "
+        f"{xla64 / jax64:.1f}x.",
         "",
     ]
     # Throughput context.
@@ -473,8 +486,9 @@ def main():
         "## Memory at N = 100k, n = 487",
         "",
         f"Peak RSS of the whole process (data generation included): "
-        f"{big.get('maxrss_mb', float('nan')):.0f} MB (limit 8 GB). The search processes "
-        "the training axis in chunks of 8M / n rows and merges the partial top-k "
+        f"{big.get('maxrss_mb', float('nan')):.0f} MB (limit 8 GB). The fused kernel "
+        "streams tiles of the training axis and writes nothing (n, N)-sized; the XLA path "
+        "processes the training axis in chunks of 8M / n rows and merges the partial top-k "
         "exactly.",
         "",
     ]
