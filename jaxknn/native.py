@@ -18,6 +18,7 @@ import ctypes
 import hashlib
 import os
 import platform
+import shlex
 import shutil
 import subprocess
 import tempfile
@@ -57,28 +58,37 @@ def _cpu_signature() -> str:
     return platform.processor() or platform.machine()
 
 
+def _headers() -> bytes:
+    """The FFI headers the kernel is compiled against (they come with jaxlib)."""
+    folder = Path(jax.ffi.include_dir()) / "xla" / "ffi" / "api"
+    return b"".join(path.read_bytes() for path in sorted(folder.glob("*.h")))
+
+
 def build(compiler: str | None = None) -> Path:
     """Compile the kernel (unless an identical build exists) and return the shared library."""
-    compiler = compiler or os.environ.get("CXX") or "c++"
-    if shutil.which(compiler) is None:
-        raise NativeBuildError(f"no C++ compiler {compiler!r} on PATH")
+    cxx = shlex.split(compiler or os.environ.get("CXX") or "c++")  # "ccache g++" works too
+    if not cxx or shutil.which(cxx[0]) is None:
+        raise NativeBuildError(f"no C++ compiler {' '.join(cxx)!r} on PATH")
     try:
-        version = subprocess.run(
-            [compiler, "--version"], capture_output=True, text=True, check=True
-        ).stdout
+        version = subprocess.run([*cxx, "--version"], capture_output=True, text=True, check=True)
     except (OSError, subprocess.CalledProcessError) as error:
-        raise NativeBuildError(f"{compiler} --version failed: {error}") from None
+        raise NativeBuildError(f"{' '.join(cxx)} --version failed: {error}") from None
     key = hashlib.sha256()
-    for part in (SOURCE.read_bytes(), " ".join(FLAGS).encode(), version.encode()):
+    for part in (
+        SOURCE.read_bytes(),
+        _headers(),
+        " ".join(FLAGS).encode(),
+        version.stdout.encode(),
+    ):
         key.update(part)
-    key.update(f"{jax.__version__} {_cpu_signature()}".encode())
+    key.update(_cpu_signature().encode())
     library = build_dir() / f"nearest-{key.hexdigest()[:16]}.so"
     if library.exists():
         return library
     library.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=library.parent) as scratch:
         partial = Path(scratch) / library.name
-        command = [compiler, *FLAGS, "-shared", "-fPIC", f"-I{jax.ffi.include_dir()}"]
+        command = [*cxx, *FLAGS, "-shared", "-fPIC", f"-I{jax.ffi.include_dir()}"]
         command += [str(SOURCE), "-o", str(partial)]
         done = subprocess.run(command, capture_output=True, text=True)
         if done.returncode != 0:
@@ -90,15 +100,16 @@ def build(compiler: str | None = None) -> Path:
 @cache
 def available() -> bool:
     """Build, load and register the kernel once per process; False (with a warning) if that
-    fails or ``JAXKNN_NATIVE=off``."""
-    if not enabled():
+    fails, and False without building where it would not be used: ``JAXKNN_NATIVE=off``, or a
+    default backend other than the CPU (an accelerator keeps the XLA path)."""
+    if not enabled() or jax.default_backend() != "cpu":
         return False
     try:
         library = ctypes.cdll.LoadLibrary(str(build()))
         for target, symbol in _SYMBOLS.items():
             handler = jax.ffi.pycapsule(getattr(library, symbol))
             jax.ffi.register_ffi_target(target, handler, platform="cpu")
-    except (NativeBuildError, OSError, AttributeError) as error:
+    except Exception as error:  # any failure here only means: use the XLA path
         warnings.warn(
             f"jaxknn: the fused CPU kernel is unavailable, using the XLA path ({error})",
             RuntimeWarning,
@@ -118,7 +129,9 @@ def nearest_rows(
     k: int,
 ) -> jax.Array:
     """Rows (n, k) of the k smallest Delta_p per neighbourhood, ascending, ties to the lower row
-    (see :func:`jaxknn.search.search`). CPU only; ``vmap`` passes batches to the kernel whole."""
+    (see :func:`jaxknn.search.search`). CPU only; ``vmap`` passes batches to the kernel whole.
+    Rows are integers, so no gradient flows through them (the inputs are stop_gradient'ed, and
+    ``grad`` of anything computed from the rows sees zero, as through ``lax.top_k``)."""
     dtype = np.dtype(x.dtype)
     n = x.shape[0]
     call = jax.ffi.ffi_call(
@@ -126,4 +139,5 @@ def nearest_rows(
         jax.ShapeDtypeStruct((n, k), np.int32),
         vmap_method="expand_dims",
     )
-    return call(test_targets.astype(dtype), train_mask, x, y, index, slot_mask)
+    inputs = (test_targets.astype(dtype), train_mask, x, y, index, slot_mask)
+    return call(*(jax.lax.stop_gradient(a) for a in inputs))

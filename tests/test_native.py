@@ -10,7 +10,13 @@ import pytest
 
 from jaxknn import native
 from jaxknn.layout import neighbourhoods
-from jaxknn.search import history_from_arrays, neighbour_arrays, xla_nearest_rows
+from jaxknn.search import (
+    history_from_arrays,
+    neighbour_arrays,
+    robot_distances,
+    search,
+    xla_nearest_rows,
+)
 from tests.helpers import PITCH, history, layout
 
 needs_kernel = pytest.mark.skipif(not native.available(), reason="no C++ compiler here")
@@ -82,3 +88,102 @@ def test_a_batched_history_is_refused():
     )
     with pytest.raises(Exception, match="must not be batched"):
         jax.block_until_ready(call(x))
+
+
+def _one_robot(x, y, mask_rows=None):
+    """A one-robot history (n = 1, neighbourhood = itself) over the given rows."""
+    n_rows = x.shape[-1]
+    hist = history_from_arrays(
+        np.stack([x, y], -1)[:, None, :], np.ones((n_rows, 1), bool), np.ones((n_rows, 1), bool),
+        dtype=x.dtype,
+    )  # fmt: skip
+    nb = neighbour_arrays(neighbourhoods(np.zeros((1, 2)), PITCH))
+    mask = np.ones(n_rows, bool) if mask_rows is None else np.isin(np.arange(n_rows), mask_rows)
+    return hist, nb, jnp.asarray(mask)
+
+
+def _both(target, mask, hist, nb, k):
+    """Kernel and XLA rows, both jitted (XLA fuses the distance into an FMA only under jit)."""
+    fused = jax.jit(lambda t, m: native.nearest_rows(t, m, hist.x, hist.y, nb.index, nb.mask, k))
+    plain = jax.jit(lambda t, m: xla_nearest_rows(t, m, hist, nb, k))
+    return np.asarray(fused(target, mask)), np.asarray(plain(target, mask))
+
+
+@needs_kernel
+def test_distances_round_as_xla_does():
+    """Two rows one rounding apart: the kernel orders them as jitted XLA code does (which
+    computes sqrt(fma(dx, dx, dy * dy)) on a CPU with FMA)."""
+    rng = np.random.default_rng(3)
+    x, y = (rng.random((2, 20000)) * 300).astype(np.float32)
+    target = (rng.random((1, 2)) * 300).astype(np.float32)
+    hist, nb, mask = _one_robot(x, y)
+    xla = np.asarray(jax.jit(robot_distances)(jnp.asarray(target), hist))[0]
+    dx, dy = x - target[0, 0], y - target[0, 1]
+    plain = np.sqrt(dx * dx + dy * dy)
+    order = np.argsort(plain, kind="stable")
+    flips = [
+        (a, b)
+        for a, b in zip(order[:-1], order[1:], strict=True)
+        if (plain[a] < plain[b]) != (xla[a] < xla[b])
+    ]
+    if not flips:
+        pytest.skip("XLA rounds as plain arithmetic here: nothing to tell apart")
+    a, b = flips[0]
+    near_x = np.concatenate([x[[b, a]], x + 1000.0]).astype(np.float32)  # the pair, far rows
+    near_y = np.concatenate([y[[b, a]], y]).astype(np.float32)
+    hist, nb, mask = _one_robot(near_x, near_y)
+    for k in (1, 2):
+        fused, plain_top_k = _both(jnp.asarray(target), mask, hist, nb, k)
+        np.testing.assert_array_equal(fused, plain_top_k)
+
+
+@needs_kernel
+@pytest.mark.parametrize("case", ["nan_row", "masked_nan_row", "nan_target"])
+def test_nan_is_ranked_as_top_k_ranks_it(case):
+    rng = np.random.default_rng(11)
+    x, y = (rng.random((2, 600)) * 50).astype(np.float32)
+    target = np.array([[25.0, 25.0]], np.float32)
+    masked = None
+    if case == "nan_row":  # a NaN first in its lane must not hide the lane's exact match
+        x[0] = np.nan
+        x[16], y[16] = target[0]
+    elif case == "masked_nan_row":
+        x[2] = np.nan
+        masked = [0, 1, 3]  # row 2 is outside the training set: +inf, not NaN
+    else:
+        target[0, 0] = np.nan
+    hist, nb, mask = _one_robot(x, y, masked)
+    for k in (1, 4, 6):
+        fused, plain_top_k = _both(jnp.asarray(target), mask, hist, nb, k)
+        np.testing.assert_array_equal(fused, plain_top_k)
+
+
+@needs_kernel
+def test_vmap_over_the_mask_alone_and_grad_through_search():
+    rng = np.random.default_rng(5)
+    centers = layout("lattice", 19, rng)
+    targets, converged, assigned = history(centers, 120, rng)
+    hist = history_from_arrays(targets, converged, assigned, dtype=jnp.float32)
+    nb = neighbour_arrays(neighbourhoods(centers, PITCH))
+    test = jnp.asarray(targets[3], jnp.float32)
+    masks = jnp.asarray(rng.random((3, 120)) > 0.4)
+    fused = jax.vmap(lambda m: native.nearest_rows(test, m, hist.x, hist.y, nb.index, nb.mask, 7))
+    plain = jax.vmap(lambda m: xla_nearest_rows(test, m, hist, nb, 7))
+    np.testing.assert_array_equal(jax.jit(fused)(masks), plain(masks))
+
+    def hits(t):
+        return jnp.sum(search(t, masks[0], hist, nb, 7).hits).astype(jnp.float32) * t[0, 0]
+
+    assert np.isfinite(np.asarray(jax.grad(hits)(test))).all()
+
+
+@needs_kernel
+def test_an_index_out_of_range_is_refused():
+    index = jnp.asarray([[0, 5], [1, 0]], jnp.int32)  # robot 5 of 2
+    x = jnp.zeros((2, 10), jnp.float32)
+    with pytest.raises(Exception, match="out of range"):
+        jax.block_until_ready(
+            native.nearest_rows(
+                jnp.zeros((2, 2)), jnp.ones(10, bool), x, x, index, jnp.ones((2, 2), bool), 3
+            )
+        )

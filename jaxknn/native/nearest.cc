@@ -16,7 +16,7 @@
 // the result never depends on the sample. Nothing (n, N)-sized is written.
 //
 // Shapes (leading batch dimensions flattened; a batch of one is broadcast):
-//   targets (B, n, 2), train_mask (B or 1, N), x and y (n, N), index and slot_mask (n, M)
+//   targets (B or 1, n, 2), train_mask (B or 1, N), x and y (n, N), index and slot_mask (n, M)
 //   -> rows (B, n, k) int32.
 
 #include <algorithm>
@@ -41,10 +41,25 @@ template <typename T>
 struct Pair {
   T value;
   int32_t row;
-  bool operator<(const Pair& other) const {  // (value, row) order: ties to the lower row
-    return value < other.value || (value == other.value && row < other.row);
+  // (value, row) order, ties to the lower row; NaN after +inf (as lax.top_k(-Delta) has it).
+  bool operator<(const Pair& other) const {
+    if (value < other.value) return true;
+    if (value == other.value) return row < other.row;
+    if (other.value < value) return false;
+    const bool nan = value != value, other_nan = other.value != other.value;  // unordered
+    return nan == other_nan ? row < other.row : other_nan;
   }
 };
+
+// The distance as XLA's CPU code computes it where the machine has FMA: sqrt(fma(dx, dx, dy^2)).
+template <typename T>
+inline T distance_of(T dx, T dy) {
+#if defined(__FMA__) || defined(__ARM_FEATURE_FMA)
+  return std::sqrt(std::fma(dx, dx, dy * dy));
+#else
+  return std::sqrt(dx * dx + dy * dy);
+#endif
+}
 
 // The rows kept for one (test configuration, neighbourhood): all rows with Delta <= bound (all
 // rows when keep_all). When the buffer is full, nth_element keeps the k best and the bound
@@ -95,15 +110,15 @@ T sample_bound(const T* sample, int64_t size, int64_t rank) {
 template <typename T>
 class GroupSearch {
  public:
-  GroupSearch(const T* targets, const bool* const* masks, int64_t group, const T* x, const T* y,
-              const int32_t* index, const bool* slot_mask, int64_t n, int64_t n_rows,
-              int64_t n_slots, int64_t k)
+  GroupSearch(const T* const* targets, const bool* const* masks, int64_t group, const T* x,
+              const T* y, const int32_t* index, const bool* slot_mask, int64_t n,
+              int64_t n_rows, int64_t n_slots, int64_t k)
       : targets_(targets), masks_(masks), group_(group), x_(x), y_(y), index_(index),
         slot_mask_(slot_mask), n_(n), n_rows_(n_rows), n_slots_(n_slots), k_(k),
         n_tiles_((n_rows + kTile - 1) / kTile),
         capacity_(std::max<int64_t>(4 * k, 128)) {
     distance_.resize(group * n * kTile);
-    excluded_.resize(group * kTile);
+    training_.resize(group * kTile);
     zero_.assign(kTile, T(0));
     sums_.resize(kTile);
     storage_.resize(group * n * capacity_);
@@ -124,8 +139,10 @@ class GroupSearch {
             }
             return;
           }
-          T lowest[kLanes];  // lane l: the minimum over rows l, l + kLanes, ... of the tile
-          std::copy(sum, sum + kLanes, lowest);
+          T lowest[kLanes];  // lane l: the minimum over rows l, l + kLanes, ... (NaN left out)
+          for (int64_t l = 0; l < kLanes; ++l) {
+            lowest[l] = sum[l] == sum[l] ? sum[l] : std::numeric_limits<T>::infinity();
+          }
           for (int64_t i0 = kLanes; i0 < kTile; i0 += kLanes) {
             for (int64_t l = 0; l < kLanes; ++l) {
               lowest[l] = sum[i0 + l] < lowest[l] ? sum[i0 + l] : lowest[l];
@@ -169,7 +186,7 @@ class GroupSearch {
     const int64_t start = tile * kTile, width = std::min(kTile, n_rows_ - start);
     for (int64_t b = 0; b < group_; ++b) {
       for (int64_t i = 0; i < kTile; ++i) {  // past the end counts as excluded too
-        excluded_[b * kTile + i] = i < width && masks_[b][start + i] ? T(0) : inf;
+        training_[b * kTile + i] = i < width && masks_[b][start + i];
       }
     }
     const int64_t next = start + kTile < n_rows_ ? start + kTile : -1;
@@ -184,12 +201,11 @@ class GroupSearch {
         }
       }
       for (int64_t b = 0; b < group_; ++b) {
-        const T tx = targets_[(b * n_ + r) * 2], ty = targets_[(b * n_ + r) * 2 + 1];
-        const T* __restrict off = excluded_.data() + b * kTile;
+        const T tx = targets_[b][2 * r], ty = targets_[b][2 * r + 1];
+        const unsigned char* __restrict use = training_.data() + b * kTile;
         T* __restrict dr = distance_.data() + (b * n_ + r) * kTile;
-        for (int64_t i = 0; i < width; ++i) {
-          const T dx = xr[i] - tx, dy = yr[i] - ty;
-          dr[i] = std::sqrt(dx * dx + dy * dy) + off[i];  // +inf carries into every Delta
+        for (int64_t i = 0; i < width; ++i) {  // +inf on excluded rows carries into every Delta
+          dr[i] = use[i] ? distance_of(xr[i] - tx, yr[i] - ty) : inf;
         }
         for (int64_t i = width; i < kTile; ++i) dr[i] = inf;
       }
@@ -254,14 +270,15 @@ class GroupSearch {
     }
   }
 
-  const T* targets_;
+  const T* const* targets_;
   const bool* const* masks_;
   int64_t group_;
   const T *x_, *y_;
   const int32_t* index_;
   const bool* slot_mask_;
   int64_t n_, n_rows_, n_slots_, k_, n_tiles_, capacity_;
-  std::vector<T> distance_, excluded_, zero_, sums_;
+  std::vector<T> distance_, zero_, sums_;
+  std::vector<unsigned char> training_;
   std::vector<Pair<T>> storage_;
   std::vector<Kept<T>> kept_;
 };
@@ -282,29 +299,38 @@ ffi::Error nearest_rows(ffi::Buffer<D> targets, ffi::Buffer<ffi::PRED> train_mas
     return ffi::Error::InvalidArgument("nearest_rows: arrays of rank >= 2 expected");
   }
   const int64_t n = dim(x, 2), n_rows = dim(x, 1), n_slots = dim(index, 1), k = dim(*rows, 1);
-  const int64_t batch = static_cast<int64_t>(targets.element_count()) / (2 * n);
-  const int64_t mask_batch = static_cast<int64_t>(train_mask.element_count()) / n_rows;
-  if (static_cast<int64_t>(x.element_count()) != n * n_rows ||
-      static_cast<int64_t>(y.element_count()) != n * n_rows ||
-      static_cast<int64_t>(index.element_count()) != n * n_slots ||
-      static_cast<int64_t>(slot_mask.element_count()) != n * n_slots) {
+  if (n < 1 || n_rows < 1 || n_slots < 1 || k < 1 || k > n_rows) {
+    return ffi::Error::InvalidArgument("nearest_rows: needs n, N, M >= 1 and 1 <= k <= N");
+  }
+  auto count = [](const auto& buffer) { return static_cast<int64_t>(buffer.element_count()); };
+  if (count(x) != n * n_rows || count(y) != n * n_rows || count(index) != n * n_slots ||
+      count(slot_mask) != n * n_slots) {
     return ffi::Error::InvalidArgument(
         "nearest_rows: the history and the neighbourhoods must not be batched");
   }
-  if (static_cast<int64_t>(targets.element_count()) != batch * n * 2 ||
-      (mask_batch != 1 && mask_batch != batch) ||
-      static_cast<int64_t>(rows->element_count()) != batch * n * k || k > n_rows || k < 1) {
+  const int64_t target_batch = count(targets) / (2 * n), mask_batch = count(train_mask) / n_rows;
+  const int64_t batch = std::max(target_batch, mask_batch);
+  if (count(targets) != target_batch * n * 2 || count(train_mask) != mask_batch * n_rows ||
+      (target_batch != 1 && target_batch != batch) || (mask_batch != 1 && mask_batch != batch) ||
+      count(*rows) != batch * n * k) {
     return ffi::Error::InvalidArgument("nearest_rows: inconsistent shapes");
+  }
+  for (int64_t j = 0; j < n * n_slots; ++j) {
+    const int32_t robot = index.typed_data()[j];
+    if (j % n_slots != 0 && slot_mask.typed_data()[j] && (robot < 0 || robot >= n)) {
+      return ffi::Error::InvalidArgument("nearest_rows: a neighbour index is out of range");
+    }
   }
   for (int64_t first = 0; first < batch; first += kGroup) {
     const int64_t group = std::min(kGroup, batch - first);
+    const T* targets_of[kGroup];
     const bool* masks[kGroup];
     for (int64_t b = 0; b < group; ++b) {
+      targets_of[b] = targets.typed_data() + (target_batch == 1 ? 0 : (first + b) * n * 2);
       masks[b] = train_mask.typed_data() + (mask_batch == 1 ? 0 : (first + b) * n_rows);
     }
-    GroupSearch<T>(targets.typed_data() + first * n * 2, masks, group, x.typed_data(),
-                   y.typed_data(), index.typed_data(), slot_mask.typed_data(), n, n_rows,
-                   n_slots, k)
+    GroupSearch<T>(targets_of, masks, group, x.typed_data(), y.typed_data(), index.typed_data(),
+                   slot_mask.typed_data(), n, n_rows, n_slots, k)
         .run(rows->typed_data() + first * n * k);
   }
   return ffi::Error::Success();
