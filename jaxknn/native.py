@@ -7,7 +7,7 @@ tiles of the training axis, with the same result (ties to the lower row; tested 
 XLA path and the reference). Accelerators keep the XLA path.
 
 The kernel is compiled once per machine with the C++ compiler found (``$CXX``, else ``c++``) for
-this CPU (``-march=native``) into ``$JAXKNN_NATIVE_DIR`` (default ``~/.cache/jaxknn/native``),
+this CPU (``-march=native``) into :func:`build_dir`,
 named by a hash of the source, the flags, the compiler, JAX and the CPU. ``JAXKNN_NATIVE=off``
 (or no working compiler: a warning says why) keeps the XLA path everywhere.
 """
@@ -45,7 +45,10 @@ def enabled() -> bool:
 
 
 def build_dir() -> Path:
-    return Path(os.environ.get("JAXKNN_NATIVE_DIR", Path.home() / ".cache" / "jaxknn" / "native"))
+    """``$JAXKNN_NATIVE_DIR``, else ``$XDG_CACHE_HOME/jaxknn/native`` (``~/.cache``)."""
+    if "JAXKNN_NATIVE_DIR" in os.environ:
+        return Path(os.environ["JAXKNN_NATIVE_DIR"])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "jaxknn" / "native"
 
 
 def _cpu_signature() -> str:

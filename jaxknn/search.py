@@ -11,6 +11,9 @@ neighbourhood and keeps *cumulative* counts, so any k <= k_max, alpha, beta and 
 them (see :mod:`jaxknn.predict`). Nothing here knows alpha, beta or q.
 
 Training arrays are robot-major, ``(n, N)``: a neighbourhood's gather is a contiguous row read.
+On a CPU the rows come from the fused kernel of :mod:`jaxknn.native` (one pass over the history,
+nothing (n, N)-sized written); elsewhere, or without a C++ compiler, from the same computation
+as XLA array operations (:func:`xla_nearest_rows`). Both give the same rows.
 """
 
 from __future__ import annotations
@@ -103,36 +106,10 @@ def neighbourhood_distances(distances: jax.Array, neighbours: NeighbourArrays) -
 _CHUNK_ELEMENTS = 8_000_000
 
 
-def smallest_rows(delta: jax.Array, k: int, block: int = 0) -> jax.Array:
+def smallest_rows(delta: jax.Array, k: int) -> jax.Array:
     """Column indices of the ``k`` smallest entries of each row of ``delta`` (R, N), ascending,
-    ties to the lower column: exactly ``lax.top_k(-delta, k)[1]``.
-
-    With ``block`` > 0 it is computed in two stages instead (off by default: on the 2-core
-    benchmark machine the extra passes cost as much as they save, see bench/RESULTS.md).
-    Split the columns into blocks of ``block``; take the k blocks with the smallest minima (ties
-    to the lower block). Every one of the k smallest entries lies in one of them (a block left
-    out has k blocks before it in (minimum, index) order, so k entries before each of its own),
-    and no entry above the k-th smallest block minimum can be among them (the k minima are
-    before it). So ``top_k`` over those blocks, gathered in ascending column order with every
-    entry above that bound set to inf, gives the same rows as ``top_k`` over the full row, at
-    a fraction of the TopK work (XLA's CPU TopK is a single-threaded partial sort whose cost
-    grows with the row length and with k).
-    """
-    rows, n_columns = delta.shape
-    if block <= 0 or -(-n_columns // block) < k:
-        return jax.lax.top_k(-delta, k)[1]
-    n_blocks = -(-n_columns // block)
-    padded = jnp.pad(delta, ((0, 0), (0, n_blocks * block - n_columns)), constant_values=jnp.inf)
-    minima = jnp.min(padded.reshape(rows, n_blocks, block), axis=-1)
-    bound, blocks = jax.lax.top_k(-minima, k)
-    bound = -bound[:, -1:]
-    blocks = jnp.sort(blocks, axis=-1)
-    flat = (blocks + (jnp.arange(rows, dtype=blocks.dtype) * n_blocks)[:, None]).reshape(-1)
-    candidates = jnp.take(padded.reshape(rows * n_blocks, block), flat, axis=0)
-    candidates = candidates.reshape(rows, k * block)
-    candidates = jnp.where(candidates <= bound, candidates, jnp.inf)
-    _, position = jax.lax.top_k(-candidates, k)
-    return jnp.take_along_axis(blocks, position // block, axis=1) * block + position % block
+    ties to the lower column (``lax.top_k`` keeps the lower index first among equal values)."""
+    return jax.lax.top_k(-delta, k)[1]
 
 
 def _merge_smallest(
@@ -278,8 +255,8 @@ def search(
     neighbourhood. Requires ``k_max <= train_mask.sum()`` (checked at the edge, not here).
 
     The rows are exactly those of ``lax.top_k(-Delta, k_max)`` over the full (n, N) distances
-    (see :func:`smallest_rows`); for large N the training axis is processed in chunks whose
-    partial results are merged exactly, so memory does not grow with n * N.
+    (see :func:`nearest_rows`); neither path holds more than a bounded part of the (n, N)
+    distances at once, so memory does not grow with n * N.
     """
     n = history.x.shape[0]
     rows = nearest_rows(test_targets, train_mask, history, neighbours, k_max, localised)

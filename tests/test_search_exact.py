@@ -18,7 +18,6 @@ from jaxknn.search import (
     neighbourhood_distances,
     robot_distances,
     search,
-    smallest_rows,
 )
 from tests.helpers import PITCH, history, layout
 
@@ -85,19 +84,3 @@ def test_search_equals_plain_top_k(kind, n, n_configs, tied, localised, dtype, p
         fast = jax.jit(jax.vmap(lambda t, m, k=k: search(t, m, hist, nb, k, localised)))
         slow = jax.jit(jax.vmap(lambda t, m, k=k: plain_search(t, m, hist, nb, k, localised)))
         _assert_same(fast(tests, masks), slow(tests, masks))
-
-
-@pytest.mark.parametrize("block", [1, 16])
-@pytest.mark.parametrize("k", [1, 5, 16, 40])
-def test_two_stage_selection_equals_top_k(block, k):
-    rng = np.random.default_rng(block * 100 + k)
-    for values in (
-        rng.integers(0, 6, size=(50, 777)).astype(np.float32),  # heavy ties
-        rng.random((50, 777)).astype(np.float32),
-    ):
-        values[3, :] = 2.0  # one row all equal
-        values[4, rng.random(777) < 0.9] = np.inf  # mostly masked
-        delta = jnp.asarray(values)
-        expected = jax.lax.top_k(-delta, k)[1]
-        got = jax.jit(smallest_rows, static_argnums=(1, 2))(delta, k, block)
-        np.testing.assert_array_equal(np.asarray(got), np.asarray(expected))
