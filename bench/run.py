@@ -256,6 +256,7 @@ def predict_latency(folder: Path) -> dict:
     warm = [timed(command, **cache) for _ in range(3)]
     imports = [timed([sys.executable, "-c", "import jax"]) for _ in range(3)]
     return {
+        "history_mb": history.stat().st_size / 1e6,
         "first": first,
         "cold": cold,
         "warm": float(np.median(warm)),
@@ -541,7 +542,8 @@ def main():
         "## Latency of the planner's question",
         "",
         f"`{latency['command']}` (one plan configuration, 487 robots, synthetic 487 x 10100 "
-        f"history written by this script, 75 MB gzip): first on a machine (kernel build + XLA "
+        f"history written by this script, {latency['history_mb']:.0f} MB gzip): first on a "
+        "machine (kernel build + XLA "
         f"compilation) {fmt(latency['first'])}, cold (XLA compile cache empty) "
         f"{fmt(latency['cold'])}, warm {fmt(latency['warm'])} (median of 3). `import jax` "
         f"alone takes {fmt(latency['import_jax'])} here, so the issue's aim (warm under 1 s) "
