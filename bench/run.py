@@ -571,6 +571,22 @@ def main():
     )  # fmt: skip
     lines += ["## Simulator", "", f"`python bench/bench_simulate.py --repeats {repeats}`:", ""]
     lines += (simulator.stdout or f"error: {simulator.stderr[-300:]}").splitlines() + [""]
+    dataset = ROOT / "datasets" / "moons487_10100.h5"
+    sweep_command = [sys.executable, str(HERE / "bench_sweep.py"), str(dataset)]
+    sweep_command += ["--repeats", "1", "--grid", "full"]
+    lines += ["## Sweep against evaluate (issue 4's grid on the paper-scale dataset)", ""]
+    if dataset.exists():
+        flags = f"--xla_force_host_platform_device_count={DEVICES[0]}"
+        swept = subprocess.run(
+            sweep_command, capture_output=True, text=True, check=False,
+            env=dict(os.environ, XLA_FLAGS=flags),
+        )  # fmt: skip
+        lines += (swept.stdout or f"error: {swept.stderr[-300:]}").splitlines() + [""]
+    else:
+        lines += [
+            f"skipped: {dataset} is not here (`python scripts/make_datasets.py` makes it).",
+            "",
+        ]
     (HERE / "RESULTS.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     print(command, "done")

@@ -155,30 +155,28 @@ def is_uniform(q: np.ndarray) -> bool:
     return bool(step > 0 and np.max(np.abs(q - regular)) < 0.25 * step)
 
 
-def _histogram(bins, code, split, n_splits, n_correctors, n_groups, n_q):
-    """Counts of (split, k, corrector, group, class, bin) over a chunk's robots.
+def _histogram(bins, code, real, n_correctors, n_groups, n_q):
+    """Counts of (k, corrector, group, class, bin) over a chunk's robots (one split).
 
     bins (C, K, A, m); code (C, m): group * 2 + class (0 converged, 1 not), or -1 (not
-    counted); split (C,), -1 for padding jobs. Uncounted entries go to one dropped segment."""
+    counted); real (C,), false for padding jobs. Uncounted entries go to one dropped segment."""
     n_k = bins.shape[1]
-    cells = n_splits * n_k * n_correctors * n_groups * 2 * (n_q + 1)
+    cells = n_k * n_correctors * n_groups * 2 * (n_q + 1)
     k_index = jnp.arange(n_k)[None, :, None, None]
     a_index = jnp.arange(n_correctors)[None, None, :, None]
-    segment = ((split[:, None, None, None] * n_k + k_index) * n_correctors + a_index) * (
-        n_groups * 2
-    ) + code[:, None, None, :]
+    segment = (k_index * n_correctors + a_index) * (n_groups * 2) + code[:, None, None, :]
     segment = segment * (n_q + 1) + bins
-    dropped = (code[:, None, None, :] < 0) | (split[:, None, None, None] < 0)
+    dropped = (code[:, None, None, :] < 0) | ~real[:, None, None, None]
     segment = jnp.where(dropped, cells, segment)
     counts = jax.ops.segment_sum(
         jnp.ones(segment.size, jnp.int32), segment.reshape(-1), num_segments=cells + 1
     )
-    return counts[:cells].reshape(n_splits, n_k, n_correctors, n_groups, 2, n_q + 1)
+    return counts[:cells].reshape(n_k, n_correctors, n_groups, 2, n_q + 1)
 
 
 @partial(
     jax.jit,
-    static_argnames=("k_max", "localised", "uniform", "n_splits", "group_counts", "mesh"),
+    static_argnames=("k_max", "localised", "uniform", "group_counts", "mesh"),
     donate_argnames=("accumulator",),
 )
 def _sweep_chunk(
@@ -192,23 +190,24 @@ def _sweep_chunk(
     grid_beta: jax.Array,
     grid_q: jax.Array,
     robots: tuple,
+    split: jax.Array,
     test_targets: jax.Array,
     codes: tuple,
-    job_split: jax.Array,
+    real: jax.Array,
     k_max: int,
     localised: bool,
     uniform: bool,
-    n_splits: int,
     group_counts: tuple,
     mesh=None,
 ) -> tuple:
-    """Add a chunk's histograms to ``accumulator``; the chunk's jobs are split over ``mesh``."""
+    """Add the histograms of a chunk of one split's jobs to ``accumulator[.][split]`` (only
+    that split's slice is touched); the chunk's jobs are split over ``mesh``."""
 
     def jobs(history, neighbours, train_masks, weights, grid_k, grid_alpha, grid_beta, grid_q,
-             robots, test_targets, codes, job_split):  # fmt: skip
+             robots, split, test_targets, codes, real):  # fmt: skip
         total_robots, partial_robots = robots
 
-        def one(targets, split):
+        def one(targets):
             result = search(targets, train_masks[split], history, neighbours, k_max, localised)
             hits, valid = (
                 jnp.moveaxis(jnp.take(c, grid_k - 1, axis=-1), -1, 0)  # (K, n, M)
@@ -216,28 +215,30 @@ def _sweep_chunk(
             )
 
             def part(robots, correctors):
-                h, v = hits[:, robots], valid[:, robots]
                 w, mask = weights[split][robots], neighbours.mask[robots]
+                h, v = hits[:, robots].astype(w.dtype), valid[:, robots].astype(w.dtype)  # once
                 eta = neighbours.eta[robots]
-                gamma = jax.vmap(lambda c: robot_probability(h, v, w * c, mask, eta), out_axes=1)(
-                    correctors
-                )  # (K, C, robots)
-                return threshold_bins(gamma, grid_q, uniform)
+
+                def bins_at(corrector):  # one corrector at a time: (K, robots, M) stays in cache
+                    gamma = robot_probability(h, v, w * corrector, mask, eta)
+                    return threshold_bins(gamma, grid_q, uniform)
+
+                return jnp.moveaxis(jax.lax.map(bins_at, correctors), 0, 1)  # (K, C, robots)
 
             return part(total_robots, grid_alpha), part(partial_robots, grid_beta)
 
-        bins = jax.vmap(one)(test_targets, jnp.maximum(job_split, 0))
+        bins = jax.vmap(one)(test_targets)
         return tuple(
-            _histogram(part_bins, code, job_split, n_splits, len(correctors), groups, len(grid_q))
+            _histogram(part_bins, code, real, len(correctors), groups, len(grid_q))
             for part_bins, code, correctors, groups in zip(
                 bins, codes, (grid_alpha, grid_beta), group_counts, strict=True
             )
         )
 
-    run = over_jobs(jobs, mesh, n_shared=9, n_per_job=3, summed=True)
+    run = over_jobs(jobs, mesh, n_shared=10, n_per_job=3, summed=True)
     histograms = run(history, neighbours, train_masks, weights, grid_k, grid_alpha, grid_beta,
-                     grid_q, robots, test_targets, codes, job_split)  # fmt: skip
-    return tuple(acc + h for acc, h in zip(accumulator, histograms, strict=True))
+                     grid_q, robots, split, test_targets, codes, real)  # fmt: skip
+    return tuple(acc.at[split].add(h) for acc, h in zip(accumulator, histograms, strict=True))
 
 
 def _class_codes(truth, counted, robots, group_of_robot):
@@ -270,7 +271,6 @@ def sweep_counts(
     test_rows = np.asarray(splits.test_rows)
     iterations, test_size = test_rows.shape
     flat_rows = test_rows.reshape(-1)
-    job_split = np.repeat(np.arange(iterations), test_size).astype(np.int32)
     weights = jax.vmap(lambda mask: training_weights(history, mask, dtype))(splits.train_mask)
     k_values, alphas = np.asarray(grid.k), np.asarray(grid.alpha)
     betas, qs = np.asarray(grid.beta), np.asarray(grid.q)
@@ -314,26 +314,27 @@ def sweep_counts(
         k_max=int(k_values.max()),
         localised=localised,
         uniform=is_uniform(np.asarray(device_q)),
-        n_splits=iterations,
         group_counts=(g_total, g_partial),
         mesh=mesh,
     )
-    chunk = -(-chunk // device_count(mesh)) * device_count(mesh)
-    n_jobs = len(flat_rows)
-    for start in range(0, n_jobs, chunk):
-        stop = min(start + chunk, n_jobs)
-        take = np.minimum(np.arange(start, start + chunk), n_jobs - 1)
-        split = np.where(np.arange(start, start + chunk) < n_jobs, job_split[take], -1)
-        accumulator = _sweep_chunk(
-            accumulator,
-            *shared,
-            jnp.asarray(targets[flat_rows[take]], dtype),
-            tuple(jnp.asarray(c[take]) for c in codes),
-            jnp.asarray(split, jnp.int32),
-            **fixed,
-        )
-        if on_chunk is not None:
-            on_chunk(stop, n_jobs)
+    chunk = -(-min(chunk, test_size) // device_count(mesh)) * device_count(mesh)
+    n_jobs, done = len(flat_rows), 0
+    for split in range(iterations):  # chunks never straddle two splits
+        for start in range(0, test_size, chunk):
+            slot = np.arange(start, start + chunk)
+            take = split * test_size + np.minimum(slot, test_size - 1)
+            accumulator = _sweep_chunk(
+                accumulator,
+                *shared,
+                replicate(jnp.asarray(split, jnp.int32), mesh),
+                jnp.asarray(targets[flat_rows[take]], dtype),
+                tuple(jnp.asarray(c[take]) for c in codes),
+                jnp.asarray(slot < test_size),
+                **fixed,
+            )
+            done += min(chunk, test_size - start)
+            if on_chunk is not None:
+                on_chunk(done, n_jobs)
 
     def above(histogram: np.ndarray, cls: int) -> np.ndarray:
         """(I, K, C, G, 2, Q+1) → (I, K, C, Q, G): counts with bin > i, for each q_i."""
