@@ -12,6 +12,7 @@ import json
 import os
 import platform
 import resource
+import shutil
 import subprocess
 import sys
 import time
@@ -241,17 +242,17 @@ def predict_latency(folder: Path) -> dict:
     write_swarm(history, Swarm(targets=targets, converged=converged, assigned=assigned,
                                generator="bench/run.py workload", **geometry))  # fmt: skip
     write_swarm(plan, Swarm(targets=targets[:1], **geometry))
-    command = ["jaxknn", "predict", "--history", str(history), "--plan", str(plan), "--quiet"]
-    command[0] = str(Path(sys.executable).with_name("jaxknn"))
+    jaxknn = str(Path(sys.executable).with_name("jaxknn"))  # this environment's command
+    command = [jaxknn, "predict", "--history", str(history), "--plan", str(plan), "--quiet"]
 
     def timed(args, **env):
         start = time.perf_counter()
         subprocess.run(args, check=True, capture_output=True, env=dict(os.environ, **env))
         return time.perf_counter() - start
 
-    cache = {"JAXKNN_COMPILATION_CACHE": str(folder / "xla")}
-    first = timed(command, JAXKNN_NATIVE_DIR=str(folder / "native-new"), **cache)
-    subprocess.run(["rm", "-rf", str(folder / "xla")], check=True)
+    cache = {"JAXKNN_COMPILATION_CACHE": str(folder / "xla"), "JAXKNN_NATIVE_DIR": str(folder)}
+    first = timed(command, **cache)  # both caches empty: kernel build + XLA compilation
+    shutil.rmtree(folder / "xla")  # the first run filled it: empty again for a cold run
     cold = timed(command, **cache)
     warm = [timed(command, **cache) for _ in range(3)]
     imports = [timed([sys.executable, "-c", "import jax"]) for _ in range(3)]
