@@ -7,19 +7,24 @@ tiles of the training axis, with the same result (ties to the lower row; tested 
 XLA path and the reference). Accelerators keep the XLA path.
 
 The kernel is compiled once per machine with the C++ compiler found (``$CXX``, else ``c++``) for
-this CPU (``-march=native``) into :func:`build_dir`,
-named by a hash of the source, the flags, the compiler, JAX and the CPU. ``JAXKNN_NATIVE=off``
-(or no working compiler: a warning says why) keeps the XLA path everywhere.
+this CPU (``-march=native``) into :func:`build_dir`, named by a hash of the source, the flags,
+the FFI headers and the CPU's features, and of the compiler. A build in the cache is used even
+where no compiler is on PATH. A library is loaded only from a folder that this user owns and no
+one else can write (the cache is created 0700), and only if it is this user's and writable by no
+one else; otherwise the kernel is built in a fresh private folder (a warning says why).
+``JAXKNN_NATIVE=off`` (or no working compiler: a warning says why) keeps the XLA path.
 """
 
 from __future__ import annotations
 
+import atexit
 import ctypes
 import hashlib
 import os
 import platform
 import shlex
 import shutil
+import stat
 import subprocess
 import tempfile
 import warnings
@@ -67,28 +72,125 @@ def _headers() -> bytes:
     return b"".join(path.read_bytes() for path in sorted(folder.glob("*.h")))
 
 
+def source_key() -> str:
+    """What the library is built from and for: the source, the FFI headers, the flags and this
+    CPU's features (``-march=native``: a cache shared with another CPU is never mixed up)."""
+    key = hashlib.sha256()
+    for part in (SOURCE.read_bytes(), _headers(), " ".join(FLAGS).encode()):
+        key.update(part)
+    key.update(_cpu_signature().encode())
+    return key.hexdigest()[:16]
+
+
+def untrusted_folder(folder: Path) -> str | None:
+    """Why a library in ``folder`` must not be loaded (None: it may be): the folder must be
+    owned by this user and writable by no one else; each folder above it owned by this user or
+    root and writable by no one else unless sticky (as /tmp)."""
+    uid = os.getuid()
+    path = Path(os.path.realpath(folder))
+    for level, current in enumerate([path, *path.parents]):
+        try:
+            info = os.stat(current)
+        except OSError as error:
+            return f"{current}: {error.strerror}"
+        if (level == 0 and info.st_uid != uid) or info.st_uid not in (uid, 0):
+            return f"{current} is owned by another user (uid {info.st_uid})"
+        sticky = level > 0 and info.st_mode & stat.S_ISVTX
+        if info.st_mode & 0o022 and not sticky:
+            return f"{current} is writable by other users (mode {stat.filemode(info.st_mode)})"
+    return None
+
+
+def untrusted_library(library: Path) -> str | None:
+    """Why ``library`` must not be loaded (None: it may be): a regular file (not a link) owned
+    by this user, writable by no one else, in a folder :func:`untrusted_folder` accepts."""
+    try:
+        info = os.lstat(library)
+    except OSError as error:
+        return f"{library}: {error.strerror}"
+    if not stat.S_ISREG(info.st_mode):
+        return f"{library} is not a regular file"
+    if info.st_uid != os.getuid():
+        return f"{library} is owned by another user (uid {info.st_uid})"
+    if info.st_mode & 0o022:
+        return f"{library} is writable by other users (mode {stat.filemode(info.st_mode)})"
+    return untrusted_folder(library.parent)
+
+
+def _private_folder(reason: str) -> Path:
+    """A fresh folder only this user can use (removed at exit), with a warning saying why."""
+    warnings.warn(
+        f"jaxknn: not using the kernel cache ({reason}); building in a fresh private folder",
+        RuntimeWarning,
+        stacklevel=3,
+    )
+    folder = Path(tempfile.mkdtemp(prefix="jaxknn-native-"))
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    return folder
+
+
+def _cache_folder() -> Path:
+    """:func:`build_dir`, created private (0700) where missing, or a fresh private folder
+    where it is not trusted (see :func:`untrusted_folder`)."""
+    folder = build_dir()
+    if not folder.exists():
+        problem = untrusted_folder(_existing_ancestor(folder))
+        if problem is not None:
+            return _private_folder(problem)
+        try:
+            folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        except OSError as error:
+            return _private_folder(f"{folder}: {error.strerror}")
+    problem = untrusted_folder(folder)
+    return folder if problem is None else _private_folder(problem)
+
+
+def _existing_ancestor(folder: Path) -> Path:
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    return folder
+
+
+def cached_library(key: str | None = None) -> Path | None:
+    """A trusted library built earlier from this source for this CPU (by any compiler), so no
+    compiler is needed to use it; None where there is none."""
+    folder = build_dir()
+    if untrusted_folder(folder) is not None:
+        return None
+    built = sorted(
+        folder.glob(f"nearest-{key or source_key()}-*.so"), key=lambda p: p.stat().st_mtime
+    )
+    trusted = [path for path in built if untrusted_library(path) is None]
+    return trusted[-1] if trusted else None
+
+
 def build(compiler: str | None = None) -> Path:
-    """Compile the kernel (unless an identical build exists) and return the shared library."""
+    """The shared library: an identical trusted build from the cache, else compiled now (into
+    the cache, or a fresh private folder where the cache cannot be trusted)."""
     cxx = shlex.split(compiler or os.environ.get("CXX") or "c++")  # "ccache g++" works too
+    key = source_key()
     if not cxx or shutil.which(cxx[0]) is None:
+        cached = cached_library(key)
+        if cached is not None:
+            return cached
         raise NativeBuildError(f"no C++ compiler {' '.join(cxx)!r} on PATH")
     try:
         version = subprocess.run([*cxx, "--version"], capture_output=True, text=True, check=True)
     except (OSError, subprocess.CalledProcessError) as error:
         raise NativeBuildError(f"{' '.join(cxx)} --version failed: {error}") from None
-    key = hashlib.sha256()
-    for part in (
-        SOURCE.read_bytes(),
-        _headers(),
-        " ".join(FLAGS).encode(),
-        version.stdout.encode(),
-    ):
-        key.update(part)
-    key.update(_cpu_signature().encode())
-    library = build_dir() / f"nearest-{key.hexdigest()[:16]}.so"
+    compiler_key = hashlib.sha256(version.stdout.encode()).hexdigest()[:8]
+    name = f"nearest-{key}-{compiler_key}.so"
+    folder = _cache_folder()
+    library = folder / name
     if library.exists():
-        return library
-    library.parent.mkdir(parents=True, exist_ok=True)
+        problem = untrusted_library(library)
+        if problem is None:
+            return library
+        library = _private_folder(problem) / name
+    return _compile(cxx, library)
+
+
+def _compile(cxx: list[str], library: Path) -> Path:
     with tempfile.TemporaryDirectory(dir=library.parent) as scratch:
         partial = Path(scratch) / library.name
         command = [*cxx, *FLAGS, "-shared", "-fPIC", f"-I{jax.ffi.include_dir()}"]
@@ -96,6 +198,7 @@ def build(compiler: str | None = None) -> Path:
         done = subprocess.run(command, capture_output=True, text=True)
         if done.returncode != 0:
             raise NativeBuildError(f"{' '.join(command)} failed:\n{done.stderr[-2000:]}")
+        os.chmod(partial, 0o755)  # whatever the umask: writable by this user only
         os.replace(partial, library)  # atomic: concurrent builds leave one complete file
     return library
 
@@ -108,7 +211,11 @@ def available() -> bool:
     if not enabled() or jax.default_backend() != "cpu":
         return False
     try:
-        library = ctypes.cdll.LoadLibrary(str(build()))
+        path = build()
+        problem = untrusted_library(path)
+        if problem is not None:  # checked again right before loading
+            raise NativeBuildError(f"refusing to load {path}: {problem}")
+        library = ctypes.cdll.LoadLibrary(str(path))
         for target, symbol in _SYMBOLS.items():
             handler = jax.ffi.pycapsule(getattr(library, symbol))
             jax.ffi.register_ffi_target(target, handler, platform="cpu")
