@@ -12,6 +12,7 @@ import math
 import os
 import sys
 import time
+import warnings
 from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
@@ -19,11 +20,13 @@ from typing import Any
 
 import numpy as np
 
-from jaxknn import __version__
+from jaxknn import __version__, guard, limits
 
 EXIT_USAGE = 2
 DEFAULT_DATASET = "moons116.h5"
 MAX_JSON_POINTS = 200_000
+SEED_RANGE = (-(2**63), 2**63 - 1)  # what jax.random.key takes
+MAX_DPI = 1200
 
 
 class UsageError(ValueError):
@@ -64,6 +67,25 @@ def positive_finite(text: str) -> float:
     return value
 
 
+def seed_int(text: str) -> int:
+    """A PRNG seed: an integer in the signed 64-bit range."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if not SEED_RANGE[0] <= value <= SEED_RANGE[1]:
+        raise argparse.ArgumentTypeError(f"{text} is outside the 64-bit range of a seed")
+    return value
+
+
+def dpi_int(text: str) -> int:
+    """A figure resolution: 1 .. MAX_DPI dots per inch."""
+    value = positive_int(text)
+    if value > MAX_DPI:
+        raise argparse.ArgumentTypeError(f"expected at most {MAX_DPI} dots per inch, got {text}")
+    return value
+
+
 def unit_interval(text: str) -> float:
     try:
         value = float(text)
@@ -82,7 +104,7 @@ def provenance(args: argparse.Namespace, datasets: dict[str, Path]) -> dict[str,
     from jaxknn.dataset import file_sha256
 
     arguments = {
-        key: (str(value) if isinstance(value, Path) else value)
+        key: json_ready(value)
         for key, value in vars(args).items()
         if key not in ("handler", "argv_text")
     }
@@ -100,11 +122,31 @@ def provenance(args: argparse.Namespace, datasets: dict[str, Path]) -> dict[str,
     }
 
 
+def json_ready(value: Any) -> Any:
+    """``value`` as plain JSON: paths as text, NumPy scalars as numbers, NaN and infinities
+    (undefined values) as null."""
+    if isinstance(value, dict):
+        return {
+            json_ready(key) if isinstance(key, (Path, np.generic)) else key: json_ready(item)
+            for key, item in value.items()
+        }
+    if isinstance(value, (list, tuple)):
+        return [json_ready(item) for item in value]
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
 def write_json(path: Path, payload: dict) -> None:
     """Write JSON atomically (NAME.partial, then rename)."""
     partial = path.with_name(path.name + ".partial")
+    text = json.dumps(json_ready(payload), indent=2, allow_nan=False, default=str) + "\n"
     try:
-        partial.write_text(json.dumps(payload, indent=2, allow_nan=False) + "\n")
+        partial.write_text(text)
         partial.replace(path)
     except OSError as error:
         partial.unlink(missing_ok=True)
@@ -129,6 +171,18 @@ def _prepare(swarm, args: argparse.Namespace):
     return nb, neighbour_arrays(nb), history
 
 
+def _itemsize(args: argparse.Namespace) -> int:
+    return 8 if getattr(args, "float64", False) else 4
+
+
+def _check_memory(what: str, estimate: float) -> None:
+    """Refuse work whose memory estimate exceeds ``--memory-limit`` (before it starts)."""
+    try:
+        limits.check(what, estimate)
+    except limits.ResourceError as error:
+        raise UsageError(str(error)) from None
+
+
 def _check_setting(args: argparse.Namespace, n_train: int, what: str) -> None:
     if args.k > n_train:
         raise UsageError(f"--k {args.k} is larger than the training set ({n_train} {what})")
@@ -141,14 +195,14 @@ FIBRE_CLEARANCE_MM = 4.0  # MOONS MINDIST: fibres no closer than this (simulator
 def _clearance(path: Path) -> dict | None:
     """From a jaxknn-simulated file: how often the closest approach of two robots' collision
     points fell below the physical clearance (a diagnostic of the controller)."""
-    import h5py
+    from jaxknn.dataset import read_meta
 
-    with h5py.File(path, "r") as handle:
-        node = handle.get("meta/min_distance")
-        numeric = isinstance(node, h5py.Dataset) and np.issubdtype(node.dtype, np.number)
-        if not numeric or node.ndim != 1 or node.shape[0] == 0:
-            return None  # another tool's meta/ content: ignored, never an error
-        closest = node[()]
+    closest = read_meta(path, "meta/min_distance", (None,))
+    if closest is None:
+        return None  # another tool's meta/ content: ignored, never an error
+    closest = closest[np.isfinite(closest)]
+    if closest.size == 0:
+        return None
     return {
         "clearance_mm": FIBRE_CLEARANCE_MM,
         "configurations_below_clearance": float(np.mean(closest < FIBRE_CLEARANCE_MM)),
@@ -212,6 +266,14 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
             "configurations in the dataset)"
         )
     _check_setting(args, swarm.n_configs - args.test_size, "configurations after the test set")
+    runs = 1 if args.no_baselines or args.global_distance else 2
+    _check_memory(
+        f"--iterations {args.iterations} --test-size {args.test_size}: the cross-validation",
+        limits.cross_validation_bytes(
+            swarm.n_configs, swarm.n_robots, args.iterations, args.test_size,
+            min(args.chunk, args.iterations * args.test_size), _itemsize(args), runs,
+        ),
+    )  # fmt: skip
     nb, neighbours, history = _prepare(swarm, args)
     setting = Setting(args.k, args.alpha, args.beta, args.q)
     started = time.perf_counter()
@@ -293,6 +355,12 @@ def cmd_predict(args: argparse.Namespace) -> dict:
         if not math.isclose(getattr(plan, attr), getattr(swarm, attr), rel_tol=1e-9):
             raise UsageError(f"{plan_path}: the plan's {attr} differs from the history's")
     _check_setting(args, swarm.n_configs, "configurations in the history")
+    _check_memory(
+        f"--plan {plan_path} ({plan.n_configs} configurations): the prediction",
+        limits.prediction_bytes(
+            swarm.n_configs, plan.n_configs, swarm.n_robots, args.chunk, _itemsize(args)
+        ),
+    )
     nb, neighbours, history = _prepare(swarm, args)
     setting = Setting(args.k, args.alpha, args.beta, args.q)
     with progress("prediction", plan.n_configs, args.quiet) as tick:
@@ -430,8 +498,18 @@ def cmd_sweep(args: argparse.Namespace) -> dict:
     if args_k > n_train:
         raise UsageError(f"--k {args_k} is larger than the training set ({n_train} configurations)")
     nb, neighbours, history = _prepare(swarm, args)
-    splits = make_splits(split_keys(args.seed, args.iterations), swarm.n_configs, args.test_size)
     groups = make_groups(nb.neighbour_count, nb.total)
+    _check_memory(
+        f"--iterations {args.iterations} over the grid {'x'.join(map(str, grid.shape))}: the sweep",
+        limits.sweep_bytes(
+            swarm.n_configs, swarm.n_robots, args.iterations, args.test_size,
+            min(args.chunk, args.test_size), _itemsize(args), grid.shape,
+            max(len(grid.alpha), len(grid.beta)),
+            max(groups.total_onehot.shape[1], groups.partial_onehot.shape[1]),
+            points if args.json is not None else 0,
+        ),
+    )  # fmt: skip
+    splits = make_splits(split_keys(args.seed, args.iterations), swarm.n_configs, args.test_size)
     started = time.perf_counter()
     with progress("sweep", args.iterations * args.test_size, args.quiet) as tick:
         counts = sweep_counts(
@@ -538,6 +616,10 @@ def cmd_simulate(args: argparse.Namespace) -> dict:
             n_configs=n_configs,
             seed=args.seed,
         )
+    _check_memory(
+        f"--chunk {args.chunk} of {len(centers)} robots: the simulation",
+        limits.simulation_bytes(min(args.chunk, n_configs), len(centers)),
+    )
     started = time.perf_counter()
     try:
         with progress("simulating", n_configs, args.quiet) as tick:
@@ -568,24 +650,42 @@ def cmd_simulate(args: argparse.Namespace) -> dict:
     }
 
 
-def cmd_show(args: argparse.Namespace) -> dict:
-    import h5py
+def _figure_format(output: Path) -> str:
+    """The image format of ``-o`` (its suffix; PNG without one), refused if matplotlib cannot
+    write it."""
+    from matplotlib.figure import Figure
 
-    from jaxknn.dataset import read_swarm
+    kind = output.suffix.lstrip(".").lower() or "png"
+    supported = Figure().canvas.get_supported_filetypes()
+    if kind not in supported:
+        raise UsageError(
+            f"{output}: -o: cannot write a .{kind} image (formats: {', '.join(sorted(supported))})"
+        )
+    return kind
+
+
+def cmd_show(args: argparse.Namespace) -> dict:
+    from jaxknn.dataset import read_meta, read_swarm
     from jaxknn.figures import focal_plane_figure
 
+    kind = _figure_format(Path(args.output))
     path = _dataset_arg(args)
     swarm = read_swarm(path, require_labels=True)
     if not 0 <= args.config < swarm.n_configs:
         raise UsageError(
             f"--config {args.config}: the file has configurations 0..{swarm.n_configs - 1}"
         )
-    with h5py.File(path, "r") as handle:
-        if "meta/final_angles" not in handle:
-            raise UsageError(
-                f"{path}: /meta/final_angles: missing (the file was not simulated by jaxknn)"
-            )
-        final_angles = handle["meta/final_angles"][args.config]
+    shape = (swarm.n_configs, swarm.n_robots, 2)
+    final_angles = read_meta(path, "meta/final_angles", shape, rows=args.config)
+    if final_angles is None:
+        raise UsageError(
+            f"{path}: /meta/final_angles: missing, or not numbers of shape {shape} (the file "
+            "was not simulated by jaxknn)"
+        )
+    if not np.all(np.isfinite(final_angles)):
+        raise UsageError(
+            f"{path}: /meta/final_angles: non-finite angles in configuration {args.config}"
+        )
     i = args.config
     rate = swarm.converged[i][swarm.assigned[i]].mean()
     figure = focal_plane_figure(
@@ -600,8 +700,12 @@ def cmd_show(args: argparse.Namespace) -> dict:
     )
     output = Path(args.output)
     partial = output.with_name(output.name + ".partial")
-    figure.savefig(partial, dpi=args.dpi, format=output.suffix.lstrip(".") or "png")
-    partial.replace(output)
+    try:
+        figure.savefig(partial, dpi=args.dpi, format=kind)
+        partial.replace(output)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
     return {"output": str(output), "config": i, "_datasets": {"data": path}}
 
 
@@ -615,7 +719,7 @@ def cmd_tune(args: argparse.Namespace) -> dict:
     from jaxknn.predict import Setting, training_weights
     from jaxknn.report import print_tune, progress
     from jaxknn.sweep import Grid, make_groups, parse_range, sweep_counts, sweep_summary
-    from jaxknn.tune import TuningCounts, describe, robot_corrector, tune
+    from jaxknn.tune import TuningCounts, TuningDiverged, describe, robot_corrector, tune
 
     path = _dataset_arg(args)
     swarm = read_swarm(path, require_labels=True)
@@ -623,6 +727,13 @@ def cmd_tune(args: argparse.Namespace) -> dict:
         raise UsageError(f"--holdout {args.holdout}: the held-out fraction must lie in (0, 1)")
     holdout_size = max(1, int(round(args.holdout * swarm.n_configs)))
     n_tuning = swarm.n_configs - holdout_size
+    if holdout_size >= swarm.n_configs:
+        raise UsageError(f"--holdout {args.holdout} holds out all {swarm.n_configs} configurations")
+    if args.test_size >= n_tuning:
+        raise UsageError(
+            f"--test-size {args.test_size} leaves no training set ({swarm.n_configs} "
+            f"configurations less {holdout_size} held out leave {n_tuning} to tune on)"
+        )
     if n_tuning - args.test_size < args.k:
         raise UsageError(
             f"--k {args.k} is larger than the training set: {swarm.n_configs} configurations "
@@ -631,6 +742,14 @@ def cmd_tune(args: argparse.Namespace) -> dict:
     held = holdout_rows(args.seed, swarm.n_configs, holdout_size)
     tuning_rows = np.setdiff1d(np.arange(swarm.n_configs), held)
     tuning, heldout = swarm.rows(tuning_rows), swarm.rows(held)
+    jobs = args.iterations * args.test_size
+    _check_memory(
+        f"--iterations {args.iterations} --test-size {args.test_size}: the tuning",
+        limits.tuning_bytes(
+            n_tuning, swarm.n_robots, args.iterations, args.test_size,
+            min(args.chunk, jobs), _itemsize(args), 16,
+        ),
+    )  # fmt: skip
     nb, neighbours, history = _prepare(tuning, args)
     dtype = history.x.dtype
     splits = make_splits(split_keys(args.seed, args.iterations), n_tuning, args.test_size)
@@ -639,7 +758,8 @@ def cmd_tune(args: argparse.Namespace) -> dict:
     with progress("search", len(test_rows), args.quiet) as tick:
         hits, valid = counts_for_jobs(
             history, neighbours, tuning.targets[test_rows], job_split, splits.train_mask,
-            args.k, localised=not args.global_distance, chunk=args.chunk, on_chunk=tick,
+            args.k, localised=not args.global_distance, chunk=min(args.chunk, jobs),
+            on_chunk=tick,
         )  # fmt: skip
     weights = jax.vmap(lambda mask: training_weights(history, mask, dtype))(splits.train_mask)
     counts = TuningCounts(
@@ -663,10 +783,15 @@ def cmd_tune(args: argparse.Namespace) -> dict:
     results = {}
     kinds = [args.params] if args.params == "abq" else [args.params, "abq"]
     for kind in kinds:
-        params, history_values = tune(
-            counts, neighbours, nb.neighbour_count, kind, args.objective, args.tpr_floor,
-            steps=args.steps, learning_rate=args.learning_rate,
-        )  # fmt: skip
+        try:
+            params, history_values = tune(
+                counts, neighbours, nb.neighbour_count, kind, args.objective, args.tpr_floor,
+                steps=args.steps, learning_rate=args.learning_rate,
+            )  # fmt: skip
+        except TuningDiverged as error:
+            raise UsageError(
+                f"--learning-rate {args.learning_rate:g}: {error} (try a smaller one)"
+            ) from None
         corrector = np.asarray(robot_corrector(kind, params, neighbours.total, group))
         q = float(jax.nn.sigmoid(params["logit_q"]))
         results[kind] = {
@@ -740,6 +865,12 @@ def cmd_merge(args: argparse.Namespace) -> dict:
 def _add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the results as JSON")
     parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    parser.add_argument(
+        "--memory-limit",
+        type=positive_finite,
+        metavar="GB",
+        help=f"refuse work estimated to need more (default {limits.DEFAULT_SHARE:.0%} of memory)",
+    )
 
 
 def _add_numerics(parser: argparse.ArgumentParser, with_cv: bool) -> None:
@@ -750,7 +881,7 @@ def _add_numerics(parser: argparse.ArgumentParser, with_cv: bool) -> None:
     if with_cv:
         parser.add_argument("--iterations", type=positive_int, default=15)
         parser.add_argument("--test-size", type=positive_int, default=51)
-        parser.add_argument("--seed", type=int, default=0)
+        parser.add_argument("--seed", type=seed_int, default=0)
     parser.add_argument(
         "--global-distance", action="store_true", help="the paper's unlocalised Delta"
     )
@@ -813,7 +944,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--alpha-equals-beta", action="store_true", help="sweep alpha = beta")
     sweep.add_argument("--iterations", type=positive_int, default=15)
     sweep.add_argument("--test-size", type=positive_int, default=51)
-    sweep.add_argument("--seed", type=int, default=0)
+    sweep.add_argument("--seed", type=seed_int, default=0)
     sweep.add_argument("--tpr-floor", type=unit_interval, default=0.8)
     sweep.add_argument("--out", type=Path, metavar="FILE.h5", help="metrics as HDF5 grid arrays")
     sweep.add_argument("--plots", type=Path, metavar="DIR", help="write PNG figures here")
@@ -831,7 +962,7 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--swarm", help="116, 487, a robot count (lattice disc) or a CSV file")
     simulate.add_argument("--geometry", choices=("moons", "sdss"), default="moons")
     simulate.add_argument("--configs", type=positive_int, help="number of random configurations")
-    simulate.add_argument("--seed", type=int, default=0)
+    simulate.add_argument("--seed", type=seed_int, default=0)
     simulate.add_argument("--plan", type=Path, help="simulate this plan's own targets instead")
     simulate.add_argument("--no-priority-layer", action="store_true")
     simulate.add_argument("--chunk", type=positive_int, default=256, help="configs per write")
@@ -843,7 +974,7 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("data", nargs="?", type=Path, help="dataset (default: the embedded one)")
     show.add_argument("--config", type=int, default=0)
     show.add_argument("-o", "--output", required=True, type=Path)
-    show.add_argument("--dpi", type=positive_int, default=150)
+    show.add_argument("--dpi", type=dpi_int, default=150, help=f"at most {MAX_DPI}")
     _add_common(show)
     show.set_defaults(handler=cmd_show)
 
@@ -862,7 +993,7 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--holdout", type=unit_interval, default=0.2, help="held-out fraction")
     tune.add_argument("--iterations", type=positive_int, default=15)
     tune.add_argument("--test-size", type=positive_int, default=51)
-    tune.add_argument("--seed", type=int, default=0)
+    tune.add_argument("--seed", type=seed_int, default=0)
     tune.add_argument("--steps", type=positive_int, default=300)
     tune.add_argument("--learning-rate", type=positive_finite, default=0.05)
     tune.add_argument("--global-distance", action="store_true")
@@ -912,6 +1043,38 @@ def use_compilation_cache() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
+def _one_line_warning(command: str):
+    """A ``warnings.showwarning`` that writes one line: ``jaxknn CMD: warning: message``."""
+
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        text = " ".join(str(message).split())
+        (file or sys.stderr).write(f"jaxknn {command}: warning: {text}\n")
+
+    return show
+
+
+def _error_line(error: BaseException) -> str:
+    """One line for an error: the path an OS error names (no ``file:``), no line breaks."""
+    text = str(error)
+    if isinstance(error, OSError) and error.strerror:
+        text = error.strerror
+        if error.filename:
+            text = f"{error.filename}: {text}"
+    return " ".join(text.split()) or type(error).__name__
+
+
+def _run(args: argparse.Namespace) -> None:
+    """Check every output path, then run the command and write its JSON."""
+    try:
+        guard.check_outputs(args, default_dataset_path)
+    except guard.PathError as error:
+        raise UsageError(str(error)) from None
+    payload = args.handler(args)
+    datasets = payload.pop("_datasets", {})
+    if args.json is not None:
+        write_json(args.json, {"provenance": provenance(args, datasets), **payload})
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     use_every_core(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
@@ -920,30 +1083,43 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.argv_text = list(sys.argv[1:] if argv is None else argv)
     except SystemExit as exit_:  # usage errors (one line, code 2), --help, --version
         return int(exit_.code or 0)
+    with warnings.catch_warnings():
+        warnings.showwarning = _one_line_warning(args.command)
+        return _main(args)
+
+
+def _main(args: argparse.Namespace) -> int:
+    """Run a parsed command: refusals and failures are one line on stderr and exit code 2."""
     from jaxknn.dataset import DatasetError
     from jaxknn.sweep import GridTooLarge
 
+    limits.set_limit(getattr(args, "memory_limit", None))
     if args.command in PARALLEL_COMMANDS:
         use_compilation_cache()
     if getattr(args, "float64", False):
         import jax
 
         jax.config.update("jax_enable_x64", True)
+    prefix = f"jaxknn {args.command}: error:"
     try:
-        payload = args.handler(args)
-        datasets = payload.pop("_datasets", {})
-        if args.json is not None:
-            write_json(args.json, {"provenance": provenance(args, datasets), **payload})
-    except (DatasetError, UsageError, GridTooLarge) as error:
-        sys.stderr.write(f"jaxknn {args.command}: error: {error}\n")
+        _run(args)
+    except (DatasetError, UsageError, GridTooLarge, limits.ResourceError) as error:
+        sys.stderr.write(f"{prefix} {' '.join(str(error).split())}\n")
         return EXIT_USAGE
     except OSError as error:  # an output path that cannot be written, a vanished input
-        where = error.filename or "file"
-        sys.stderr.write(f"jaxknn {args.command}: error: {where}: {error.strerror or error}\n")
+        sys.stderr.write(f"{prefix} {_error_line(error)}\n")
         return EXIT_USAGE
     except KeyboardInterrupt:
         sys.stderr.write(f"jaxknn {args.command}: interrupted\n")
         return 130
+    except (ArithmeticError, MemoryError, RuntimeError, TypeError, ValueError) as error:
+        if os.environ.get("JAXKNN_DEBUG"):
+            raise
+        name = type(error).__name__
+        sys.stderr.write(f"{prefix} {name}: {_error_line(error)} (JAXKNN_DEBUG=1 for details)\n")
+        return EXIT_USAGE
+    finally:
+        limits.set_limit(None)
     return 0
 
 

@@ -97,9 +97,9 @@ def _check_file_output(flag: str, path: Path, own_partial: bool) -> None:
         raise PathError(f"{path}: --{flag} is a directory, not a file")
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
-        raise PathError(f"{path}: --{flag}: the folder {folder} does not exist")
+        raise PathError(f"{path}: --{flag}: cannot write: no such folder {folder}")
     if not os.access(folder, os.W_OK | os.X_OK):
-        raise PathError(f"{path}: --{flag}: the folder {folder} is not writable")
+        raise PathError(f"{path}: --{flag}: cannot write: the folder {folder} is not writable")
     partial = _partial(path)
     if not own_partial and unfinished_simulation(partial):
         raise PathError(

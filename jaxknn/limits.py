@@ -153,6 +153,12 @@ def tuning_bytes(
     )
 
 
+def simulation_bytes(chunk: int, n_robots: int) -> float:
+    """A simulation chunk: its targets, trajectories' state and results per configuration and
+    robot (a generous few kilobytes each), and the robots' pairwise neighbourhood arrays."""
+    return float(chunk) * n_robots * 4096 + float(n_robots) * 64 * 64
+
+
 def prediction_bytes(
     n_history: int, n_plan: int, n_robots: int, chunk: int, itemsize: int
 ) -> float:

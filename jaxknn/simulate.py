@@ -903,6 +903,18 @@ def _digest(*arrays) -> str:
     return h.hexdigest()[:32]
 
 
+def _has_progress(path: str) -> bool:
+    """Whether a ``.partial`` holds a complete header (its ``completed_configs`` record, written
+    last); a file that cannot be opened as HDF5 counts as having one (it is not ours to drop)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as handle:
+            return "completed_configs" in handle.attrs
+    except OSError:
+        return True
+
+
 def simulate_to_file(
     path: str | os.PathLike,
     centers: np.ndarray,
@@ -993,6 +1005,8 @@ def simulate_to_file(
     generator = f"jaxknn.simulate {GENERATOR_VERSION} (DNF, priority layer {layer})"
     rows = max(1, min(N, 64))
 
+    if os.path.exists(partial_path) and not _has_progress(partial_path):
+        os.unlink(partial_path)  # a header interrupted before it was complete: nothing to keep
     if os.path.exists(partial_path):
         f = h5py.File(partial_path, "a")
         old = f.attrs.get("simulate_arguments", None)
@@ -1014,28 +1028,33 @@ def simulate_to_file(
         done = int(f.attrs["completed_configs"])
     else:
         f = h5py.File(partial_path, "w")
-        f.attrs["schema"] = "jaxknn.swarm/1"
-        f.attrs["pitch_mm"] = float(pitch)
-        f.attrs["alpha_arm_mm"] = float(l1)
-        f.attrs["beta_arm_mm"] = float(l2)
-        f.attrs["generator"] = generator
-        if seed is not None:
-            f.attrs["seed"] = int(seed)
-        f.attrs["command"] = command if command is not None else fp_json
-        f.attrs["simulate_arguments"] = fp_json
-        f.attrs["completed_configs"] = 0
-        kw = dict(compression=compression)
-        f.create_dataset("layout/centers", data=centers, **kw)
-        f.create_dataset("targets", (N, n, 2), np.float32, chunks=(rows, n, 2), **kw)
-        f.create_dataset("converged", (N, n), bool, chunks=(rows, n), **kw)
-        f.create_dataset("parity", (N, n), np.int8, chunks=(rows, n), **kw)
-        f.create_dataset("priority", (N, n), np.int8, chunks=(rows, n), **kw)
-        f.create_dataset("assigned", (N, n), bool, chunks=(rows, n), **kw)
-        f.create_dataset("meta/steps_to_converge", (N, n), np.int32, chunks=(rows, n), **kw)
-        f.create_dataset("meta/final_angles", (N, n, 2), np.float32, chunks=(rows, n, 2), **kw)
-        f.create_dataset("meta/min_distance", (N,), np.float32, chunks=(rows,), **kw)
-        f.create_dataset("meta/guard_hits", (N,), np.int32, chunks=(rows,), **kw)
-        f.flush()
+        try:
+            f.attrs["schema"] = "jaxknn.swarm/1"
+            f.attrs["pitch_mm"] = float(pitch)
+            f.attrs["alpha_arm_mm"] = float(l1)
+            f.attrs["beta_arm_mm"] = float(l2)
+            f.attrs["generator"] = generator
+            if seed is not None:
+                f.attrs["seed"] = int(seed)
+            f.attrs["command"] = command if command is not None else fp_json
+            f.attrs["simulate_arguments"] = fp_json
+            kw = dict(compression=compression)
+            f.create_dataset("layout/centers", data=centers, **kw)
+            f.create_dataset("targets", (N, n, 2), np.float32, chunks=(rows, n, 2), **kw)
+            f.create_dataset("converged", (N, n), bool, chunks=(rows, n), **kw)
+            f.create_dataset("parity", (N, n), np.int8, chunks=(rows, n), **kw)
+            f.create_dataset("priority", (N, n), np.int8, chunks=(rows, n), **kw)
+            f.create_dataset("assigned", (N, n), bool, chunks=(rows, n), **kw)
+            f.create_dataset("meta/steps_to_converge", (N, n), np.int32, chunks=(rows, n), **kw)
+            f.create_dataset("meta/final_angles", (N, n, 2), np.float32, chunks=(rows, n, 2), **kw)
+            f.create_dataset("meta/min_distance", (N,), np.float32, chunks=(rows,), **kw)
+            f.create_dataset("meta/guard_hits", (N,), np.int32, chunks=(rows,), **kw)
+            f.flush()
+            f.attrs["completed_configs"] = 0  # last: a header that failed is removed, not resumed
+        except BaseException:
+            f.close()
+            os.unlink(partial_path)  # a failed start never blocks (or is resumed by) a later run
+            raise
         done = 0
 
     try:

@@ -57,7 +57,13 @@ def parse_range(text: str, integer: bool = False) -> list:
         raise ValueError(f"the step of {text!r} must be > 0")
     if stop < start:
         raise ValueError(f"the range {text!r} is empty (end before start)")
-    count = int((stop - start) / step) + 1
+    try:
+        span = (stop - start) / step
+    except ArithmeticError:  # beyond Decimal's exponent range: far too many values
+        span = Decimal("Infinity")
+    if not span < 100_000:
+        raise ValueError(f"the range {text!r} has more than 100000 values")
+    count = int(span) + 1
     if count > 100_000:
         raise ValueError(f"the range {text!r} has {count} values; at most 100000")
     values = [start + i * step for i in range(count)]

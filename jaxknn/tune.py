@@ -37,6 +37,10 @@ REGULARISATION = 0.01
 TPR_PENALTY = 10.0
 
 
+class TuningDiverged(ArithmeticError):
+    """The optimisation reached a non-finite objective or parameters (the message says where)."""
+
+
 class TuningCounts(NamedTuple):
     """Everything the closed form needs for J cross-validation jobs at one k.
 
@@ -144,7 +148,23 @@ def tune(
         return (optax.apply_updates(params, updates), state), -value
 
     (params, _), history = jax.lax.scan(step, (params, state), temperatures)
+    _check_finite(params, np.asarray(history), steps)
     return params, np.asarray(history).tolist()
+
+
+def _check_finite(params: dict, history: np.ndarray, steps: int) -> None:
+    """Refuse (:class:`TuningDiverged`) a run whose objective or parameters left the finite
+    range, naming the first non-finite step."""
+    bad = np.flatnonzero(~np.isfinite(history))
+    if bad.size:
+        raise TuningDiverged(
+            f"the optimisation diverged: the objective is not finite from step {bad[0] + 1} "
+            f"of {steps}"
+        )
+    correctors = np.exp(np.asarray(params["log_corrector"], float))
+    q = np.asarray(params["logit_q"], float)
+    if not (np.all(np.isfinite(correctors)) and np.all(correctors > 0) and np.isfinite(q)):
+        raise TuningDiverged("the optimisation diverged: the correctors over- or underflow")
 
 
 def describe(kind: str, params: dict, neighbour_count: np.ndarray) -> dict:

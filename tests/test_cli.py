@@ -222,7 +222,7 @@ def test_merge(tmp_path, capsys):
         (["predict", "--history", "{data}", "--plan", "{other_layout}"], "layout differs"),
         (["predict", "--history", "{data}", "--plan", "{plan}", "--k", "81"], "larger than"),
         (["merge", "{data}", "{other_layout}", "-o", "{out}"], "layout"),
-        (["merge", "{data}", "{data}", "-o", "{nowhere}"], "No such file or directory"),
+        (["merge", "{data}", "{data}", "-o", "{nowhere}"], "no such folder"),
         (["evaluate", "{data}", "--test-size", "10", "--json", "{nowhere}"], "cannot write"),
         (["sweep", "{data}", "--k", "3", "--test-size", "10", "--out", "{nowhere}"], "nowhere"),
         (["sweep", "{data}", "--alpha-equals-beta", "--beta", "0.9"], "drop --beta"),
