@@ -410,15 +410,18 @@ def cmd_predict(args: argparse.Namespace) -> dict:
 def _grid_from_args(args: argparse.Namespace):
     from jaxknn.sweep import Grid, parse_range
 
-    try:
-        k = parse_range(args.k, integer=True)
-        alpha = parse_range(args.alpha)
-        if args.alpha_equals_beta and args.beta is not None:
-            raise UsageError("--alpha-equals-beta sweeps beta with alpha: drop --beta")
-        beta = alpha if args.alpha_equals_beta else parse_range(args.beta or "1")
-        q = parse_range(args.q)
-    except ValueError as error:
-        raise UsageError(str(error)) from None
+    def axis(flag: str, text: str, integer: bool = False) -> list:
+        try:
+            return parse_range(text, integer=integer)
+        except ValueError as error:
+            raise UsageError(f"{flag}: {error}") from None
+
+    k = axis("--k", args.k, integer=True)
+    alpha = axis("--alpha", args.alpha)
+    if args.alpha_equals_beta and args.beta is not None:
+        raise UsageError("--alpha-equals-beta sweeps beta with alpha: drop --beta")
+    beta = alpha if args.alpha_equals_beta else axis("--beta", args.beta or "1")
+    q = axis("--q", args.q)
     if min(k) < 1:
         raise UsageError(f"--k {args.k}: every k must be >= 1")
     for name, values in (("--alpha", alpha), ("--beta", beta)):

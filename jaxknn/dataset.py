@@ -149,12 +149,14 @@ def _attribute_text(file: Path, attrs: h5py.AttributeManager, name: str) -> str:
     value = _attribute(file, attrs, name)
     if isinstance(value, np.ndarray) and value.shape == ():
         value = value.item()
-    if isinstance(value, bytes):
-        try:
+    try:
+        if isinstance(value, bytes):
             return value.decode()
-        except UnicodeDecodeError:
-            raise DatasetError(file, f"/@{name}", "text that is not UTF-8") from None
-    return str(value)
+        text = str(value)
+        text.encode()  # h5py hands invalid UTF-8 over as surrogate escapes
+        return text
+    except UnicodeError:
+        raise DatasetError(file, f"/@{name}", "text that is not UTF-8") from None
 
 
 def _seed(file: Path, attrs: h5py.AttributeManager) -> int | None:
