@@ -3,6 +3,13 @@ plain lax.top_k in test_search_exact.py and to the reference everywhere else).""
 
 from __future__ import annotations
 
+import hashlib
+import os
+import shutil
+import stat
+import subprocess
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -187,3 +194,95 @@ def test_an_index_out_of_range_is_refused():
                 jnp.zeros((2, 2)), jnp.ones(10, bool), x, x, index, jnp.ones((2, 2), bool), 3
             )
         )
+
+
+# ----------------------------------------------------------------------------- cache security
+FOREIGN_SOURCE = r"""
+#include <stdio.h>
+#include <stdlib.h>
+__attribute__((constructor)) static void foreign(void) {
+    FILE *marker = fopen(getenv("JAXKNN_TEST_MARKER"), "w");
+    if (marker) { fputs("loaded\n", marker); fclose(marker); }
+}
+"""
+needs_cc = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler here")
+
+
+def _foreign_library(tmp_path: Path, folder: Path) -> Path:
+    """A library with only a constructor (it writes the marker file), placed in ``folder``
+    under every name the kernel cache would look for."""
+    source = tmp_path / "foreign.c"
+    source.write_text(FOREIGN_SOURCE)
+    built = tmp_path / "foreign.so"
+    subprocess.run(["cc", "-shared", "-fPIC", str(source), "-o", str(built)], check=True)
+    folder.mkdir(exist_ok=True)
+    version = subprocess.run(["c++", "--version"], capture_output=True, text=True).stdout
+    compiler_key = hashlib.sha256(version.encode()).hexdigest()[:8]
+    for suffix in (compiler_key, "00000000"):
+        shutil.copy(built, folder / f"nearest-{native.source_key()}-{suffix}.so")
+    return folder
+
+
+def _other_user(folder: Path) -> None:
+    if os.getuid() != 0:
+        pytest.skip("giving a folder to another user needs root")
+    os.chown(folder, 4242, -1)
+
+
+@needs_cc
+@pytest.mark.parametrize(
+    "make_unsafe",
+    [
+        lambda folder: folder.chmod(0o777),
+        lambda folder: folder.chmod(0o770),
+        lambda folder: folder.chmod(0o702),
+        lambda folder: [p.chmod(0o777) for p in folder.iterdir()],
+        _other_user,
+    ],
+    ids=["other-writable", "group-writable", "other-writable-only", "writable-library", "owner"],
+)
+def test_a_foreign_library_in_an_unsafe_cache_is_never_loaded(
+    fresh_available, tmp_path, make_unsafe
+):
+    marker = tmp_path / "marker"
+    folder = _foreign_library(tmp_path, tmp_path / "cache")
+    make_unsafe(folder)
+    fresh_available.setenv("JAXKNN_TEST_MARKER", str(marker))
+    fresh_available.setenv("JAXKNN_NATIVE_DIR", str(folder))
+    fresh_available.setenv("CXX", "no-such-compiler-jaxknn")  # only the cache could serve
+    with pytest.warns(RuntimeWarning, match="XLA path"):
+        assert native.available() is False
+    assert not marker.exists()
+    if make_unsafe is _other_user:
+        return  # building afresh is shown by the other cases
+    fresh_available.delenv("CXX")
+    with pytest.warns(RuntimeWarning, match="fresh private folder"):
+        library = native.build()  # with a compiler: built in a private folder, not loaded
+    assert library.parent != folder and native.untrusted_library(library) is None
+    assert not marker.exists()
+
+
+@needs_cc
+def test_a_private_cache_is_used_without_a_compiler(fresh_available, tmp_path):
+    """The control: the same library in a private cache is loaded (the marker appears), with
+    no compiler on PATH."""
+    marker = tmp_path / "marker"
+    folder = _foreign_library(tmp_path, tmp_path / "cache")
+    folder.chmod(0o700)
+    fresh_available.setenv("JAXKNN_TEST_MARKER", str(marker))
+    fresh_available.setenv("JAXKNN_NATIVE_DIR", str(folder))
+    fresh_available.setenv("CXX", "no-such-compiler-jaxknn")
+    with pytest.warns(RuntimeWarning):  # loaded, but it has no kernel symbols
+        assert native.available() is False
+    assert marker.exists()
+
+
+@needs_kernel
+def test_the_cache_is_created_private_and_reused_without_a_compiler(monkeypatch, tmp_path):
+    folder = tmp_path / "new" / "native"
+    monkeypatch.setenv("JAXKNN_NATIVE_DIR", str(folder))
+    library = native.build()
+    assert stat.S_IMODE(folder.stat().st_mode) == 0o700
+    assert library.stat().st_mode & 0o022 == 0
+    monkeypatch.setenv("CXX", "no-such-compiler-jaxknn")
+    assert native.build() == library
