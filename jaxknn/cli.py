@@ -571,6 +571,7 @@ def _swarm_centers(spec: str, geometry) -> tuple[np.ndarray, str]:
         count = int(spec)
         if count < 1:
             raise UsageError(f"--swarm {spec}: need at least one robot")
+        _check_memory(f"--swarm {spec}: the layout", limits.simulation_bytes(1, count))
         return hex_lattice(count, geometry.pitch_mm), f"hex_lattice({count})"
     try:
         return read_centers_csv(spec), f"csv:{spec}"
@@ -1047,13 +1048,13 @@ def use_compilation_cache() -> None:
 
 
 def _one_line_warning(command: str):
-    """A ``warnings.showwarning`` that writes one line: ``jaxknn CMD: warning: message``."""
+    """A ``warnings.formatwarning`` of one line: ``jaxknn CMD: warning: message`` (formatting
+    only, so whoever records warnings still gets them)."""
 
-    def show(message, category, filename, lineno, file=None, line=None) -> None:
-        text = " ".join(str(message).split())
-        (file or sys.stderr).write(f"jaxknn {command}: warning: {text}\n")
+    def format_warning(message, category, filename, lineno, line=None) -> str:
+        return f"jaxknn {command}: warning: {' '.join(str(message).split())}\n"
 
-    return show
+    return format_warning
 
 
 def _error_line(error: BaseException) -> str:
@@ -1086,9 +1087,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.argv_text = list(sys.argv[1:] if argv is None else argv)
     except SystemExit as exit_:  # usage errors (one line, code 2), --help, --version
         return int(exit_.code or 0)
-    with warnings.catch_warnings():
-        warnings.showwarning = _one_line_warning(args.command)
+    default_format = warnings.formatwarning
+    warnings.formatwarning = _one_line_warning(args.command)
+    try:
         return _main(args)
+    finally:
+        warnings.formatwarning = default_format
 
 
 def _main(args: argparse.Namespace) -> int:

@@ -95,6 +95,8 @@ def unfinished_simulation(path: Path) -> bool:
 def _check_file_output(flag: str, path: Path, own_partial: bool) -> None:
     if path.is_dir():
         raise PathError(f"{path}: --{flag} is a directory, not a file")
+    if path.exists() and not path.is_file():
+        raise PathError(f"{path}: --{flag} is not a regular file (it would be replaced)")
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         raise PathError(f"{path}: --{flag}: cannot write: no such folder {folder}")

@@ -338,6 +338,10 @@ HOSTILE_ARGUMENTS = {
     "merge -o over a simulation in progress": (
         ["merge", "{good}", "{good}", "-o", "{running}"], "unfinished simulation"
     ),
+    "simulate --swarm 10**11": (
+        ["simulate", "--swarm", str(10**11), "--configs", "2", "-o", "{sim}"], "--swarm"
+    ),
+    "info --json /dev/null": (["info", "{good}", "--json", os.devnull], "regular file"),
     "simulate -o a directory": (
         ["simulate", "--swarm", "7", "--configs", "2", "-o", "{tmp}"], "directory"
     ),
