@@ -265,7 +265,7 @@ def _read_integer(
     if np.any(bad):
         where = tuple(np.argwhere(bad)[0].tolist())
         raise DatasetError(
-            file, f"/{name}", f"value {values[where]!r} at index {where} is not {what}"
+            file, f"/{name}", f"value {int(values[where])} at index {where} is not {what}"
         )
     return values
 
