@@ -1,4 +1,4 @@
-"""The ``jaxknn`` command: info, evaluate, predict, merge, simulate, show.
+"""The ``jaxknn`` command: info, evaluate, predict, sweep, tune, train, merge, simulate, show.
 
 Bad input (a malformed file, an impossible setting) ends in one line on stderr and exit code 2;
 ``--json FILE`` on every command writes what it printed, with a ``provenance`` block.
@@ -330,20 +330,79 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
             str(p)
             for p in write_evaluation_plots(args.plots, swarm, result, payload, nb.neighbour_count)
         ]
+    if args.predictor == "learned":
+        from jaxknn.learned_cli import comparison_table, evaluate_learned
+        from jaxknn.report import console
+
+        payload["learned"] = evaluate_learned(args, swarm, result.test_rows, nb.neighbour_count)
     print_evaluation(path, swarm, payload, quiet=args.quiet)
+    if "learned" in payload and not args.quiet:
+        console().print(comparison_table(payload))
     return {**payload, "_datasets": {"data": path}}
 
 
 def cmd_predict(args: argparse.Namespace) -> dict:
+    from jaxknn.dataset import read_swarm
+    from jaxknn.layout import neighbourhoods
+    from jaxknn.metrics import metric_block, rate_summary
+    from jaxknn.report import print_prediction
+
+    plan_path = Path(args.plan)
+    plan = read_swarm(plan_path)
+    if args.model is not None:
+        from jaxknn.learned_cli import model_prediction
+
+        gamma, prediction, setting = model_prediction(args, plan, plan_path)
+        datasets = {"model": Path(args.model), "plan": plan_path}
+    else:
+        gamma, prediction, setting = _knn_prediction(args, plan, plan_path)
+        datasets = {"history": Path(args.history), "plan": plan_path}
+    neighbour_count = neighbourhoods(plan.centers, plan.pitch_mm, args.radius_factor)
+    neighbour_count = neighbour_count.neighbour_count
+    counted = plan.assigned.copy()
+    if args.min_priority is not None:
+        counted &= plan.priority >= args.min_priority
+    predicted_rate, expected_rate = rate_summary(prediction, gamma, counted)
+    payload: dict[str, Any] = {
+        "setting": setting,
+        "probability": gamma.astype(float).tolist(),
+        "prediction": prediction.astype(int).tolist(),
+        "predicted_rate": predicted_rate,
+        "expected_rate": expected_rate,
+    }
+    if args.min_rate is not None:
+        payload["meets_min_rate"] = [r is not None and r >= args.min_rate for r in predicted_rate]
+    if not plan.is_plan:
+        payload["metrics"] = metric_block(
+            prediction[None], plan.converged[None], plan.assigned[None], neighbour_count
+        )
+    if args.plot is not None:
+        from jaxknn import figures
+
+        single = plan.n_configs == 1
+        figures.save(
+            figures.focal_plane_values_figure(
+                plan.centers,
+                gamma[0] if single else gamma.mean(axis=0),
+                "predicted probability Gamma" if single else "mean Gamma over the plan",
+                f"{plan_path.name}: predicted probability of convergence"
+                + (" (learned model)" if args.model is not None else f", k={args.k}"),
+            ),
+            args.plot,
+        )
+    print_prediction(plan_path, payload, args.min_rate, quiet=args.quiet)
+    return {**payload, "_datasets": datasets}
+
+
+def _knn_prediction(args: argparse.Namespace, plan, plan_path: Path):
+    """(Gamma, y, setting) of a plan by the k-NN against a history."""
     from jaxknn.cv import predict_plan
     from jaxknn.dataset import read_swarm
-    from jaxknn.metrics import metric_block, rate_summary
     from jaxknn.predict import Setting
-    from jaxknn.report import print_prediction, progress
+    from jaxknn.report import progress
 
-    history_path, plan_path = Path(args.history), Path(args.plan)
+    history_path = Path(args.history)
     swarm = read_swarm(history_path, require_labels=True)
-    plan = read_swarm(plan_path)
     same_layout = plan.centers.shape == swarm.centers.shape and np.allclose(
         plan.centers, swarm.centers, rtol=0, atol=1e-6
     )
@@ -373,38 +432,7 @@ def cmd_predict(args: argparse.Namespace) -> dict:
             chunk=args.chunk,
             on_chunk=tick,
         )
-    counted = plan.assigned.copy()
-    if args.min_priority is not None:
-        counted &= plan.priority >= args.min_priority
-    predicted_rate, expected_rate = rate_summary(prediction, gamma, counted)
-    payload: dict[str, Any] = {
-        "setting": setting._asdict(),
-        "probability": gamma.astype(float).tolist(),
-        "prediction": prediction.astype(int).tolist(),
-        "predicted_rate": predicted_rate,
-        "expected_rate": expected_rate,
-    }
-    if args.min_rate is not None:
-        payload["meets_min_rate"] = [r is not None and r >= args.min_rate for r in predicted_rate]
-    if not plan.is_plan:
-        payload["metrics"] = metric_block(
-            prediction[None], plan.converged[None], plan.assigned[None], nb.neighbour_count
-        )
-    if args.plot is not None:
-        from jaxknn import figures
-
-        single = plan.n_configs == 1
-        figures.save(
-            figures.focal_plane_values_figure(
-                plan.centers,
-                gamma[0] if single else gamma.mean(axis=0),
-                "predicted probability Gamma" if single else "mean Gamma over the plan",
-                f"{plan_path.name}: predicted probability of convergence, k={args.k}",
-            ),
-            args.plot,
-        )
-    print_prediction(plan_path, payload, args.min_rate, quiet=args.quiet)
-    return {**payload, "_datasets": {"history": history_path, "plan": plan_path}}
+    return gamma, prediction, setting._asdict()
 
 
 def _grid_from_args(args: argparse.Namespace):
@@ -905,6 +933,8 @@ def _add_radius(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from jaxknn.learned_cli import PREDICTORS, add_epochs, add_train_parser
+
     parser = OneLineParser(prog="jaxknn", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"jaxknn {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
@@ -922,12 +952,19 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument(
         "--no-baselines", action="store_true", help="skip the global-distance baseline run"
     )
+    evaluate.add_argument(
+        "--predictor", choices=PREDICTORS, default="knn",
+        help="learned: also train the learned predictor on every split, beside the k-NN",
+    )  # fmt: skip
+    add_epochs(evaluate, positive_int)
     _add_radius(evaluate)
     _add_common(evaluate)
     evaluate.set_defaults(handler=cmd_evaluate)
 
-    predict = commands.add_parser("predict", help="predict a plan from a history")
-    predict.add_argument("--history", required=True, type=Path)
+    predict = commands.add_parser("predict", help="predict a plan from a history or a model")
+    source = predict.add_mutually_exclusive_group(required=True)
+    source.add_argument("--history", type=Path, help="labelled history (the k-NN)")
+    source.add_argument("--model", type=Path, help="model file of `jaxknn train`")
     predict.add_argument("--plan", required=True, type=Path)
     _add_numerics(predict, with_cv=False)
     predict.add_argument("--plot", type=Path, metavar="FILE", help="focal-plane map (PNG)")
@@ -1006,6 +1043,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_radius(tune)
     _add_common(tune)
     tune.set_defaults(handler=cmd_tune)
+
+    add_train_parser(commands, _add_common, seed_int, positive_int)
 
     merge = commands.add_parser("merge", help="append histories of the same layout")
     merge.add_argument("inputs", nargs="+", type=Path)

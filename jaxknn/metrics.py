@@ -155,6 +155,7 @@ def observation_summary(
     bin_counts = np.bincount(which, minlength=CALIBRATION_BINS)
     bin_hits = np.bincount(which, weights=flat_truth, minlength=CALIBRATION_BINS)
     return {
+        "expected_calibration_error": calibration_error(flat_gamma, flat_truth),
         "configurations": len(rows),
         "predicted_rate": [predicted[i] for i in rows],
         "true_rate": [true_rate[i] for i in rows],
@@ -172,6 +173,17 @@ def observation_summary(
         "expected_rate_mae": float(np.abs(e - t).mean()) if len(t) else None,
         "expected_rate_correlation": correlation(e, t),
     }
+
+
+def calibration_error(gamma: np.ndarray, truth: np.ndarray, bins: int = CALIBRATION_BINS):
+    """Expected calibration error over equal bins of [0, 1]:
+    ECE = sum_b (n_b / n) |mean(truth in b) - mean(Gamma in b)|; None without robots."""
+    gamma, truth = np.asarray(gamma, float).ravel(), np.asarray(truth, float).ravel()
+    if gamma.size == 0:
+        return None
+    which = np.clip(np.digitize(gamma, np.linspace(0.0, 1.0, bins + 1)[1:-1]), 0, bins - 1)
+    gap = np.bincount(which, weights=truth - gamma, minlength=bins)
+    return float(np.sum(np.abs(gap)) / gamma.size)
 
 
 def rate_arrays(tp, fp, tn, fn, xp=np) -> dict:

@@ -1,0 +1,54 @@
+"""The learned predictor: neighbourhood features in JAX, an MLP, optax training.
+
+    features(graph, targets, parity, priority, assigned) -> Features
+    init(key, spec) -> params;  apply(params, x) -> logits
+    train(graph, configurations, seed, config) -> Trained
+    predict(trained, graph, configurations) -> (Gamma, y)
+
+``fit`` and ``predict_swarm`` are the predictor seam over a :class:`jaxknn.dataset.Swarm`:
+(fit on training rows) -> (Gamma for test configurations), as the k-NN's weights + search.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from jaxknn.learned.features import (
+    EDGE_FEATURES,
+    NODE_FEATURES,
+    Features,
+    SwarmGraph,
+    features,
+    swarm_graph,
+)
+from jaxknn.learned.model import ModelSpec, apply, init
+from jaxknn.learned.train import Calibration, Configurations, TrainConfig, Trained, train
+from jaxknn.learned.train import gamma as predict
+
+__all__ = [
+    "EDGE_FEATURES", "NODE_FEATURES", "Calibration", "Configurations", "Features", "ModelSpec",
+    "SwarmGraph", "TrainConfig", "Trained", "apply", "features", "fit", "graph_of", "init",
+    "predict", "predict_swarm", "swarm_graph", "train",
+]  # fmt: skip
+
+
+def graph_of(swarm, slots: int = 6) -> SwarmGraph:
+    """The feature graph of a swarm's layout and geometry."""
+    return swarm_graph(swarm.centers, swarm.pitch_mm, swarm.alpha_arm_mm, swarm.beta_arm_mm, slots)
+
+
+def configurations(swarm) -> Configurations:
+    """A swarm's arrays as the trainer's configurations."""
+    return Configurations(swarm.targets, swarm.parity, swarm.priority, swarm.assigned,
+                          swarm.converged)  # fmt: skip
+
+
+def fit(swarm, seed: int = 0, config: TrainConfig | None = None, on_epoch=None) -> Trained:
+    """Train on every configuration of a labelled swarm (its validation split included)."""
+    config = TrainConfig() if config is None else config
+    return train(graph_of(swarm, config.slots), configurations(swarm), seed, config, on_epoch)
+
+
+def predict_swarm(trained: Trained, swarm) -> tuple[np.ndarray, np.ndarray]:
+    """(Gamma, y), each (N, n), for every configuration of ``swarm``."""
+    return predict(trained, graph_of(swarm, trained.spec.slots), configurations(swarm))

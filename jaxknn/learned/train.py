@@ -1,0 +1,238 @@
+"""Training with optax, calibration, and batched inference for the learned predictor.
+
+Loss: class-balanced binary cross-entropy over assigned robots, with the training rate p,
+
+    L = sum_i w_i BCE(z_i, y_i) / sum_i w_i,  w_i = assigned_i (y_i / 2p + (1 - y_i) / 2(1 - p)),
+
+so both classes weigh the same. AdamW with a warm-up and cosine learning-rate schedule; the
+minibatches are configurations drawn by a permutation per epoch from the seed, so memory does
+not grow with N. A validation split of configurations (from the same seed) picks the epoch with
+the lowest validation loss (early stopping with patience).
+
+A balanced loss shifts the log-odds by log((1 - p) / p). Calibration undoes that and any
+over-confidence on the validation split with Platt scaling, Gamma = sigmoid(a z + b) for the
+network's logit z, fitted by Newton's method on the plain (unweighted) log-likelihood. The
+decision keeps the balanced rule, y = 1[z > 0], i.e. Gamma > q with q = sigmoid(b).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from jaxknn.learned.features import EDGE_FEATURES, NODE_FEATURES, SwarmGraph, features
+from jaxknn.learned.model import ModelSpec, apply, init, with_scaling
+
+VALIDATION_STREAM = 2**31 - 2  # fold_in index of the validation split
+
+
+class TrainConfig(NamedTuple):
+    """Training hyperparameters (defaults measured on the embedded and paper-scale sets)."""
+
+    epochs: int = 30
+    robots_per_batch: int = 1024
+    learning_rate: float = 2e-3
+    weight_decay: float = 1e-3
+    validation_fraction: float = 0.1
+    patience: int = 6
+    slots: int = 6
+    widths: tuple[int, ...] = (128, 64)
+
+
+class Configurations(NamedTuple):
+    """Configurations of one layout, configuration-major: targets (N, n, 2), parity,
+    priority, assigned (N, n); converged (N, n) or None for a plan."""
+
+    targets: np.ndarray
+    parity: np.ndarray
+    priority: np.ndarray
+    assigned: np.ndarray
+    converged: np.ndarray | None = None
+
+    def rows(self, index) -> Configurations:
+        """The same configurations restricted to ``index``."""
+        return Configurations(*(None if a is None else a[index] for a in self))
+
+
+class Calibration(NamedTuple):
+    """Gamma = sigmoid(scale * logit + offset); y = 1[Gamma > threshold]."""
+
+    scale: float
+    offset: float
+    threshold: float
+
+
+class Trained(NamedTuple):
+    """A trained model: its spec, parameters, calibration and training record."""
+
+    spec: ModelSpec
+    params: dict
+    calibration: Calibration
+    record: dict
+
+
+def balanced_weights(converged: jax.Array, assigned: jax.Array, rate: jax.Array) -> jax.Array:
+    """w = assigned (y / 2p + (1 - y) / 2(1 - p)); the two classes weigh the same."""
+    y = converged.astype(jnp.float32)
+    return assigned * (y / (2 * rate) + (1 - y) / (2 * (1 - rate)))
+
+
+def balanced_loss(params, graph, batch: Configurations, rate) -> jax.Array:
+    """Class-balanced cross-entropy of one minibatch (module docstring)."""
+    logits = apply(params, features(graph, *batch[:4]))
+    w = balanced_weights(batch.converged, batch.assigned, rate)
+    bce = optax.sigmoid_binary_cross_entropy(logits, batch.converged.astype(logits.dtype))
+    return jnp.sum(w * bce) / jnp.maximum(jnp.sum(w), 1e-12)
+
+
+def validation_rows(seed: int, n_configs: int, fraction: float) -> np.ndarray:
+    """The validation configurations (ascending): the smallest keys of
+    ``jax.random.bits(fold_in(key(seed), VALIDATION_STREAM), (N,))``, at least one row."""
+    size = int(min(max(1, round(fraction * n_configs)), n_configs - 1))
+    key = jax.random.fold_in(jax.random.key(seed), VALIDATION_STREAM)
+    bits = np.asarray(jax.random.bits(key, (n_configs,), jnp.uint32))
+    return np.sort(np.argsort(bits, kind="stable")[:size])
+
+
+def logits_in_chunks(params, graph, data: Configurations, chunk: int = 32) -> np.ndarray:
+    """Network logits (N, n) of many configurations, ``chunk`` at a time (one compiled shape)."""
+    forward = jax.jit(lambda p, *arrays: apply(p, features(graph, *arrays)))
+    n = len(data.targets)
+    out = []
+    for start in range(0, n, chunk):
+        take = np.minimum(np.arange(start, start + chunk), n - 1)
+        out.append(np.asarray(forward(params, *(a[take] for a in data[:4])))[: n - start])
+    return np.concatenate(out)[:n] if out else np.zeros((0, data.targets.shape[1]))
+
+
+def fit_platt(logits: np.ndarray, truth: np.ndarray, counted: np.ndarray) -> tuple[float, float]:
+    """(a, b) maximising sum log-likelihood of sigmoid(a z + b), by damped Newton steps."""
+    z, y = logits[counted].astype(np.float64), truth[counted].astype(np.float64)
+    a, b = 1.0, 0.0
+    for _ in range(50):
+        p = 1.0 / (1.0 + np.exp(-(a * z + b)))
+        g = np.array([np.sum((p - y) * z), np.sum(p - y)])
+        s = p * (1 - p) + 1e-9
+        h = np.array([[np.sum(s * z * z), np.sum(s * z)], [np.sum(s * z), np.sum(s)]])
+        step = np.linalg.solve(h + 1e-6 * np.eye(2), g)
+        a, b = a - step[0], b - step[1]
+        if np.max(np.abs(step)) < 1e-10:
+            break
+    return float(a), float(b)
+
+
+def _balanced_accuracy(prediction, truth, counted) -> float:
+    tp = np.sum(prediction & truth & counted)
+    tn = np.sum(~prediction & ~truth & counted)
+    positives, negatives = np.sum(truth & counted), np.sum(~truth & counted)
+    return float((tp / max(positives, 1) + tn / max(negatives, 1)) / 2)
+
+
+def _epoch_steps(key: jax.Array, n_rows: int, batch_size: int) -> np.ndarray:
+    """Minibatch row indices of one epoch (steps, batch), a permutation, the tail wrapped."""
+    order = np.asarray(jax.random.permutation(key, n_rows))
+    steps = max(1, -(-n_rows // batch_size))
+    return np.resize(order, steps * batch_size).reshape(steps, batch_size)
+
+
+def train(
+    graph: SwarmGraph,
+    data: Configurations,
+    seed: int = 0,
+    config: TrainConfig | None = None,
+    on_epoch: Callable[[int, int, dict], None] | None = None,
+) -> Trained:
+    """Train, pick the best epoch on the validation split, calibrate on it."""
+    config = TrainConfig() if config is None else config
+    val = validation_rows(seed, len(data.targets), config.validation_fraction)
+    fit_rows = np.setdiff1d(np.arange(len(data.targets)), val)
+    train_data, val_data = data.rows(fit_rows), data.rows(val)
+    counted = train_data.assigned.astype(bool)
+    rate = float(np.sum(train_data.converged & counted) / max(np.sum(counted), 1))
+    if not 0.0 < rate < 1.0:
+        raise ValueError(f"the training rows hold one class only (convergence rate {rate:.3f})")
+    spec = ModelSpec(len(NODE_FEATURES), len(EDGE_FEATURES), config.slots, config.widths)
+    batch_size = max(1, round(config.robots_per_batch / data.targets.shape[1]))
+    key = jax.random.key(seed)
+    sample = fit_rows[: min(len(fit_rows), 256)]
+    params = with_scaling(init(jax.random.fold_in(key, 0), spec),
+                          features(graph, *data.rows(sample)[:4]))  # fmt: skip
+    steps_per_epoch = max(1, -(-len(fit_rows) // batch_size))
+    schedule = optax.warmup_cosine_decay_schedule(
+        0.0, config.learning_rate, min(steps_per_epoch, 200), steps_per_epoch * config.epochs
+    )
+    optimiser = optax.adamw(schedule, weight_decay=config.weight_decay)
+    trainable = {k: v for k, v in params.items() if k != "scaling"}
+    opt_state = optimiser.init(trainable)
+
+    @jax.jit
+    def step(trainable, opt_state, batch):
+        loss, grads = jax.value_and_grad(
+            lambda t: balanced_loss({**t, "scaling": params["scaling"]}, graph, batch, rate)
+        )(trainable)
+        updates, opt_state = optimiser.update(grads, opt_state, trainable)
+        return optax.apply_updates(trainable, updates), opt_state, loss
+
+    device = Configurations(*(jnp.asarray(a) for a in train_data))
+    best = (np.inf, trainable, -1)
+    history = []
+    for epoch in range(config.epochs):
+        for rows in _epoch_steps(jax.random.fold_in(key, epoch + 1), len(fit_rows),
+                                 batch_size):  # fmt: skip
+            trainable, opt_state, loss = step(trainable, opt_state, device.rows(rows))
+        if not np.isfinite(float(loss)):
+            raise FloatingPointError(f"training diverged at epoch {epoch + 1} (loss {loss})")
+        record = _validate({**trainable, "scaling": params["scaling"]}, graph, val_data, rate)
+        record = {"epoch": epoch + 1, "train_loss": float(loss), **record}
+        history.append(record)
+        if on_epoch is not None:
+            on_epoch(epoch + 1, config.epochs, record)
+        if record["validation_loss"] < best[0]:
+            best = (record["validation_loss"], trainable, epoch)
+        elif epoch - best[2] >= config.patience:
+            break
+    final = {**best[1], "scaling": params["scaling"]}
+    calibration = calibrate(final, graph, val_data)
+    summary = {
+        "training_rate": rate,
+        "best_epoch": best[2] + 1,
+        "epochs_run": len(history),
+        "training_configurations": int(len(fit_rows)),
+        "validation_configurations": int(len(val)),
+        "history": history,
+    }
+    return Trained(spec, final, calibration, summary)
+
+
+def _validate(params, graph, val_data: Configurations, rate: float) -> dict:
+    """Balanced loss and balanced accuracy (at logit > 0) on the validation split."""
+    logits = logits_in_chunks(params, graph, val_data)
+    truth, counted = val_data.converged.astype(bool), val_data.assigned.astype(bool)
+    w = np.asarray(balanced_weights(truth, counted, rate))
+    bce = np.asarray(optax.sigmoid_binary_cross_entropy(logits, truth.astype(np.float32)))
+    return {
+        "validation_loss": float(np.sum(w * bce) / max(np.sum(w), 1e-12)),
+        "validation_balanced_accuracy": _balanced_accuracy(logits > 0, truth, counted),
+    }
+
+
+def calibrate(params, graph, val_data: Configurations) -> Calibration:
+    """Platt scaling on the validation split; the threshold keeps the decision z > 0."""
+    logits = logits_in_chunks(params, graph, val_data)
+    a, b = fit_platt(logits, val_data.converged.astype(bool), val_data.assigned.astype(bool))
+    if not (np.isfinite(a) and np.isfinite(b) and a > 0):
+        a, b = 1.0, 0.0
+    return Calibration(a, b, float(1.0 / (1.0 + np.exp(-b))))
+
+
+def gamma(trained: Trained, graph: SwarmGraph, data: Configurations, chunk: int = 32):
+    """Calibrated probabilities Gamma (N, n) and decisions y (N, n) for configurations."""
+    logits = logits_in_chunks(trained.params, graph, data, chunk)
+    c = trained.calibration
+    probability = 1.0 / (1.0 + np.exp(-(c.scale * logits + c.offset)))
+    return probability, logits > 0

@@ -1,0 +1,169 @@
+"""The learned predictor's commands: ``train``, ``predict --model`` and
+``evaluate --predictor learned`` (parsing and rendering only; the numerics live in
+``jaxknn.learned``)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.table import Table
+
+from jaxknn import __version__
+
+PREDICTORS = ("knn", "learned")
+
+
+def add_train_parser(commands, add_common, seed_type, positive_int) -> None:
+    """``jaxknn train DATA -o MODEL.h5 [--seed S] [--epochs E]``."""
+    train = commands.add_parser("train", help="train the learned predictor to a model file")
+    train.add_argument("data", nargs="?", type=Path, help="dataset (default: the embedded one)")
+    train.add_argument("-o", "--output", required=True, type=Path, metavar="MODEL.h5")
+    train.add_argument("--seed", type=seed_type, default=0)
+    add_epochs(train, positive_int)
+    add_common(train)
+    train.set_defaults(handler=cmd_train)
+
+
+def add_epochs(parser: argparse.ArgumentParser, positive_int) -> None:
+    from jaxknn.learned import TrainConfig
+
+    default = TrainConfig().epochs
+    parser.add_argument(
+        "--epochs", type=positive_int, default=default,
+        help=f"most training epochs (early stopping on a validation split; default {default})",
+    )  # fmt: skip
+
+
+def _train(swarm, seed: int, epochs: int, quiet: bool, label: str):
+    """Train with a progress bar over epochs; one class only is a one-line refusal."""
+    from jaxknn.cli import UsageError
+    from jaxknn.learned import TrainConfig, fit
+    from jaxknn.report import progress
+
+    if swarm.n_configs < 2:
+        raise UsageError(f"{label}: training needs at least 2 configurations")
+    with progress(label, epochs, quiet, unit="epochs") as tick:
+        try:
+            return fit(swarm, seed, TrainConfig(epochs=epochs), lambda e, total, _: tick(e, total))
+        except (ValueError, FloatingPointError) as error:
+            raise UsageError(f"{label}: {error}") from None
+
+
+def cmd_train(args: argparse.Namespace) -> dict:
+    import jax
+
+    from jaxknn.cli import _dataset_arg
+    from jaxknn.dataset import file_sha256, read_swarm
+    from jaxknn.model_file import write_model
+    from jaxknn.report import console
+
+    path = _dataset_arg(args)
+    swarm = read_swarm(path, require_labels=True)
+    started = time.perf_counter()
+    trained = _train(swarm, args.seed, args.epochs, args.quiet, "training")
+    seconds = time.perf_counter() - started
+    geometry = {n: getattr(swarm, n) for n in ("pitch_mm", "alpha_arm_mm", "beta_arm_mm")}
+    provenance = {
+        "jaxknn_version": __version__, "jax_version": jax.__version__, "seed": args.seed,
+        "data_sha256": file_sha256(path), "data_name": path.name, "epochs": args.epochs,
+    }  # fmt: skip
+    write_model(args.output, trained, swarm.centers, geometry, provenance)
+    best = trained.record["history"][trained.record["best_epoch"] - 1]
+    payload = {
+        "output": str(args.output),
+        "epochs_run": trained.record["epochs_run"],
+        "best_epoch": trained.record["best_epoch"],
+        "validation": {k: v for k, v in best.items() if k != "epoch"},
+        "training_rate": trained.record["training_rate"],
+        "threshold": trained.calibration.threshold,
+        "seconds": seconds,
+    }
+    if not args.quiet:
+        console().print(
+            f"trained on {trained.record['training_configurations']} configurations of "
+            f"{swarm.n_robots} robots in {seconds:.1f} s ({payload['epochs_run']} epochs, best "
+            f"{payload['best_epoch']}): validation balanced accuracy "
+            f"{100 * best['validation_balanced_accuracy']:.2f} % → [bold]{args.output}[/]"
+        )
+    return {**payload, "_datasets": {"data": path}}
+
+
+def model_prediction(args: argparse.Namespace, plan, plan_path: Path):
+    """(Gamma, y, description) of a plan by a model file; another layout or geometry is
+    refused in one line."""
+    from jaxknn.cli import UsageError
+    from jaxknn.learned import predict_swarm
+    from jaxknn.model_file import read_model
+
+    model = read_model(args.model)
+    same_layout = plan.centers.shape == model.centers.shape and np.allclose(
+        plan.centers, model.centers, rtol=0, atol=1e-6
+    )
+    if not same_layout:
+        raise UsageError(f"{plan_path}: the plan's layout differs from the model's ({args.model})")
+    for name, value in model.geometry.items():
+        if not math.isclose(getattr(plan, name), value, rel_tol=1e-9):
+            raise UsageError(f"{plan_path}: the plan's {name} differs from the model's")
+    gamma, prediction = predict_swarm(model.trained, plan)
+    description = {"predictor": "learned", "model": str(args.model),
+                   "threshold": model.trained.calibration.threshold}  # fmt: skip
+    return gamma, prediction, description
+
+
+def evaluate_learned(args: argparse.Namespace, swarm, test_rows: np.ndarray, neighbour_count):
+    """The learned predictor on the k-NN's own splits: train on each iteration's training
+    rows, predict its test rows; metrics in the shared layout."""
+    from jaxknn.learned import predict_swarm
+    from jaxknn.metrics import metric_block, observation_summary
+
+    started = time.perf_counter()
+    gammas, predictions = [], []
+    for r, rows in enumerate(test_rows):
+        train = np.setdiff1d(np.arange(swarm.n_configs), rows)
+        label = f"learned, split {r + 1} of {len(test_rows)}"
+        trained = _train(swarm.rows(train), args.seed, args.epochs, args.quiet, label)
+        gamma, prediction = predict_swarm(trained, swarm.rows(rows))
+        gammas.append(gamma)
+        predictions.append(prediction)
+    gamma, prediction = np.stack(gammas), np.stack(predictions)
+    truth, counted = swarm.converged[test_rows], swarm.assigned[test_rows]
+    n = swarm.n_robots
+    return {
+        "iterations": int(len(test_rows)),
+        "epochs": args.epochs,
+        "metrics": metric_block(prediction, truth, counted, neighbour_count),
+        "observation": observation_summary(
+            prediction.reshape(-1, n), gamma.reshape(-1, n), truth.reshape(-1, n),
+            counted.reshape(-1, n),
+        ),  # fmt: skip
+        "seconds": time.perf_counter() - started,
+    }
+
+
+def comparison_table(payload: dict) -> Table:
+    """The learned predictor beside the k-NN and the baselines, pooled over the same splits."""
+    from jaxknn.report import _fmt, baseline_rows
+
+    learned = payload["learned"]
+    table = Table(title=f"predictors on the same {learned['iterations']} splits (pooled)")
+    for column in ("predictor", "TPR", "TNR", "balanced acc.", "F1", "rate MAE", "ECE"):
+        table.add_column(column, justify="right")
+    rows: list[tuple[str, dict, Any]] = [
+        ("learned (MLP)", learned["metrics"], learned["observation"]),
+        (f"k-NN, k={payload['setting']['k']}", payload["metrics"], payload["observation"]),
+    ]
+    rows += [(label, block, None) for label, block in baseline_rows(payload["baselines"])]
+    for label, block, observation in rows:
+        pooled = block["pooled"]
+        extra = ("", "") if observation is None else (
+            _fmt(observation["expected_rate_mae"]),
+            _fmt(observation["expected_calibration_error"]),
+        )  # fmt: skip
+        table.add_row(label, *(_fmt(pooled[m]) for m in ("tpr", "tnr", "balanced_accuracy", "f1")),
+                      *extra)  # fmt: skip
+    return table

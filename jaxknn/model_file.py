@@ -1,0 +1,176 @@
+"""Model files in the ``jaxknn.model/1`` HDF5 format (never pickle): write and validate.
+
+Layout of a file::
+
+    /                 attrs: schema, feature_version, jaxknn_version, jax_version, seed,
+                             pitch_mm, alpha_arm_mm, beta_arm_mm, slots, widths,
+                             calibration_scale, calibration_offset, threshold,
+                             training_rate, data_sha256, data_name, record (JSON text)
+    /layout/centers   (n, 2) float64, the layout the model was trained on
+    /features/node    node feature names, in input order
+    /features/edge    edge feature names, in input order
+    /params/...       the parameter pytree: scaling/{node,edge}_{mean,std}, layers/I/{w,b}
+
+Reading checks the schema, the feature names and version against this jaxknn, every
+parameter's shape against the spec, and that every number is finite; it refuses what is not
+one self-contained file, as swarm files do. Writing goes through ``NAME.partial`` and a rename.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import h5py
+import numpy as np
+
+from jaxknn.dataset import DatasetError, _guarded, open_swarm_file
+from jaxknn.learned.features import EDGE_FEATURES, FEATURE_VERSION, NODE_FEATURES
+from jaxknn.learned.model import ModelSpec, init
+from jaxknn.learned.train import Calibration, Trained
+
+MODEL_SCHEMA = "jaxknn.model/1"
+GEOMETRY = ("pitch_mm", "alpha_arm_mm", "beta_arm_mm")
+
+
+class ModelFile(NamedTuple):
+    """A model read from a file: the trained model, the layout and geometry it belongs to,
+    and its provenance attributes."""
+
+    trained: Trained
+    centers: np.ndarray
+    geometry: dict[str, float]
+    provenance: dict[str, Any]
+
+
+def _flatten(tree: Any, prefix: str = "") -> dict[str, np.ndarray]:
+    """``{"a/b/0/w": array}`` for nested dicts and lists of arrays."""
+    if isinstance(tree, dict):
+        items = tree.items()
+    elif isinstance(tree, list):
+        items = ((str(i), v) for i, v in enumerate(tree))
+    else:
+        return {prefix: np.asarray(tree)}
+    out: dict[str, np.ndarray] = {}
+    for key, value in items:
+        out.update(_flatten(value, f"{prefix}/{key}" if prefix else str(key)))
+    return out
+
+
+def write_model(
+    path: str | Path,
+    trained: Trained,
+    centers: np.ndarray,
+    geometry: dict[str, float],
+    provenance: dict[str, Any],
+) -> None:
+    """Write a trained model atomically (``NAME.partial``, then rename)."""
+    final = Path(path)
+    partial = final.with_name(final.name + ".partial")
+    spec, calibration = trained.spec, trained.calibration
+    attrs = {
+        "schema": MODEL_SCHEMA,
+        "feature_version": FEATURE_VERSION,
+        "slots": spec.slots,
+        "widths": np.asarray(spec.widths, np.int64),
+        "calibration_scale": calibration.scale,
+        "calibration_offset": calibration.offset,
+        "threshold": calibration.threshold,
+        "training_rate": trained.record["training_rate"],
+        "record": json.dumps(trained.record),
+        **{name: float(geometry[name]) for name in GEOMETRY},
+        **{k: v for k, v in provenance.items() if v is not None},
+    }
+    try:
+        with h5py.File(partial, "w") as handle:
+            handle.attrs.update(attrs)
+            handle["layout/centers"] = np.asarray(centers, np.float64)
+            handle["features/node"] = np.array(NODE_FEATURES, dtype=h5py.string_dtype())
+            handle["features/edge"] = np.array(EDGE_FEATURES, dtype=h5py.string_dtype())
+            for name, array in _flatten(trained.params).items():
+                handle[f"params/{name}"] = np.asarray(array, np.float32)
+        os.replace(partial, final)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
+
+
+def read_model(path: str | Path) -> ModelFile:
+    """Read and validate a model file; anything else is a one-line :class:`DatasetError`."""
+    file = Path(path)
+    with open_swarm_file(file) as handle:
+        return _guarded(file, lambda: _read_open(file, handle))
+
+
+def _number(file: Path, attrs, name: str) -> float:
+    if name not in attrs:
+        raise DatasetError(file, "/", f"missing attribute {name!r}: not a {MODEL_SCHEMA} file")
+    value = np.asarray(attrs[name])
+    if value.shape != () or not np.issubdtype(value.dtype, np.number):
+        raise DatasetError(file, "/", f"attribute {name!r} must be one number")
+    if not np.isfinite(value):
+        raise DatasetError(file, "/", f"attribute {name!r} must be finite, got {value}")
+    return float(value)
+
+
+def _text(value: Any) -> str:
+    return value.decode("utf-8") if isinstance(value, bytes) else str(value)
+
+
+def _read_open(file: Path, handle: h5py.File) -> ModelFile:
+    attrs = handle.attrs
+    schema = _text(attrs.get("schema", ""))
+    if schema != MODEL_SCHEMA:
+        raise DatasetError(file, "/", f"schema {schema!r} is not {MODEL_SCHEMA!r}")
+    version = int(_number(file, attrs, "feature_version"))
+    if version != FEATURE_VERSION:
+        raise DatasetError(
+            file, "/", f"feature version {version}, this jaxknn computes {FEATURE_VERSION}"
+        )
+    for group, names in (("features/node", NODE_FEATURES), ("features/edge", EDGE_FEATURES)):
+        stored = [_text(v) for v in handle[group][()]] if group in handle else None
+        if stored != list(names):
+            raise DatasetError(file, f"/{group}", "feature names differ from this jaxknn's")
+    widths = tuple(int(w) for w in np.atleast_1d(attrs.get("widths", [])))
+    slots = int(_number(file, attrs, "slots"))
+    spec = ModelSpec(len(NODE_FEATURES), len(EDGE_FEATURES), slots, widths)
+    if not widths or min(widths) < 1 or slots < 0:
+        raise DatasetError(file, "/", f"impossible model shape (slots {slots}, widths {widths})")
+    params = _read_params(file, handle, spec)
+    centers = np.asarray(handle["layout/centers"][()], np.float64)
+    if centers.ndim != 2 or centers.shape[1] != 2 or not np.all(np.isfinite(centers)):
+        raise DatasetError(file, "/layout/centers", "must be finite (n, 2) centres")
+    names = ("calibration_scale", "calibration_offset", "threshold")
+    calibration = Calibration(*(_number(file, attrs, name) for name in names))
+    record = json.loads(_text(attrs.get("record", "{}")))
+    record["training_rate"] = _number(file, attrs, "training_rate")
+    geometry = {name: _number(file, attrs, name) for name in GEOMETRY}
+    provenance = {
+        key: (_text(value) if isinstance(value, (bytes, str)) else np.asarray(value).tolist())
+        for key, value in attrs.items()
+        if key not in ("record", "widths")
+    }
+    return ModelFile(Trained(spec, params, calibration, record), centers, geometry, provenance)
+
+
+def _read_params(file: Path, handle: h5py.File, spec: ModelSpec) -> dict:
+    """The parameter pytree, each array checked against the shape ``init(spec)`` gives."""
+    import jax
+
+    template = jax.eval_shape(lambda: init(jax.random.key(0), spec))
+    expected = _flatten(jax.tree_util.tree_map(lambda s: np.zeros(s.shape), template))
+    values = {}
+    for name, zeros in expected.items():
+        where = f"params/{name}"
+        if where not in handle or not isinstance(handle[where], h5py.Dataset):
+            raise DatasetError(file, f"/{where}", "missing parameter")
+        array = np.asarray(handle[where][()], np.float32)
+        if array.shape != zeros.shape:
+            raise DatasetError(file, f"/{where}", f"shape {array.shape}, expected {zeros.shape}")
+        if not np.all(np.isfinite(array)):
+            raise DatasetError(file, f"/{where}", "non-finite parameter")
+        values[name] = array
+    leaves = [values[name] for name in expected]
+    return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(template), leaves)
