@@ -9,7 +9,8 @@ Layout of a file::
     /layout/centers   (n, 2) float64, the layout the model was trained on
     /features/node    node feature names, in input order
     /features/edge    edge feature names, in input order
-    /params/...       the parameter pytree: scaling/{node,edge}_{mean,std}, layers/I/{w,b}
+    /params/...       the parameter pytree: scaling/{node,edge}_{mean,std}, layers/I/{w,b},
+                      float32 (float64 when trained with x64 on)
 
 Reading checks the schema, the feature names and version against this jaxknn, every
 parameter's shape against the spec, and that every number is finite; it refuses what is not
@@ -90,7 +91,7 @@ def write_model(
             handle["features/node"] = np.array(NODE_FEATURES, dtype=h5py.string_dtype())
             handle["features/edge"] = np.array(EDGE_FEATURES, dtype=h5py.string_dtype())
             for name, array in _flatten(trained.params).items():
-                handle[f"params/{name}"] = np.asarray(array, np.float32)
+                handle[f"params/{name}"] = np.asarray(array)
         os.replace(partial, final)
     except BaseException:
         partial.unlink(missing_ok=True)
@@ -166,7 +167,9 @@ def _read_params(file: Path, handle: h5py.File, spec: ModelSpec) -> dict:
         where = f"params/{name}"
         if where not in handle or not isinstance(handle[where], h5py.Dataset):
             raise DatasetError(file, f"/{where}", "missing parameter")
-        array = np.asarray(handle[where][()], np.float32)
+        array = np.asarray(handle[where][()])
+        if array.dtype not in (np.float32, np.float64):
+            raise DatasetError(file, f"/{where}", f"dtype {array.dtype}, expected float32/64")
         if array.shape != zeros.shape:
             raise DatasetError(file, f"/{where}", f"shape {array.shape}, expected {zeros.shape}")
         if not np.all(np.isfinite(array)):

@@ -163,9 +163,9 @@ def train(
     params = with_scaling(init(jax.random.fold_in(key, 0), spec),
                           features(graph, *data.rows(sample)[:4]))  # fmt: skip
     steps_per_epoch = max(1, -(-len(fit_rows) // batch_size))
-    schedule = optax.warmup_cosine_decay_schedule(
-        0.0, config.learning_rate, min(steps_per_epoch, 200), steps_per_epoch * config.epochs
-    )
+    total_steps = steps_per_epoch * config.epochs
+    warmup = min(steps_per_epoch, 200, total_steps // 2)
+    schedule = optax.warmup_cosine_decay_schedule(0.0, config.learning_rate, warmup, total_steps)
     optimiser = optax.adamw(schedule, weight_decay=config.weight_decay)
     trainable = {k: v for k, v in params.items() if k != "scaling"}
     opt_state = optimiser.init(trainable)

@@ -1,0 +1,252 @@
+"""The learned predictor: features (hand-worked geometry, lattice slots, rotation), the model's
+composability, deterministic training, model files, planted structure, and the commands."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxknn.cli import default_dataset_path, main
+from jaxknn.dataset import DatasetError, Swarm, read_swarm
+from jaxknn.kinematics import random_targets
+from jaxknn.layout import MOONS, hex_lattice
+from jaxknn.learned import (
+    EDGE_FEATURES,
+    NODE_FEATURES,
+    TrainConfig,
+    apply,
+    features,
+    fit,
+    graph_of,
+    init,
+    predict_swarm,
+    swarm_graph,
+)
+from jaxknn.learned.features import point_segment_distance, segment_distance, slot_neighbours
+from jaxknn.learned.model import ModelSpec
+from jaxknn.model_file import read_model, write_model
+
+L1, L2, PITCH = MOONS.alpha_arm_mm, MOONS.beta_arm_mm, MOONS.pitch_mm
+QUICK = TrainConfig(epochs=3, patience=3)
+
+
+def test_segment_distances_by_hand():
+    p = jnp.array
+    assert float(point_segment_distance(p([2.0, 0.0]), p([0.0, 0.0]), p([1.0, 0.0]))) == 1.0
+    assert float(point_segment_distance(p([0.5, 2.0]), p([0.0, 0.0]), p([1.0, 0.0]))) == 2.0
+    parallel = segment_distance(p([0.0, 0.0]), p([1.0, 0.0]), p([0.0, 1.0]), p([1.0, 1.0]))
+    crossing = segment_distance(p([0.0, -1.0]), p([0.0, 1.0]), p([-1.0, 0.0]), p([1.0, 0.0]))
+    apart = segment_distance(p([0.0, 0.0]), p([1.0, 0.0]), p([4.0, 4.0]), p([4.0, 5.0]))
+    assert float(parallel) == 1.0 and float(crossing) == 0.0
+    assert float(apart) == pytest.approx(5.0)  # (1, 0) to (4, 4)
+
+
+def test_slots_follow_the_lattice_directions():
+    centers = hex_lattice(37, PITCH)
+    index, mask = slot_neighbours(centers, PITCH, 2 * (L1 + L2) + 7.5)
+    assert mask[0].all()  # the centre robot has all 18 slots
+    radii, first_angle = (1.0, 3**0.5, 2.0), (0.0, 30.0, 0.0)
+    for slot in range(18):
+        ring, direction = divmod(slot, 6)
+        angle = np.radians(first_angle[ring] + 60.0 * direction)
+        expected = radii[ring] * PITCH * np.array([np.cos(angle), np.sin(angle)])
+        np.testing.assert_allclose(centers[index[0, slot]], expected, atol=1e-9)
+    edge = int(np.argmax(np.linalg.norm(centers, axis=1)))
+    assert 0 < mask[edge, :6].sum() < 6
+
+
+def _rotation(t: float) -> np.ndarray:
+    return np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+
+
+VECTOR_NODE = [("target_x", "target_y"), ("elbow_x", "elbow_y"), ("mid_x", "mid_y"),
+               ("sin_a", "cos_a")]  # fmt: skip
+SCALAR_NODE = ["target_r", "sin_b", "cos_b", "travel_b", "parity", "priority", "assigned",
+               "ring_count", "reach_count"]  # fmt: skip
+VECTOR_EDGE = [("offset_x", "offset_y"), ("other_target_x", "other_target_y"),
+               ("target_gap_x", "target_gap_y")]  # fmt: skip
+START_TERMS = {"start_gap", "other_start_gap", "other_travel_a"}
+
+
+def test_features_rotate_with_the_lattice():
+    """Rotating centres and targets by 60 degrees rotates every vector feature by 60 degrees,
+    moves each neighbour one slot on (s -> s + 1 within its ring), and keeps every scalar
+    except the start-pose terms (documented in jaxknn.learned.features)."""
+    centers = hex_lattice(37, PITCH)
+    targets = np.asarray(random_targets(jax.random.key(3), centers, L1, L2, (2,)), np.float64)
+    rotation = _rotation(np.pi / 3)
+    ones = np.ones((2, 37))
+
+    def feats(c, t):
+        graph = swarm_graph(c, PITCH, L1, L2, slots=18, dtype=jnp.float64)
+        return features(graph, t, ones, ones, ones)
+
+    base = feats(centers, targets)  # float64: the suite enables x64 (conftest)
+    turned = feats(centers @ rotation.T, targets @ rotation.T)
+    node = {name: i for i, name in enumerate(NODE_FEATURES)}
+    edge = {name: i for i, name in enumerate(EDGE_FEATURES)}
+    n0, n1 = np.asarray(base.nodes), np.asarray(turned.nodes)
+    # sin_a, cos_a: a turns by 60 degrees, so (cos a, sin a) rotates; stored as (sin, cos)
+    for x, y in VECTOR_NODE:
+        pair0 = n0[..., [node[x], node[y]]] if x != "sin_a" else n0[..., [node[y], node[x]]]
+        pair1 = n1[..., [node[x], node[y]]] if x != "sin_a" else n1[..., [node[y], node[x]]]
+        np.testing.assert_allclose(pair1, pair0 @ rotation.T, atol=1e-7)
+    for name in SCALAR_NODE:
+        np.testing.assert_allclose(n1[..., node[name]], n0[..., node[name]], atol=1e-7)
+    shifted = [6 * (s // 6) + (s % 6 + 1) % 6 for s in range(18)]  # slot s moves to shifted[s]
+    e0, e1 = np.asarray(base.edges)[:, 0], np.asarray(turned.edges)[:, 0][:, shifted]
+    for x, y in VECTOR_EDGE:
+        np.testing.assert_allclose(
+            e1[..., [edge[x], edge[y]]], e0[..., [edge[x], edge[y]]] @ rotation.T, atol=1e-7
+        )
+    vectors = {name for pair in VECTOR_EDGE for name in pair}
+    for name in set(EDGE_FEATURES) - vectors - START_TERMS:
+        np.testing.assert_allclose(e1[..., edge[name]], e0[..., edge[name]], atol=1e-7)
+
+
+def _embedded(rows: slice) -> Swarm:
+    return read_swarm(default_dataset_path()).rows(rows)
+
+
+def test_model_composes_with_jit_vmap_grad():
+    swarm = _embedded(slice(0, 4))
+    x = features(graph_of(swarm), swarm.targets, swarm.parity, swarm.priority, swarm.assigned)
+    params = init(jax.random.key(0), ModelSpec(len(NODE_FEATURES), len(EDGE_FEATURES)))
+    logits = jax.jit(apply)(params, x)
+    assert logits.shape == (4, swarm.n_robots)
+    grads = jax.grad(lambda p: jnp.mean(apply(p, x) ** 2))(params)
+    assert all(bool(jnp.all(jnp.isfinite(g))) for g in jax.tree_util.tree_leaves(grads))
+    one = jax.vmap(lambda xi: apply(params, xi), in_axes=(jax.tree_util.tree_map(
+        lambda a: 0 if a.ndim > 2 else None, x),))  # fmt: skip
+    assert one(jax.tree_util.tree_map(lambda a: a[:, None] if a.ndim > 2 else a, x)).shape == (
+        4, 1, swarm.n_robots)  # fmt: skip
+
+
+def test_training_is_bit_identical_from_a_seed():
+    swarm = _embedded(slice(0, 40))
+    first, second = fit(swarm, 7, QUICK), fit(swarm, 7, QUICK)
+    for a, b in zip(jax.tree_util.tree_leaves(first.params),
+                    jax.tree_util.tree_leaves(second.params), strict=True):  # fmt: skip
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert first.calibration == second.calibration
+    other = fit(swarm, 8, QUICK)
+    assert not np.array_equal(np.asarray(other.params["layers"][0]["w"]),
+                              np.asarray(first.params["layers"][0]["w"]))  # fmt: skip
+
+
+def test_model_file_round_trips(tmp_path):
+    swarm = _embedded(slice(0, 40))
+    trained = fit(swarm, 0, QUICK)
+    geometry = {"pitch_mm": swarm.pitch_mm, "alpha_arm_mm": swarm.alpha_arm_mm,
+                "beta_arm_mm": swarm.beta_arm_mm}  # fmt: skip
+    path = tmp_path / "m.h5"
+    write_model(path, trained, swarm.centers, geometry, {"seed": 0, "data_sha256": "x" * 64})
+    model = read_model(path)
+    assert model.trained.spec == trained.spec and model.trained.calibration == trained.calibration
+    np.testing.assert_array_equal(model.centers, swarm.centers)
+    plan = _embedded(slice(40, 45))
+    for a, b in zip(predict_swarm(trained, plan), predict_swarm(model.trained, plan), strict=True):
+        np.testing.assert_array_equal(a, b)
+    with h5py.File(path, "a") as handle:
+        handle["params/layers/0/w"][0, 0] = np.nan
+    with pytest.raises(DatasetError, match="non-finite"):
+        read_model(path)
+
+
+def test_a_swarm_file_is_not_a_model():
+    with pytest.raises(DatasetError, match="schema"):
+        read_model(default_dataset_path())
+
+
+def _planted(n_configs: int, seed: int) -> Swarm:
+    """Converged iff exactly one of the +x and -x neighbours' targets lies more than 30 mm from
+    the robot's own target (a missing neighbour counts as far): a function of neighbour
+    geometry only, an exclusive-or that proximity in the space of targets does not see."""
+    centers = hex_lattice(37, PITCH)
+    targets = np.asarray(random_targets(jax.random.key(seed), centers, L1, L2, (n_configs,)))
+    index, mask = slot_neighbours(centers, PITCH, 57.5)
+    far = [np.where(mask[:, s], np.linalg.norm(targets[:, index[:, s]] - targets, axis=-1) > 30.0,
+                    True) for s in (0, 3)]  # fmt: skip
+    converged = far[0] ^ far[1]
+    return Swarm(targets=targets.astype(np.float64), centers=centers, pitch_mm=PITCH,
+                 alpha_arm_mm=L1, beta_arm_mm=L2, converged=converged)  # fmt: skip
+
+
+def _balanced_accuracy(prediction: np.ndarray, truth: np.ndarray) -> float:
+    return float((prediction[truth].mean() + (~prediction[~truth]).mean()) / 2)
+
+
+def test_planted_neighbour_geometry_is_learned_where_the_knn_fails():
+    from jaxknn.cv import predict_plan
+    from jaxknn.layout import neighbourhoods
+    from jaxknn.predict import Setting
+    from jaxknn.search import history_from_arrays, neighbour_arrays
+
+    history, plan = _planted(400, 1), _planted(100, 2)
+    trained = fit(history, 0, TrainConfig(epochs=15))
+    learned = _balanced_accuracy(predict_swarm(trained, plan)[1], plan.converged)
+    neighbours = neighbour_arrays(neighbourhoods(history.centers, PITCH))
+    arrays = history_from_arrays(history.targets, history.converged, history.assigned)
+    knn = predict_plan(arrays, neighbours, plan.targets, Setting(13))[1]
+    knn_ba = _balanced_accuracy(knn, plan.converged)
+    assert learned > 0.9 and knn_ba < learned - 0.15, (learned, knn_ba)
+
+
+def _small_files(tmp_path, n_history: int = 60, n_plan: int = 8):
+    source = read_swarm(default_dataset_path())
+    from jaxknn.dataset import write_swarm
+
+    history, plan = tmp_path / "history.h5", tmp_path / "plan.h5"
+    write_swarm(history, source.rows(slice(0, n_history)))
+    write_swarm(plan, source.rows(slice(n_history, n_history + n_plan)))
+    return history, plan
+
+
+def test_train_then_predict_with_the_model(tmp_path, capsys):
+    history, plan = _small_files(tmp_path)
+    model, out = tmp_path / "model.h5", tmp_path / "p.json"
+    assert main(["train", str(history), "-o", str(model), "--epochs", "2", "--quiet"]) == 0
+    code = main(["predict", "--model", str(model), "--plan", str(plan), "--min-rate", "0.7",
+                 "--json", str(out), "--quiet"])  # fmt: skip
+    assert code == 0
+    payload = json.loads(out.read_text())
+    for key in ("probability", "prediction", "predicted_rate", "expected_rate",
+                "meets_min_rate", "metrics"):  # fmt: skip
+        assert key in payload
+    assert np.array(payload["probability"]).shape == (8, 116)
+    assert payload["provenance"]["datasets"]["model"]["sha256"]
+
+
+def test_predict_refuses_a_plan_of_another_layout_and_a_non_model(tmp_path, capsys):
+    history, plan = _small_files(tmp_path)
+    model = tmp_path / "model.h5"
+    assert main(["train", str(history), "-o", str(model), "--epochs", "1", "--quiet"]) == 0
+    other = tmp_path / "other.h5"
+    assert main(["simulate", "--swarm", "19", "--configs", "2", "-o", str(other), "--quiet"]) == 0
+    capsys.readouterr()
+    for argv in (["--model", str(model), "--plan", str(other)],
+                 ["--model", str(history), "--plan", str(plan)],
+                 ["--model", str(tmp_path / "missing.h5"), "--plan", str(plan)]):  # fmt: skip
+        assert main(["predict", *argv, "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_evaluate_runs_the_learned_predictor_on_the_same_splits(tmp_path):
+    history, _ = _small_files(tmp_path, n_history=80)
+    out = tmp_path / "e.json"
+    argv = ["evaluate", str(history), "--predictor", "learned", "--iterations", "2",
+            "--test-size", "10", "--epochs", "2", "--no-baselines", "--quiet", "--json", str(out)]
+    assert main(argv) == 0  # fmt: skip
+    payload = json.loads(out.read_text())
+    learned = payload["learned"]
+    assert learned["iterations"] == 2 and learned["epochs"] == 2
+    assert learned["metrics"]["pooled"]["tp"] + learned["metrics"]["pooled"]["fn"] == (
+        payload["metrics"]["pooled"]["tp"] + payload["metrics"]["pooled"]["fn"]
+    )  # the same test rows: the same positives
+    assert 0.0 <= learned["observation"]["expected_calibration_error"] <= 1.0
