@@ -19,6 +19,8 @@ The three functions named like their modules are reached through them: ``jaxknn.
     sweep:    Grid, parse_range, make_groups, sweep_counts, grid_confusion
     tune:     TuningCounts, gamma_from_counts, soft_objective, (tune.tune)
     scale:    training_mesh, shard_history, sharded_search
+    learned:  TrainConfig, Trained, (learned.fit, learned.predict_swarm, learned.features,
+              learned.init, learned.apply, learned.train, learned.predict)
     simulate: simulate_batch, SimulationResult, controller_context, initial_state,
               controller_step (one pure time step), controller_result, random_targets,
               forward, inverse
@@ -53,6 +55,7 @@ _EXPORTS = {
         "controller_context", "initial_state", "controller_step", "controller_result",
     ),
     "jaxknn.kinematics": ("random_targets", "forward", "inverse"),
+    "jaxknn.learned": ("TrainConfig", "Trained"),
 }  # fmt: skip
 _WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
 __all__ = sorted(_WHERE)
