@@ -469,7 +469,7 @@ def compute_baselines(
     against its own best threshold in 0:1:0.01 (chosen by pooled balanced accuracy on these
     same folds, which can only flatter it; robots' rates mostly exceed any q the method uses);
     and the paper's global distance at ``setting`` (skipped with ``skip_global``)."""
-    from jaxknn.baselines import training_rate_prediction
+    from jaxknn.baselines import best_training_rate_threshold, training_rate_prediction
     from jaxknn.cv import cross_validate
     from jaxknn.metrics import metric_block
     from jaxknn.report import progress
@@ -481,15 +481,12 @@ def compute_baselines(
     def block(prediction):
         return metric_block(prediction, truth, counted, nb.neighbour_count)
 
-    rate_blocks = [
-        (q, block(training_rate_prediction(swarm.converged, swarm.assigned, test_rows, q)))
-        for q in parse_range("0:1:0.01")
-    ]
-    scores = [b["pooled"]["balanced_accuracy"] for _, b in rate_blocks]
-    best_q = int(np.argmax([-1.0 if v is None else v for v in scores]))
+    thresholds = np.array(parse_range("0:1:0.01"))
+    best_q = best_training_rate_threshold(swarm.converged, swarm.assigned, test_rows, thresholds)
+    rate_prediction = training_rate_prediction(swarm.converged, swarm.assigned, test_rows, best_q)
     baselines = {
         "always_converges": {"metrics": block(np.ones_like(truth))},
-        "training_rate": {"q": rate_blocks[best_q][0], "metrics": rate_blocks[best_q][1]},
+        "training_rate": {"q": best_q, "metrics": block(rate_prediction)},
     }
     if not skip_global and not args.global_distance:
         iterations, test_size = test_rows.shape
