@@ -335,6 +335,10 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
         from jaxknn.report import console
 
         payload["learned"] = evaluate_learned(args, swarm, result.test_rows, nb.neighbour_count)
+    if "learned" in payload and args.plots is not None:
+        from jaxknn.learned_cli import calibration_plot
+
+        payload["plots"].append(str(calibration_plot(args.plots, payload)))
     print_evaluation(path, swarm, payload, quiet=args.quiet)
     if "learned" in payload and not args.quiet:
         console().print(comparison_table(payload))

@@ -312,6 +312,26 @@ def calibration_figure(bin_centres, observed, counts, title: str):
     return fig
 
 
+def calibration_comparison_figure(curves: dict, title: str):
+    """Calibration of several predictors: ``curves[label] = (bin_centres, observed, ece)``."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.0, 5.0))
+    ax.plot([0, 1], [0, 1], color="grey", ls="--", lw=0.8, label="perfectly calibrated")
+    for label, (centres, observed, ece) in curves.items():
+        ax.plot(centres, observed, marker="o", label=f"{label} (ECE {100 * ece:.1f} %)")
+    ax.set_xlabel("predicted probability Gamma (bin centre)")
+    ax.set_ylabel("observed convergence frequency")
+    _percent_axis(ax)
+    _percent_axis(ax, "x")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left")
+    ax.set_title(title)
+    fig.tight_layout()
+    return fig
+
+
 def save(fig, path) -> None:
     """Save a figure as PNG atomically and close it."""
     from pathlib import Path

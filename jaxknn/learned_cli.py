@@ -16,6 +16,7 @@ from rich.table import Table
 from jaxknn import __version__
 
 PREDICTORS = ("knn", "learned")
+MIN_RATE_SHOWN = 0.7  # the min-rate decision's accuracy over plans shown in the table
 
 
 def add_train_parser(commands, add_common, seed_type, positive_int) -> None:
@@ -151,7 +152,9 @@ def comparison_table(payload: dict) -> Table:
 
     learned = payload["learned"]
     table = Table(title=f"predictors on the same {learned['iterations']} splits (pooled)")
-    for column in ("predictor", "TPR", "TNR", "balanced acc.", "F1", "rate MAE", "ECE"):
+    columns = ("predictor", "TPR", "TNR", "balanced acc.", "F1", "rate MAE", "ECE",
+               f"rate >= {MIN_RATE_SHOWN:g} right")  # fmt: skip
+    for column in columns:
         table.add_column(column, justify="right")
     rows: list[tuple[str, dict, Any]] = [
         ("learned (MLP)", learned["metrics"], learned["observation"]),
@@ -160,10 +163,30 @@ def comparison_table(payload: dict) -> Table:
     rows += [(label, block, None) for label, block in baseline_rows(payload["baselines"])]
     for label, block, observation in rows:
         pooled = block["pooled"]
-        extra = ("", "") if observation is None else (
+        extra = ("", "", "") if observation is None else (
             _fmt(observation["expected_rate_mae"]),
             _fmt(observation["expected_calibration_error"]),
+            _fmt(observation["min_rate_decision_accuracy"][f"{MIN_RATE_SHOWN:.2f}"]),
         )  # fmt: skip
         table.add_row(label, *(_fmt(pooled[m]) for m in ("tpr", "tnr", "balanced_accuracy", "f1")),
                       *extra)  # fmt: skip
     return table
+
+
+def calibration_plot(directory: Path, payload: dict) -> Path:
+    """``calibration_learned_vs_knn.png``: both predictors' calibration curves and ECE."""
+    from jaxknn import figures
+
+    curves = {}
+    knn = f"k-NN, k={payload['setting']['k']}"
+    for label, observation in (("learned", payload["learned"]["observation"]),
+                               (knn, payload["observation"])):  # fmt: skip
+        calibration = observation["calibration"]
+        edges = np.array(calibration["bin_edges"])
+        observed = [np.nan if v is None else v for v in calibration["observed_rate"]]
+        curves[label] = ((edges[:-1] + edges[1:]) / 2, observed,
+                         observation["expected_calibration_error"])  # fmt: skip
+    path = Path(directory) / "calibration_learned_vs_knn.png"
+    figures.save(figures.calibration_comparison_figure(curves, "calibration on the same splits"),
+                 path)  # fmt: skip
+    return path

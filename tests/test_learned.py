@@ -241,7 +241,8 @@ def test_evaluate_runs_the_learned_predictor_on_the_same_splits(tmp_path):
     history, _ = _small_files(tmp_path, n_history=80)
     out = tmp_path / "e.json"
     argv = ["evaluate", str(history), "--predictor", "learned", "--iterations", "2",
-            "--test-size", "10", "--epochs", "2", "--no-baselines", "--quiet", "--json", str(out)]
+            "--test-size", "10", "--epochs", "2", "--no-baselines", "--quiet", "--json", str(out),
+            "--plots", str(tmp_path)]
     assert main(argv) == 0  # fmt: skip
     payload = json.loads(out.read_text())
     learned = payload["learned"]
@@ -250,3 +251,4 @@ def test_evaluate_runs_the_learned_predictor_on_the_same_splits(tmp_path):
         payload["metrics"]["pooled"]["tp"] + payload["metrics"]["pooled"]["fn"]
     )  # the same test rows: the same positives
     assert 0.0 <= learned["observation"]["expected_calibration_error"] <= 1.0
+    assert (tmp_path / "calibration_learned_vs_knn.png").stat().st_size > 0
