@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from jaxknn.compat import shard_map
 from jaxknn.search import (
     History,
     NeighbourArrays,
@@ -113,10 +114,9 @@ def _sharded(test_targets, train_masks, history, neighbours, k_max, mesh, locali
     replicated = PartitionSpec()
     history_spec = History(spec_rows, spec_rows, spec_rows, spec_rows)
     neighbour_spec = NeighbourArrays(*(replicated,) * len(NeighbourArrays._fields))
-    return jax.shard_map(
+    return shard_map(
         local,
         mesh=mesh,
         in_specs=(replicated, spec_rows, history_spec, neighbour_spec),
         out_specs=SearchResult(replicated, replicated, replicated),
-        check_vma=False,
     )(test_targets, train_masks, history, neighbours)

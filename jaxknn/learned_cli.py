@@ -48,7 +48,7 @@ def _train(swarm, seed: int, epochs: int, quiet: bool, label: str):
 
     if swarm.n_configs < 2:
         raise UsageError(f"{label}: training needs at least 2 configurations")
-    with progress(label, epochs, quiet, unit="epochs") as tick:
+    with progress(label, 1, quiet, unit="checks") as tick:
         try:
             return fit(swarm, seed, TrainConfig(epochs=epochs), lambda e, total, _: tick(e, total))
         except (ValueError, FloatingPointError) as error:
@@ -74,12 +74,13 @@ def cmd_train(args: argparse.Namespace) -> dict:
         "data_sha256": file_sha256(path), "data_name": path.name, "epochs": args.epochs,
     }  # fmt: skip
     write_model(args.output, trained, swarm.centers, geometry, provenance)
-    best = trained.record["history"][trained.record["best_epoch"] - 1]
+    record = trained.record
+    best = record["history"][record["best_check"] - 1]
     payload = {
         "output": str(args.output),
-        "epochs_run": trained.record["epochs_run"],
-        "best_epoch": trained.record["best_epoch"],
-        "validation": {k: v for k, v in best.items() if k != "epoch"},
+        "steps_run": record["history"][-1]["step"],
+        "best_step": best["step"],
+        "validation": {k: v for k, v in best.items() if k != "step"},
         "training_rate": trained.record["training_rate"],
         "threshold": trained.calibration.threshold,
         "seconds": seconds,
@@ -87,8 +88,8 @@ def cmd_train(args: argparse.Namespace) -> dict:
     if not args.quiet:
         console().print(
             f"trained on {trained.record['training_configurations']} configurations of "
-            f"{swarm.n_robots} robots in {seconds:.1f} s ({payload['epochs_run']} epochs, best "
-            f"{payload['best_epoch']}): validation balanced accuracy "
+            f"{swarm.n_robots} robots in {seconds:.1f} s ({payload['steps_run']} steps, best at "
+            f"{payload['best_step']}): validation balanced accuracy "
             f"{100 * best['validation_balanced_accuracy']:.2f} % → [bold]{args.output}[/]"
         )
     return {**payload, "_datasets": {"data": path}}

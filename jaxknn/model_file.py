@@ -3,7 +3,7 @@
 Layout of a file::
 
     /                 attrs: schema, feature_version, jaxknn_version, jax_version, seed,
-                             pitch_mm, alpha_arm_mm, beta_arm_mm, slots, widths,
+                             pitch_mm, alpha_arm_mm, beta_arm_mm, slots, width, rounds,
                              calibration_scale, calibration_offset, threshold,
                              training_rate, data_sha256, data_name, record (JSON text)
     /layout/centers   (n, 2) float64, the layout the model was trained on
@@ -75,7 +75,8 @@ def write_model(
         "schema": MODEL_SCHEMA,
         "feature_version": FEATURE_VERSION,
         "slots": spec.slots,
-        "widths": np.asarray(spec.widths, np.int64),
+        "width": spec.width,
+        "rounds": spec.rounds,
         "calibration_scale": calibration.scale,
         "calibration_offset": calibration.offset,
         "threshold": calibration.threshold,
@@ -134,11 +135,11 @@ def _read_open(file: Path, handle: h5py.File) -> ModelFile:
         stored = [_text(v) for v in handle[group][()]] if group in handle else None
         if stored != list(names):
             raise DatasetError(file, f"/{group}", "feature names differ from this jaxknn's")
-    widths = tuple(int(w) for w in np.atleast_1d(attrs.get("widths", [])))
-    slots = int(_number(file, attrs, "slots"))
-    spec = ModelSpec(len(NODE_FEATURES), len(EDGE_FEATURES), slots, widths)
-    if not widths or min(widths) < 1 or slots < 0:
-        raise DatasetError(file, "/", f"impossible model shape (slots {slots}, widths {widths})")
+    slots, width, rounds = (int(_number(file, attrs, n)) for n in ("slots", "width", "rounds"))
+    if not (1 <= slots <= 18 and 1 <= width <= 4096 and 0 <= rounds <= 16):
+        raise DatasetError(file, "/", f"impossible model (slots {slots}, width {width}, "
+                           f"rounds {rounds})")  # fmt: skip
+    spec = ModelSpec(len(NODE_FEATURES), len(EDGE_FEATURES), slots, width, rounds)
     params = _read_params(file, handle, spec)
     centers = np.asarray(handle["layout/centers"][()], np.float64)
     if centers.ndim != 2 or centers.shape[1] != 2 or not np.all(np.isfinite(centers)):
@@ -151,7 +152,7 @@ def _read_open(file: Path, handle: h5py.File) -> ModelFile:
     provenance = {
         key: (_text(value) if isinstance(value, (bytes, str)) else np.asarray(value).tolist())
         for key, value in attrs.items()
-        if key not in ("record", "widths")
+        if key != "record"
     }
     return ModelFile(Trained(spec, params, calibration, record), centers, geometry, provenance)
 

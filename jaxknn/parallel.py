@@ -16,6 +16,8 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from jaxknn.compat import shard_map
+
 JOBS = "jobs"
 
 
@@ -51,4 +53,4 @@ def over_jobs(
         return jax.lax.psum(out, JOBS) if summed else out
 
     out_spec = PartitionSpec() if summed else PartitionSpec(JOBS)
-    return jax.shard_map(local, mesh=mesh, in_specs=specs, out_specs=out_spec, check_vma=False)
+    return shard_map(local, mesh=mesh, in_specs=specs, out_specs=out_spec)

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxknn.compat import enable_x64
 from jaxknn.cv import Splits
 from jaxknn.metrics import (
     COUNT_NAMES,
@@ -388,7 +389,7 @@ def grid_metrics(
 ) -> dict[str, dict[str, np.ndarray]]:
     """Pooled (and with ``spread`` mean and std) metrics over the grid as one fused float64 XLA
     program: the (alpha, beta) grid is only formed inside it, never materialised per iteration."""
-    with jax.enable_x64(True):
+    with enable_x64(True):
         program = jax.jit(lambda c: grid_metrics_traced(grid_confusion(c, grid), spread))
         arrays = program(SweepCounts(*(np.asarray(part) for part in counts)))
         return jax.tree_util.tree_map(np.asarray, arrays)

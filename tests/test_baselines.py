@@ -25,7 +25,7 @@ def test_best_threshold_equals_the_brute_force_choice():
     from jaxknn.metrics import metric_block
 
     rng = np.random.default_rng(0)
-    for trial in range(5):
+    for _ in range(5):
         converged = rng.random((60, 9)) < rng.uniform(0.2, 0.9, 9)
         assigned = rng.random((60, 9)) < 0.9
         test_rows = np.stack([rng.permutation(60)[:7] for _ in range(4)])

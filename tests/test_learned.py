@@ -135,8 +135,8 @@ def test_training_is_bit_identical_from_a_seed():
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert first.calibration == second.calibration
     other = fit(swarm, 8, QUICK)
-    assert not np.array_equal(np.asarray(other.params["layers"][0]["w"]),
-                              np.asarray(first.params["layers"][0]["w"]))  # fmt: skip
+    assert not np.array_equal(np.asarray(other.params["input"][0]["w"]),
+                              np.asarray(first.params["input"][0]["w"]))  # fmt: skip
 
 
 def test_model_file_round_trips(tmp_path):
@@ -153,7 +153,7 @@ def test_model_file_round_trips(tmp_path):
     for a, b in zip(predict_swarm(trained, plan), predict_swarm(model.trained, plan), strict=True):
         np.testing.assert_array_equal(a, b)
     with h5py.File(path, "a") as handle:
-        handle["params/layers/0/w"][0, 0] = np.nan
+        handle["params/input/0/w"][0, 0] = np.nan
     with pytest.raises(DatasetError, match="non-finite"):
         read_model(path)
 

@@ -43,10 +43,10 @@ def configurations(swarm) -> Configurations:
                           swarm.converged)  # fmt: skip
 
 
-def fit(swarm, seed: int = 0, config: TrainConfig | None = None, on_epoch=None) -> Trained:
+def fit(swarm, seed: int = 0, config: TrainConfig | None = None, on_check=None) -> Trained:
     """Train on every configuration of a labelled swarm (its validation split included)."""
     config = TrainConfig() if config is None else config
-    return train(graph_of(swarm, config.slots), configurations(swarm), seed, config, on_epoch)
+    return train(graph_of(swarm, config.slots), configurations(swarm), seed, config, on_check)
 
 
 def predict_swarm(trained: Trained, swarm) -> tuple[np.ndarray, np.ndarray]:

@@ -1,15 +1,18 @@
-"""A multilayer perceptron on each robot's features and its neighbours' slot features, pure JAX.
+"""A message-passing network over each robot's lattice slots, as pure JAX.
 
 ``init(key, spec) -> params`` (a pytree of arrays) and ``apply(params, x) -> logits`` compose
-with ``jit``, ``vmap`` and ``grad``. For robot i with node features x_i and, for each of its
-``6 rings`` lattice slots s, the edge features e_is of the neighbour there and a presence flag
-m_is (absent neighbours contribute zeros):
+with ``jit``, ``vmap`` and ``grad``. With standardised node features x_i, edge features e_is of
+the neighbour j = nb(i, s) in slot s (direction and ring, absent neighbours masked out), and
+``rounds`` rounds r:
 
-    u_i     = [standardise(x_i), (m_is standardise(e_is), m_is) for s in the slots]
-    logit_i = w . MLP(u_i) + b          (GELU hidden layers of ``widths``)
+    h_i^0     = MLP_in(x_i)
+    m_is^r    = MLP_msg^r([h_i^r, h_j^r, e_is]) + p_s^r        (p_s^r: a learned slot embedding)
+    h_i^{r+1} = h_i^r + MLP_upd^r([h_i^r, (1/6) sum_s m_is^r, max_s m_is^r])
+    logit_i   = w . MLP_out(h_i^R) + b
 
-The slots fix each neighbour's place (direction and ring), so the network can learn which
-neighbour blocks which motion; one set of weights serves every robot of the swarm.
+One message function serves every slot (weights shared), and the slot embedding tells it where
+the neighbour sits; each round reaches one more ring of robots, so chains of robots that block
+a neighbour count. GELU between every layer.
 """
 
 from __future__ import annotations
@@ -23,16 +26,13 @@ from jaxknn.learned.features import Features
 
 
 class ModelSpec(NamedTuple):
-    """Static shape of a model: input widths, the slots it reads and its hidden widths."""
+    """Static shape of a model: input widths, the slots it reads, its width and rounds."""
 
     node_features: int
     edge_features: int
     slots: int = 6
-    widths: tuple[int, ...] = (128, 64)
-
-    @property
-    def inputs(self) -> int:
-        return self.node_features + self.slots * (self.edge_features + 1)
+    width: int = 64
+    rounds: int = 1
 
 
 def _dense(key: jax.Array, fan_in: int, fan_out: int) -> dict:
@@ -41,10 +41,20 @@ def _dense(key: jax.Array, fan_in: int, fan_out: int) -> dict:
     return {"w": scale * jax.random.normal(key, (fan_in, fan_out)), "b": jnp.zeros(fan_out)}
 
 
+def _round(key: jax.Array, spec: ModelSpec) -> dict:
+    w = spec.width
+    keys = jax.random.split(key, 4)
+    return {
+        "slot": 0.1 * jax.random.normal(keys[0], (spec.slots, w)),
+        "message": [_dense(keys[1], 2 * w + spec.edge_features, w), _dense(keys[2], w, w)],
+        "update": [_dense(keys[3], 3 * w, w)],
+    }
+
+
 def init(key: jax.Array, spec: ModelSpec) -> dict:
     """Parameters of a fresh model, with identity standardisation (see ``with_scaling``)."""
-    sizes = (spec.inputs, *spec.widths, 1)
-    keys = jax.random.split(key, len(sizes) - 1)
+    w = spec.width
+    keys = jax.random.split(key, 4 + spec.rounds)
     return {
         "scaling": {
             "node_mean": jnp.zeros(spec.node_features),
@@ -52,7 +62,9 @@ def init(key: jax.Array, spec: ModelSpec) -> dict:
             "edge_mean": jnp.zeros(spec.edge_features),
             "edge_std": jnp.ones(spec.edge_features),
         },
-        "layers": [_dense(k, a, b) for k, a, b in zip(keys, sizes[:-1], sizes[1:], strict=True)],
+        "input": [_dense(keys[0], spec.node_features, w), _dense(keys[1], w, w)],
+        "rounds": [_round(k, spec) for k in keys[4:]],
+        "output": [_dense(keys[2], w, w), _dense(keys[3], w, 1)],
     }
 
 
@@ -73,22 +85,30 @@ def with_scaling(params: dict, x: Features) -> dict:
     return {**params, "scaling": scaling}
 
 
-def inputs(params: dict, x: Features, slots: int) -> jax.Array:
-    """u (B, n, spec.inputs): standardised node features, then each slot's edge features and
-    presence flag."""
-    s = params["scaling"]
-    nodes = (x.nodes - s["node_mean"]) / s["node_std"]
-    present = jnp.broadcast_to(x.mask[None, :, :slots, None], (*x.edges.shape[:2], slots, 1))
-    edges = jnp.where(present, (x.edges[:, :, :slots] - s["edge_mean"]) / s["edge_std"], 0.0)
-    per_slot = jnp.concatenate([edges, present.astype(edges.dtype)], axis=-1)
-    return jnp.concatenate([nodes, per_slot.reshape(*nodes.shape[:2], -1)], axis=-1)
+def _mlp(layers: list[dict], x: jax.Array) -> jax.Array:
+    for layer in layers:
+        x = jax.nn.gelu(x @ layer["w"] + layer["b"])
+    return x
+
+
+def _message_round(layer: dict, h: jax.Array, edges: jax.Array, x: Features) -> jax.Array:
+    """h^{r+1} from h^r (B, n, W): messages from every present slot, mean-summed and maxed."""
+    mine = jnp.broadcast_to(h[:, :, None], (*h.shape[:2], x.mask.shape[1], h.shape[-1]))
+    message = _mlp(layer["message"], jnp.concatenate([mine, h[:, x.neighbour], edges], -1))
+    present = x.mask[None, :, :, None]
+    message = jnp.where(present, message + layer["slot"], 0.0)
+    largest = jnp.max(jnp.where(present, message, -jnp.inf), axis=2)
+    largest = jnp.where(jnp.isfinite(largest), largest, 0.0)  # a robot without neighbours
+    pooled = jnp.concatenate([h, jnp.sum(message, axis=2) / 6.0, largest], axis=-1)
+    return h + _mlp(layer["update"], pooled)
 
 
 def apply(params: dict, x: Features) -> jax.Array:
     """Logits (B, n) of convergence for features of B configurations."""
-    layers = params["layers"]
-    slots = (layers[0]["w"].shape[0] - x.nodes.shape[-1]) // (x.edges.shape[-1] + 1)
-    h = inputs(params, x, slots)
-    for layer in layers[:-1]:
-        h = jax.nn.gelu(h @ layer["w"] + layer["b"])
-    return (h @ layers[-1]["w"] + layers[-1]["b"])[..., 0]
+    s = params["scaling"]
+    h = _mlp(params["input"], (x.nodes - s["node_mean"]) / s["node_std"])
+    edges = (x.edges - s["edge_mean"]) / s["edge_std"]
+    for layer in params["rounds"]:
+        h = _message_round(layer, h, edges, x)
+    hidden, last = params["output"]
+    return (_mlp([hidden], h) @ last["w"] + last["b"])[..., 0]

@@ -4,10 +4,12 @@ Loss: class-balanced binary cross-entropy over assigned robots, with the trainin
 
     L = sum_i w_i BCE(z_i, y_i) / sum_i w_i,  w_i = assigned_i (y_i / 2p + (1 - y_i) / 2(1 - p)),
 
-so both classes weigh the same. AdamW with a warm-up and cosine learning-rate schedule; the
-minibatches are configurations drawn by a permutation per epoch from the seed, so memory does
-not grow with N. A validation split of configurations (from the same seed) picks the epoch with
-the lowest validation loss (early stopping with patience).
+so both classes weigh the same. AdamW with a warm-up and cosine learning-rate schedule over at
+most ``epochs`` passes and ``max_steps`` steps (a large history needs fewer passes); the
+minibatches are whole configurations drawn by a permutation per epoch from the seed, so memory
+does not grow with N. A validation split of configurations (from the same seed) is scored every
+epoch (or every twentieth of the run if that is shorter), and the parameters of the check with
+the lowest validation loss are kept (early stopping with patience).
 
 A balanced loss shifts the log-odds by log((1 - p) / p). Calibration undoes that and any
 over-confidence on the validation split with Platt scaling, Gamma = sigmoid(a z + b) for the
@@ -35,13 +37,15 @@ class TrainConfig(NamedTuple):
     """Training hyperparameters (defaults measured on the embedded and paper-scale sets)."""
 
     epochs: int = 30
+    max_steps: int = 6000
     robots_per_batch: int = 1024
     learning_rate: float = 2e-3
     weight_decay: float = 1e-3
     validation_fraction: float = 0.1
-    patience: int = 6
+    patience: int = 6  # validation checks without improvement before stopping
     slots: int = 6
-    widths: tuple[int, ...] = (128, 64)
+    width: int = 64
+    rounds: int = 1
 
 
 class Configurations(NamedTuple):
@@ -133,11 +137,44 @@ def _balanced_accuracy(prediction, truth, counted) -> float:
     return float((tp / max(positives, 1) + tn / max(negatives, 1)) / 2)
 
 
-def _epoch_steps(key: jax.Array, n_rows: int, batch_size: int) -> np.ndarray:
-    """Minibatch row indices of one epoch (steps, batch), a permutation, the tail wrapped."""
-    order = np.asarray(jax.random.permutation(key, n_rows))
-    steps = max(1, -(-n_rows // batch_size))
-    return np.resize(order, steps * batch_size).reshape(steps, batch_size)
+def _batches(key: jax.Array, n_rows: int, batch_size: int, total_steps: int):
+    """Minibatch row indices, ``total_steps`` of them: a permutation of the rows per epoch
+    (``fold_in(key, epoch)``), each epoch's tail wrapped around to a full batch."""
+    steps_per_epoch = max(1, -(-n_rows // batch_size))
+    for step in range(total_steps):
+        epoch, offset = divmod(step, steps_per_epoch)
+        if offset == 0:
+            order = np.asarray(jax.random.permutation(jax.random.fold_in(key, epoch + 1), n_rows))
+            rows = np.resize(order, steps_per_epoch * batch_size).reshape(steps_per_epoch, -1)
+        yield rows[offset]
+
+
+class Schedule(NamedTuple):
+    """How long training runs: minibatch size (configurations), total steps, and the number
+    of steps between two validation checks (an epoch, or a twentieth of the run if shorter)."""
+
+    batch_size: int
+    total_steps: int
+    check_every: int
+
+    @property
+    def checks(self) -> int:
+        return -(-self.total_steps // self.check_every)
+
+
+def schedule_for(config: TrainConfig, n_rows: int, n_robots: int) -> Schedule:
+    """At most ``epochs`` passes and ``max_steps`` steps of ``robots_per_batch`` robots."""
+    batch_size = max(1, round(config.robots_per_batch / n_robots))
+    steps_per_epoch = max(1, -(-n_rows // batch_size))
+    total = max(1, min(config.epochs * steps_per_epoch, config.max_steps))
+    return Schedule(batch_size, total, max(1, min(steps_per_epoch, -(-total // 20))))
+
+
+def _optimiser(config: TrainConfig, total_steps: int) -> optax.GradientTransformation:
+    """AdamW with a linear warm-up (at most 200 steps) and a cosine decay to zero."""
+    warmup = min(200, total_steps // 2)
+    schedule = optax.warmup_cosine_decay_schedule(0.0, config.learning_rate, warmup, total_steps)
+    return optax.adamw(schedule, weight_decay=config.weight_decay)
 
 
 def train(
@@ -145,9 +182,10 @@ def train(
     data: Configurations,
     seed: int = 0,
     config: TrainConfig | None = None,
-    on_epoch: Callable[[int, int, dict], None] | None = None,
+    on_check: Callable[[int, int, dict], None] | None = None,
 ) -> Trained:
-    """Train, pick the best epoch on the validation split, calibrate on it."""
+    """Train, keep the parameters of the best validation check, calibrate on the validation
+    split. ``on_check(done, total, record)`` after each check (a progress bar)."""
     config = TrainConfig() if config is None else config
     val = validation_rows(seed, len(data.targets), config.validation_fraction)
     fit_rows = np.setdiff1d(np.arange(len(data.targets)), val)
@@ -156,57 +194,65 @@ def train(
     rate = float(np.sum(train_data.converged & counted) / max(np.sum(counted), 1))
     if not 0.0 < rate < 1.0:
         raise ValueError(f"the training rows hold one class only (convergence rate {rate:.3f})")
-    spec = ModelSpec(len(NODE_FEATURES), len(EDGE_FEATURES), config.slots, config.widths)
-    batch_size = max(1, round(config.robots_per_batch / data.targets.shape[1]))
+    spec = ModelSpec(len(NODE_FEATURES), len(EDGE_FEATURES), config.slots, config.width,
+                     config.rounds)  # fmt: skip
     key = jax.random.key(seed)
-    sample = fit_rows[: min(len(fit_rows), 256)]
-    params = with_scaling(init(jax.random.fold_in(key, 0), spec),
-                          features(graph, *data.rows(sample)[:4]))  # fmt: skip
-    steps_per_epoch = max(1, -(-len(fit_rows) // batch_size))
-    total_steps = steps_per_epoch * config.epochs
-    warmup = min(steps_per_epoch, 200, total_steps // 2)
-    schedule = optax.warmup_cosine_decay_schedule(0.0, config.learning_rate, warmup, total_steps)
-    optimiser = optax.adamw(schedule, weight_decay=config.weight_decay)
+    sample = features(graph, *train_data.rows(slice(0, 256))[:4])
+    params = with_scaling(init(jax.random.fold_in(key, 0), spec), sample)
+    plan = schedule_for(config, len(fit_rows), data.targets.shape[1])
+    best, history = _fit(params, graph, train_data, val_data, rate, key, config, plan, on_check)
+    final = {**best, "scaling": params["scaling"]}
+    summary = {
+        "training_rate": rate,
+        "best_check": int(np.argmin([r["validation_loss"] for r in history])) + 1,
+        "checks_run": len(history),
+        "steps_per_check": plan.check_every,
+        "batch_configurations": plan.batch_size,
+        "training_configurations": int(len(fit_rows)),
+        "validation_configurations": int(len(val)),
+        "history": history,
+    }
+    return Trained(spec, final, calibrate(final, graph, val_data), summary)
+
+
+def _fit(params, graph, train_data, val_data, rate, key, config, plan: Schedule, on_check):
+    """The optimisation loop with early stopping: the best trainable parameters and the
+    record of every check."""
+    optimiser = _optimiser(config, plan.total_steps)
+    scaling = params["scaling"]
     trainable = {k: v for k, v in params.items() if k != "scaling"}
     opt_state = optimiser.init(trainable)
 
     @jax.jit
     def step(trainable, opt_state, batch):
-        loss, grads = jax.value_and_grad(
-            lambda t: balanced_loss({**t, "scaling": params["scaling"]}, graph, batch, rate)
-        )(trainable)
+        def loss_of(t):
+            return balanced_loss({**t, "scaling": scaling}, graph, batch, rate)
+
+        loss, grads = jax.value_and_grad(loss_of)(trainable)
         updates, opt_state = optimiser.update(grads, opt_state, trainable)
         return optax.apply_updates(trainable, updates), opt_state, loss
 
     device = Configurations(*(jnp.asarray(a) for a in train_data))
-    best = (np.inf, trainable, -1)
-    history = []
-    for epoch in range(config.epochs):
-        for rows in _epoch_steps(jax.random.fold_in(key, epoch + 1), len(fit_rows),
-                                 batch_size):  # fmt: skip
-            trainable, opt_state, loss = step(trainable, opt_state, device.rows(rows))
+    best, best_loss, since_best, history = trainable, np.inf, 0, []
+    batches = _batches(key, len(train_data.targets), plan.batch_size, plan.total_steps)
+    for index, rows in enumerate(batches):
+        trainable, opt_state, loss = step(trainable, opt_state, device.rows(rows))
+        if (index + 1) % plan.check_every and index + 1 < plan.total_steps:
+            continue
         if not np.isfinite(float(loss)):
-            raise FloatingPointError(f"training diverged at epoch {epoch + 1} (loss {loss})")
-        record = _validate({**trainable, "scaling": params["scaling"]}, graph, val_data, rate)
-        record = {"epoch": epoch + 1, "train_loss": float(loss), **record}
+            raise FloatingPointError(f"training diverged at step {index + 1} (loss {loss})")
+        scores = _validate({**trainable, "scaling": scaling}, graph, val_data, rate)
+        record = {"step": index + 1, "train_loss": float(loss), **scores}
         history.append(record)
-        if on_epoch is not None:
-            on_epoch(epoch + 1, config.epochs, record)
-        if record["validation_loss"] < best[0]:
-            best = (record["validation_loss"], trainable, epoch)
-        elif epoch - best[2] >= config.patience:
-            break
-    final = {**best[1], "scaling": params["scaling"]}
-    calibration = calibrate(final, graph, val_data)
-    summary = {
-        "training_rate": rate,
-        "best_epoch": best[2] + 1,
-        "epochs_run": len(history),
-        "training_configurations": int(len(fit_rows)),
-        "validation_configurations": int(len(val)),
-        "history": history,
-    }
-    return Trained(spec, final, calibration, summary)
+        if on_check is not None:
+            on_check(len(history), plan.checks, record)
+        if record["validation_loss"] < best_loss:
+            best, best_loss, since_best = trainable, record["validation_loss"], 0
+        else:
+            since_best += 1
+            if since_best > config.patience:
+                break
+    return best, history
 
 
 def _validate(params, graph, val_data: Configurations, rate: float) -> dict:
