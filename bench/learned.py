@@ -1,6 +1,7 @@
 """The learned predictor against the k-NN, a GBM anchor and the measured ceiling (issue 10).
 
-    python bench/learned.py DATA [--train-rows N_TRAIN] [--seed S] [--out bench/learned_NAME.json]
+    python bench/learned.py DATA [--train-rows N_TRAIN] [--seed S] [--only knn_paper,learned,...]
+                            [--out bench/learned_NAME.json]
     python bench/learned.py --figure PNG RESULT.json [RESULT.json ...]   (and their tables)
 
 The first ``N_TRAIN`` configurations of ``DATA`` (default: 80 % of the file) are the training
@@ -192,43 +193,56 @@ def predict_gbm(model, plan: Swarm) -> tuple[np.ndarray, np.ndarray]:
 # ----------------------------------------------------------------------------- predictors
 
 
-def predictor_rows(history: Swarm, plan: Swarm, seed: int) -> dict:
-    """Every predictor's scores on the plan, with its training and inference seconds."""
-    from jaxknn.learned import fit, predict_swarm
-
-    train_rate = float(history.converged[history.assigned].mean())
-    rows = {}
-
+def knn_paper_row(history: Swarm, plan: Swarm, seed: int, train_rate: float) -> dict:
     gamma, decision, seconds = run_knn(history, plan, PAPER_SETTING)
-    rows["knn_paper"] = {
+    return {
         "setting": PAPER_SETTING._asdict(), "train_seconds": 0.0, "inference_seconds": seconds,
         **score(gamma, decision, plan, train_rate),
     }  # fmt: skip
-    print(f"k-NN paper default: {seconds:.1f} s", file=sys.stderr)
 
+
+def knn_tuned_row(history: Swarm, plan: Swarm, seed: int, train_rate: float) -> dict:
     tuned, tune_seconds = timed(tune_knn, history, seed)
     gamma, decision, seconds = run_knn(history, plan, Setting(**tuned["setting"]))
-    rows["knn_tuned"] = {
+    return {
         **tuned, "train_seconds": tune_seconds, "inference_seconds": seconds,
         **score(gamma, decision, plan, train_rate),
     }  # fmt: skip
-    print(f"k-NN tuned {tuned['setting']}: sweep {tune_seconds:.1f} s", file=sys.stderr)
+
+
+def learned_row(history: Swarm, plan: Swarm, seed: int, train_rate: float) -> dict:
+    from jaxknn.learned import fit, predict_swarm
 
     trained, fit_seconds = timed(fit, history, seed)
     (gamma, decision), seconds = timed(predict_swarm, trained, plan)
-    rows["learned"] = {
+    return {
         "train_seconds": fit_seconds, "inference_seconds": seconds,
+        "spec": trained.spec._asdict(), "checks_run": trained.record["checks_run"],
         **score(np.asarray(gamma, float), np.asarray(decision, bool), plan, train_rate),
     }  # fmt: skip
-    print(f"learned: fit {fit_seconds:.1f} s", file=sys.stderr)
 
+
+def gbm_row(history: Swarm, plan: Swarm, seed: int, train_rate: float) -> dict:
     model, fit_seconds = timed(fit_gbm, history, seed)
     (gamma, decision), seconds = timed(predict_gbm, model, plan)
-    rows["gbm"] = {
+    return {
         "features": 22, "train_seconds": fit_seconds, "inference_seconds": seconds,
         "calibrated": False, **score(gamma, decision, plan, train_rate),
     }  # fmt: skip
-    print(f"GBM: fit {fit_seconds:.1f} s", file=sys.stderr)
+
+
+ROWS = {"knn_paper": knn_paper_row, "knn_tuned": knn_tuned_row, "learned": learned_row,
+        "gbm": gbm_row}  # fmt: skip
+
+
+def predictor_rows(history: Swarm, plan: Swarm, seed: int, only: list[str]) -> dict:
+    """The chosen predictors' scores on the plan, with training and inference seconds."""
+    train_rate = float(history.converged[history.assigned].mean())
+    rows = {}
+    for name in only:
+        started = time.perf_counter()
+        rows[name] = ROWS[name](history, plan, seed, train_rate)
+        print(f"{LABELS[name]}: {time.perf_counter() - started:.1f} s", file=sys.stderr)
     return rows
 
 
@@ -332,7 +346,7 @@ def machine() -> dict:
             "backend": jax.default_backend()}  # fmt: skip
 
 
-def run(data: Path, train_rows: int | None, seed: int) -> dict:
+def run(data: Path, train_rows: int | None, seed: int, only: list[str]) -> dict:
     """The whole benchmark on one dataset, as a JSON-ready record."""
     swarm = read_swarm(data, require_labels=True)
     n_train = int(0.8 * swarm.n_configs) if train_rows is None else train_rows
@@ -362,7 +376,7 @@ def run(data: Path, train_rows: int | None, seed: int) -> dict:
             "sklearn": sklearn.__version__,
             "numpy": np.__version__,
         },  # fmt: skip
-        "predictors": predictor_rows(history, plan, seed),
+        "predictors": predictor_rows(history, plan, seed, only),
         "ceiling": ceiling(swarm.n_robots),
     }
 
@@ -374,7 +388,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--figure", type=Path, default=None, help="PNG from result JSONs")
+    parser.add_argument("--only", default=",".join(ROWS), help="predictors, comma-separated")
     args = parser.parse_args(argv)
+    only = args.only.split(",")
+    if not set(only) <= set(ROWS):
+        parser.error(f"--only: choose from {', '.join(ROWS)}")
     if args.figure is not None:
         results = [json.loads(p.read_text()) for p in args.paths]
         write_figure(args.figure, results)
@@ -383,7 +401,7 @@ def main(argv: list[str] | None = None) -> None:
         return
     if len(args.paths) != 1:
         parser.error("give one DATA file (or --figure PNG with result JSONs)")
-    result = run(args.paths[0], args.train_rows, args.seed)
+    result = run(args.paths[0], args.train_rows, args.seed, only)
     if args.out is not None:
         args.out.write_text(json.dumps(result, indent=2) + "\n")
     print(markdown_table(result))
