@@ -299,26 +299,13 @@ def calibration_figure(bin_centres, observed, counts, title: str):
     for x, y, n in zip(bin_centres, observed, counts, strict=True):
         if n:
             ax.annotate(str(n), (x, y), fontsize=6, xytext=(2, 4), textcoords="offset points")
-    ax.set_xlabel("final probability Gamma (bin centre)")
-    ax.set_ylabel("observed convergence frequency")
-    _percent_axis(ax)
-    _percent_axis(ax, "x")
-    ax.set_xlim(0, 1)
-    ax.set_ylim(0, 1)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper left")
-    ax.set_title(title)
+    _calibration_axes(ax, title)
     fig.tight_layout()
     return fig
 
 
-def calibration_comparison_figure(curves: dict, title: str):
-    """Calibration of several predictors: ``curves[label] = (bin_centres, observed, ece)``."""
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5.0, 5.0))
-    ax.plot([0, 1], [0, 1], color="grey", ls="--", lw=0.8, label="perfectly calibrated")
-    for label, (centres, observed, ece) in curves.items():
-        ax.plot(centres, observed, marker="o", label=f"{label} (ECE {100 * ece:.1f} %)")
+def _calibration_axes(ax, title: str) -> None:
+    """Labels, percent scales, limits, grid, legend and title of a calibration plot."""
     ax.set_xlabel("predicted probability Gamma (bin centre)")
     ax.set_ylabel("observed convergence frequency")
     _percent_axis(ax)
@@ -328,6 +315,16 @@ def calibration_comparison_figure(curves: dict, title: str):
     ax.grid(alpha=0.3)
     ax.legend(loc="upper left")
     ax.set_title(title)
+
+
+def calibration_comparison_figure(curves: dict, title: str):
+    """Calibration of several predictors: ``curves[label] = (bin_centres, observed, ece)``."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.0, 5.0))
+    ax.plot([0, 1], [0, 1], color="grey", ls="--", lw=0.8, label="perfectly calibrated")
+    for label, (centres, observed, ece) in curves.items():
+        ax.plot(centres, observed, marker="o", label=f"{label} (ECE {100 * ece:.1f} %)")
+    _calibration_axes(ax, title)
     fig.tight_layout()
     return fig
 
