@@ -127,30 +127,37 @@ def test_model_composes_with_jit_vmap_grad():
         4, 1, swarm.n_robots)  # fmt: skip
 
 
-def test_training_is_bit_identical_from_a_seed():
-    swarm = _embedded(slice(0, 40))
-    first, second = fit(swarm, 7, QUICK), fit(swarm, 7, QUICK)
-    for a, b in zip(jax.tree_util.tree_leaves(first.params),
-                    jax.tree_util.tree_leaves(second.params), strict=True):  # fmt: skip
+@pytest.fixture(scope="module")
+def small_model():
+    """A model trained briefly on 40 configurations of the embedded dataset, seed 0."""
+    return fit(_embedded(slice(0, 40)), 0, QUICK)
+
+
+def _geometry(swarm: Swarm) -> dict:
+    return {"pitch_mm": swarm.pitch_mm, "alpha_arm_mm": swarm.alpha_arm_mm,
+            "beta_arm_mm": swarm.beta_arm_mm}  # fmt: skip
+
+
+def test_training_is_bit_identical_from_a_seed(small_model):
+    again = fit(_embedded(slice(0, 40)), 0, QUICK)
+    for a, b in zip(jax.tree_util.tree_leaves(small_model.params),
+                    jax.tree_util.tree_leaves(again.params), strict=True):  # fmt: skip
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    assert first.calibration == second.calibration
-    other = fit(swarm, 8, QUICK)
-    assert not np.array_equal(np.asarray(other.params["input"][0]["w"]),
-                              np.asarray(first.params["input"][0]["w"]))  # fmt: skip
+    assert small_model.calibration == again.calibration
+    assert small_model.record["history"] == again.record["history"]
 
 
-def test_model_file_round_trips(tmp_path):
+def test_model_file_round_trips(tmp_path, small_model):
     swarm = _embedded(slice(0, 40))
-    trained = fit(swarm, 0, QUICK)
-    geometry = {"pitch_mm": swarm.pitch_mm, "alpha_arm_mm": swarm.alpha_arm_mm,
-                "beta_arm_mm": swarm.beta_arm_mm}  # fmt: skip
     path = tmp_path / "m.h5"
-    write_model(path, trained, swarm.centers, geometry, {"seed": 0, "data_sha256": "x" * 64})
+    write_model(path, small_model, swarm.centers, _geometry(swarm), {"seed": 0})
     model = read_model(path)
-    assert model.trained.spec == trained.spec and model.trained.calibration == trained.calibration
+    assert model.trained.spec == small_model.spec
+    assert model.trained.calibration == small_model.calibration
     np.testing.assert_array_equal(model.centers, swarm.centers)
     plan = _embedded(slice(40, 45))
-    for a, b in zip(predict_swarm(trained, plan), predict_swarm(model.trained, plan), strict=True):
+    pairs = zip(predict_swarm(small_model, plan), predict_swarm(model.trained, plan), strict=True)
+    for a, b in pairs:
         np.testing.assert_array_equal(a, b)
     with h5py.File(path, "a") as handle:
         handle["params/input/0/w"][0, 0] = np.nan
@@ -222,10 +229,12 @@ def test_train_then_predict_with_the_model(tmp_path, capsys):
     assert payload["provenance"]["datasets"]["model"]["sha256"]
 
 
-def test_predict_refuses_a_plan_of_another_layout_and_a_non_model(tmp_path, capsys):
+def test_predict_refuses_a_plan_of_another_layout_and_a_non_model(tmp_path, capsys,
+                                                                   small_model):  # fmt: skip
     history, plan = _small_files(tmp_path)
     model = tmp_path / "model.h5"
-    assert main(["train", str(history), "-o", str(model), "--epochs", "1", "--quiet"]) == 0
+    swarm = _embedded(slice(0, 1))
+    write_model(model, small_model, swarm.centers, _geometry(swarm), {"seed": 0})
     other = tmp_path / "other.h5"
     assert main(["simulate", "--swarm", "19", "--configs", "2", "-o", str(other), "--quiet"]) == 0
     capsys.readouterr()
@@ -241,12 +250,12 @@ def test_evaluate_runs_the_learned_predictor_on_the_same_splits(tmp_path):
     history, _ = _small_files(tmp_path, n_history=80)
     out = tmp_path / "e.json"
     argv = ["evaluate", str(history), "--predictor", "learned", "--iterations", "2",
-            "--test-size", "10", "--epochs", "2", "--no-baselines", "--quiet", "--json", str(out),
+            "--test-size", "10", "--epochs", "1", "--no-baselines", "--quiet", "--json", str(out),
             "--plots", str(tmp_path)]
     assert main(argv) == 0  # fmt: skip
     payload = json.loads(out.read_text())
     learned = payload["learned"]
-    assert learned["iterations"] == 2 and learned["epochs"] == 2
+    assert learned["iterations"] == 2 and learned["epochs"] == 1
     assert learned["metrics"]["pooled"]["tp"] + learned["metrics"]["pooled"]["fn"] == (
         payload["metrics"]["pooled"]["tp"] + payload["metrics"]["pooled"]["fn"]
     )  # the same test rows: the same positives

@@ -20,6 +20,7 @@ decision keeps the balanced rule, y = 1[z > 0], i.e. Gamma > q with q = sigmoid(
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -103,14 +104,19 @@ def validation_rows(seed: int, n_configs: int, fraction: float) -> np.ndarray:
     return np.sort(np.argsort(bits, kind="stable")[:size])
 
 
+@jax.jit
+def _forward(params, graph: SwarmGraph, targets, parity, priority, assigned) -> jax.Array:
+    return apply(params, features(graph, targets, parity, priority, assigned))
+
+
 def logits_in_chunks(params, graph, data: Configurations, chunk: int = 32) -> np.ndarray:
-    """Network logits (N, n) of many configurations, ``chunk`` at a time (one compiled shape)."""
-    forward = jax.jit(lambda p, *arrays: apply(p, features(graph, *arrays)))
+    """Network logits (N, n) of many configurations, ``chunk`` at a time (one compiled shape,
+    shared by every call with the same layout size)."""
     n = len(data.targets)
     out = []
     for start in range(0, n, chunk):
         take = np.minimum(np.arange(start, start + chunk), n - 1)
-        out.append(np.asarray(forward(params, *(a[take] for a in data[:4])))[: n - start])
+        out.append(np.asarray(_forward(params, graph, *(a[take] for a in data[:4])))[: n - start])
     return np.concatenate(out)[:n] if out else np.zeros((0, data.targets.shape[1]))
 
 
@@ -215,28 +221,31 @@ def train(
     return Trained(spec, final, calibrate(final, graph, val_data), summary)
 
 
+@partial(jax.jit, static_argnames=("config", "total_steps"))
+def _step(trainable, opt_state, scaling, graph, batch, rate, config, total_steps):
+    """One AdamW step on the balanced loss of a minibatch (compiled once per shape and
+    config, so repeated fits reuse it)."""
+
+    def loss_of(t):
+        return balanced_loss({**t, "scaling": scaling}, graph, batch, rate)
+
+    loss, grads = jax.value_and_grad(loss_of)(trainable)
+    updates, opt_state = _optimiser(config, total_steps).update(grads, opt_state, trainable)
+    return optax.apply_updates(trainable, updates), opt_state, loss
+
+
 def _fit(params, graph, train_data, val_data, rate, key, config, plan: Schedule, on_check):
     """The optimisation loop with early stopping: the best trainable parameters and the
     record of every check."""
-    optimiser = _optimiser(config, plan.total_steps)
     scaling = params["scaling"]
     trainable = {k: v for k, v in params.items() if k != "scaling"}
-    opt_state = optimiser.init(trainable)
-
-    @jax.jit
-    def step(trainable, opt_state, batch):
-        def loss_of(t):
-            return balanced_loss({**t, "scaling": scaling}, graph, batch, rate)
-
-        loss, grads = jax.value_and_grad(loss_of)(trainable)
-        updates, opt_state = optimiser.update(grads, opt_state, trainable)
-        return optax.apply_updates(trainable, updates), opt_state, loss
-
+    opt_state = _optimiser(config, plan.total_steps).init(trainable)
     device = Configurations(*(jnp.asarray(a) for a in train_data))
     best, best_loss, since_best, history = trainable, np.inf, 0, []
     batches = _batches(key, len(train_data.targets), plan.batch_size, plan.total_steps)
     for index, rows in enumerate(batches):
-        trainable, opt_state, loss = step(trainable, opt_state, device.rows(rows))
+        trainable, opt_state, loss = _step(trainable, opt_state, scaling, graph,
+                                           device.rows(rows), rate, config, plan.total_steps)
         if (index + 1) % plan.check_every and index + 1 < plan.total_steps:
             continue
         if not np.isfinite(float(loss)):
