@@ -38,7 +38,7 @@ class TrainConfig(NamedTuple):
     """Training hyperparameters (defaults measured on the embedded and paper-scale sets)."""
 
     epochs: int = 30
-    max_steps: int = 6000
+    max_steps: int = 12000
     robots_per_batch: int = 1024
     learning_rate: float = 2e-3
     weight_decay: float = 1e-3
