@@ -158,7 +158,7 @@ def comparison_table(payload: dict) -> Table:
     for column in columns:
         table.add_column(column, justify="right")
     rows: list[tuple[str, dict, Any]] = [
-        ("learned (MLP)", learned["metrics"], learned["observation"]),
+        ("learned", learned["metrics"], learned["observation"]),
         (f"k-NN, k={payload['setting']['k']}", payload["metrics"], payload["observation"]),
     ]
     rows += [(label, block, None) for label, block in baseline_rows(payload["baselines"])]

@@ -5,11 +5,13 @@ Layout of a file::
     /                 attrs: schema, feature_version, jaxknn_version, jax_version, seed,
                              pitch_mm, alpha_arm_mm, beta_arm_mm, slots, width, rounds,
                              calibration_scale, calibration_offset, threshold,
-                             training_rate, data_sha256, data_name, record (JSON text)
+                             training_rate, data_sha256, data_name, epochs,
+                             record (JSON text)
     /layout/centers   (n, 2) float64, the layout the model was trained on
     /features/node    node feature names, in input order
     /features/edge    edge feature names, in input order
-    /params/...       the parameter pytree: scaling/{node,edge}_{mean,std}, layers/I/{w,b},
+    /params/...       the parameter pytree: scaling/{node,edge}_{mean,std}, input/I/{w,b},
+                      rounds/R/{slot, message/I/{w,b}, update/I/{w,b}}, output/I/{w,b},
                       float32 (float64 when trained with x64 on)
 
 Reading checks the schema, the feature names and version against this jaxknn, every
@@ -20,6 +22,7 @@ one self-contained file, as swarm files do. Writing goes through ``NAME.partial`
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -121,31 +124,61 @@ def _text(value: Any) -> str:
     return value.decode("utf-8") if isinstance(value, bytes) else str(value)
 
 
-def _read_open(file: Path, handle: h5py.File) -> ModelFile:
+def _integer(file: Path, attrs, name: str) -> int:
+    value = _number(file, attrs, name)
+    if not float(value).is_integer():
+        raise DatasetError(file, "/", f"attribute {name!r} must be an integer, got {value}")
+    return int(value)
+
+
+def _array(file: Path, handle: h5py.File, name: str) -> np.ndarray:
+    """The values of dataset ``name``, which must exist and be a dataset."""
+    if not isinstance(handle.get(name), h5py.Dataset):
+        raise DatasetError(file, f"/{name}", "missing (or not a dataset)")
+    return handle[name][()]
+
+
+def _read_spec(file: Path, handle: h5py.File) -> ModelSpec:
+    """Schema, feature version and names, and the model's shape, each checked."""
     attrs = handle.attrs
     schema = _text(attrs.get("schema", ""))
     if schema != MODEL_SCHEMA:
         raise DatasetError(file, "/", f"schema {schema!r} is not {MODEL_SCHEMA!r}")
-    version = int(_number(file, attrs, "feature_version"))
+    version = _integer(file, attrs, "feature_version")
     if version != FEATURE_VERSION:
         raise DatasetError(
             file, "/", f"feature version {version}, this jaxknn computes {FEATURE_VERSION}"
         )
     for group, names in (("features/node", NODE_FEATURES), ("features/edge", EDGE_FEATURES)):
-        stored = [_text(v) for v in handle[group][()]] if group in handle else None
-        if stored != list(names):
+        stored = np.atleast_1d(_array(file, handle, group))
+        if [_text(v) for v in stored] != list(names):
             raise DatasetError(file, f"/{group}", "feature names differ from this jaxknn's")
-    slots, width, rounds = (int(_number(file, attrs, n)) for n in ("slots", "width", "rounds"))
+    slots, width, rounds = (_integer(file, attrs, n) for n in ("slots", "width", "rounds"))
     if not (1 <= slots <= 18 and 1 <= width <= 4096 and 0 <= rounds <= 16):
         raise DatasetError(file, "/", f"impossible model (slots {slots}, width {width}, "
                            f"rounds {rounds})")  # fmt: skip
-    spec = ModelSpec(len(NODE_FEATURES), len(EDGE_FEATURES), slots, width, rounds)
+    return ModelSpec(len(NODE_FEATURES), len(EDGE_FEATURES), slots, width, rounds)
+
+
+def _read_calibration(file: Path, attrs) -> Calibration:
+    """Gamma = sigmoid(scale z + offset) with scale > 0, and the threshold sigmoid(offset)
+    that keeps the decision z > 0."""
+    names = ("calibration_scale", "calibration_offset", "threshold")
+    scale, offset, threshold = (_number(file, attrs, name) for name in names)
+    if scale <= 0:
+        raise DatasetError(file, "/", f"calibration_scale must be > 0, got {scale}")
+    if not math.isclose(threshold, 1.0 / (1.0 + math.exp(-offset)), abs_tol=1e-9):
+        raise DatasetError(file, "/", "threshold is not sigmoid(calibration_offset)")
+    return Calibration(scale, offset, threshold)
+
+
+def _read_open(file: Path, handle: h5py.File) -> ModelFile:
+    spec = _read_spec(file, handle)
     params = _read_params(file, handle, spec)
-    centers = np.asarray(handle["layout/centers"][()], np.float64)
+    centers = np.asarray(_array(file, handle, "layout/centers"), np.float64)
     if centers.ndim != 2 or centers.shape[1] != 2 or not np.all(np.isfinite(centers)):
         raise DatasetError(file, "/layout/centers", "must be finite (n, 2) centres")
-    names = ("calibration_scale", "calibration_offset", "threshold")
-    calibration = Calibration(*(_number(file, attrs, name) for name in names))
+    attrs = handle.attrs
     record = json.loads(_text(attrs.get("record", "{}")))
     record["training_rate"] = _number(file, attrs, "training_rate")
     geometry = {name: _number(file, attrs, name) for name in GEOMETRY}
@@ -154,7 +187,8 @@ def _read_open(file: Path, handle: h5py.File) -> ModelFile:
         for key, value in attrs.items()
         if key != "record"
     }
-    return ModelFile(Trained(spec, params, calibration, record), centers, geometry, provenance)
+    trained = Trained(spec, params, _read_calibration(file, attrs), record)
+    return ModelFile(trained, centers, geometry, provenance)
 
 
 def _read_params(file: Path, handle: h5py.File, spec: ModelSpec) -> dict:
@@ -175,6 +209,8 @@ def _read_params(file: Path, handle: h5py.File, spec: ModelSpec) -> dict:
             raise DatasetError(file, f"/{where}", f"shape {array.shape}, expected {zeros.shape}")
         if not np.all(np.isfinite(array)):
             raise DatasetError(file, f"/{where}", "non-finite parameter")
+        if name.endswith("_std") and not np.all(array > 0):
+            raise DatasetError(file, f"/{where}", "a standardisation scale must be > 0")
         values[name] = array
     leaves = [values[name] for name in expected]
     return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(template), leaves)

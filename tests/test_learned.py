@@ -165,6 +165,47 @@ def test_model_file_round_trips(tmp_path, small_model):
         read_model(path)
 
 
+@pytest.mark.parametrize(
+    "damage, message",
+    [
+        (lambda h: h["params/scaling/node_std"].__setitem__(0, 0.0), "scale must be > 0"),
+        (lambda h: h.attrs.__setitem__("slots", 6.7), "integer"),
+        (lambda h: h.attrs.__setitem__("calibration_scale", -1.0), "calibration_scale"),
+        (lambda h: h.attrs.__setitem__("threshold", 0.99), "threshold"),
+        (lambda h: h.__delitem__("layout/centers"), "layout/centers: missing"),
+        (lambda h: h.__delitem__("features/edge"), "features/edge: missing"),
+    ],
+)
+def test_a_damaged_model_file_is_refused(tmp_path, small_model, damage, message):
+    swarm = _embedded(slice(0, 1))
+    path = tmp_path / "m.h5"
+    write_model(path, small_model, swarm.centers, _geometry(swarm), {"seed": 0})
+    with h5py.File(path, "a") as handle:
+        damage(handle)
+    with pytest.raises(DatasetError, match=message):
+        read_model(path)
+
+
+def test_calibration_stays_sane_on_a_tiny_validation_split():
+    """Two configurations (one for validation): the Platt fit backtracks instead of diverging
+    (plain Newton steps from (1, 0) reached scale ~1e7 here)."""
+    trained = fit(_embedded(slice(0, 2)), 0, TrainConfig(epochs=1))
+    assert 0.0 < trained.calibration.scale < 100.0
+    assert abs(trained.calibration.offset) < 100.0
+
+
+def test_an_unassigned_robot_is_folded_whatever_its_target():
+    swarm = _embedded(slice(0, 2))
+    assigned = np.ones((2, swarm.n_robots), bool)
+    assigned[:, 0] = False
+    targets = np.stack([swarm.targets[0], swarm.targets[0]])
+    targets[1, 0] += 3.0  # only robot 0's stored target moves; it is unassigned in both
+    parity, priority = np.ones((2, swarm.n_robots)), np.ones((2, swarm.n_robots))
+    x = features(graph_of(swarm), targets, parity, priority, assigned)
+    np.testing.assert_array_equal(np.asarray(x.nodes[0]), np.asarray(x.nodes[1]))
+    np.testing.assert_array_equal(np.asarray(x.edges[0]), np.asarray(x.edges[1]))
+
+
 def test_a_swarm_file_is_not_a_model():
     with pytest.raises(DatasetError, match="schema"):
         read_model(default_dataset_path())

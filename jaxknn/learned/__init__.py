@@ -1,4 +1,4 @@
-"""The learned predictor: neighbourhood features in JAX, an MLP, optax training.
+"""The learned predictor: neighbourhood features in JAX, a message-passing network, optax.
 
     features(graph, targets, parity, priority, assigned) -> Features
     init(key, spec) -> params;  apply(params, x) -> logits

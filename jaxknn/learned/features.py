@@ -4,7 +4,8 @@ Every length is divided by the reach ``L = l1 + l2``, so MOONS and SDSS-like swa
 scale, and every vector is in the focal-plane axes translated to the robot's own centre (the
 controller is not rotation-invariant: all robots start folded towards -x, so the axes carry
 information and no canonical rotation is applied). Rotating a whole configuration (centres and
-targets) by an angle ``t`` about the origin rotates every vector feature by ``t`` and leaves
+targets) by a multiple t of 60 degrees about the origin rotates every vector feature by ``t``,
+moves each neighbour ``t / 60`` slots on within its ring, and leaves
 every scalar feature unchanged, apart from the start pose terms, which stay fixed to the axes.
 
 Robots interact with every robot whose centre is closer than ``2 (l1 + l2) + Z`` (the
@@ -107,7 +108,7 @@ def slot_neighbours(centers: np.ndarray, pitch_mm: float, radius_mm: float):
     A neighbour at distance d and angle t (from +x) goes to ring r = 0, 1, 2 by d / pitch
     against ``RING_BANDS`` and to direction s = round((t - RING_ANGLES[r]) / 60 deg) mod 6;
     slot 6 r + s. Two neighbours in one slot (an irregular layout) keep the one nearest the
-    slot's ideal lattice point; a neighbour beyond the third ring is dropped. Returns
+    slot's ideal lattice point (the others are not in any slot). Returns
     ``index (n, 18)`` int32 (padding repeats the robot) and ``mask (n, 18)`` bool.
     """
     c = np.asarray(centers, np.float64)
@@ -284,6 +285,8 @@ def features(graph: SwarmGraph, targets, parity, priority, assigned) -> Features
         par = par.astype(t.dtype)
         pri = pri.astype(t.dtype)
         asg = asg.astype(t.dtype)
+        folded = kinematics.folded_tip(graph.centers, graph.l1, graph.l2).astype(t.dtype)
+        t = jnp.where(asg[:, None] > 0, t, folded)  # an unassigned robot stays folded
         pose = target_pose(graph, t, par, asg > 0)
         return (
             node_features(graph, pose, t, par, pri, asg),

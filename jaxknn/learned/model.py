@@ -7,7 +7,7 @@ the neighbour j = nb(i, s) in slot s (direction and ring, absent neighbours mask
 
     h_i^0     = MLP_in(x_i)
     m_is^r    = MLP_msg^r([h_i^r, h_j^r, e_is]) + p_s^r        (p_s^r: a learned slot embedding)
-    h_i^{r+1} = h_i^r + MLP_upd^r([h_i^r, (1/6) sum_s m_is^r, max_s m_is^r])
+    h_i^{r+1} = h_i^r + MLP_upd^r([h_i^r, sum_s m_is^r / 6, max_s m_is^r])   (6: a ring's slots)
     logit_i   = w . MLP_out(h_i^R) + b
 
 One message function serves every slot (weights shared), and the slot embedding tells it where

@@ -120,17 +120,35 @@ def logits_in_chunks(params, graph, data: Configurations, chunk: int = 32) -> np
     return np.concatenate(out)[:n] if out else np.zeros((0, data.targets.shape[1]))
 
 
-def fit_platt(logits: np.ndarray, truth: np.ndarray, counted: np.ndarray) -> tuple[float, float]:
-    """(a, b) maximising sum log-likelihood of sigmoid(a z + b), by damped Newton steps."""
+def _platt_nll(a: float, b: float, z: np.ndarray, y: np.ndarray) -> float:
+    """Mean negative log-likelihood of sigmoid(a z + b) (computed stably)."""
+    u = a * z + b
+    return float(np.mean(np.logaddexp(0.0, u) - y * u))
+
+
+def fit_platt(
+    logits: np.ndarray, truth: np.ndarray, counted: np.ndarray, prior: float
+) -> tuple[float, float]:
+    """(a, b) maximising the log-likelihood of sigmoid(a z + b), by Newton steps with
+    backtracking (a step is halved until the likelihood does not fall), from (1, logit(prior));
+    the start itself where nothing better is found."""
     z, y = logits[counted].astype(np.float64), truth[counted].astype(np.float64)
-    a, b = 1.0, 0.0
+    a, b = 1.0, float(np.log(prior / (1.0 - prior)))
+    current = _platt_nll(a, b, z, y)
     for _ in range(50):
-        p = 1.0 / (1.0 + np.exp(-(a * z + b)))
-        g = np.array([np.sum((p - y) * z), np.sum(p - y)])
-        s = p * (1 - p) + 1e-9
-        h = np.array([[np.sum(s * z * z), np.sum(s * z)], [np.sum(s * z), np.sum(s)]])
-        step = np.linalg.solve(h + 1e-6 * np.eye(2), g)
-        a, b = a - step[0], b - step[1]
+        p = 1.0 / (1.0 + np.exp(-np.clip(a * z + b, -500, 500)))
+        g = np.array([np.mean((p - y) * z), np.mean(p - y)])
+        s = p * (1 - p) + 1e-12
+        h = np.array([[np.mean(s * z * z), np.mean(s * z)], [np.mean(s * z), np.mean(s)]])
+        step = np.linalg.solve(h + 1e-9 * np.eye(2), g)
+        for _ in range(30):
+            trial = _platt_nll(a - step[0], b - step[1], z, y)
+            if trial <= current:
+                break
+            step = step / 2
+        else:
+            break
+        a, b, current = a - step[0], b - step[1], trial
         if np.max(np.abs(step)) < 1e-10:
             break
     return float(a), float(b)
@@ -193,10 +211,14 @@ def train(
     """Train, keep the parameters of the best validation check, calibrate on the validation
     split. ``on_check(done, total, record)`` after each check (a progress bar)."""
     config = TrainConfig() if config is None else config
+    if len(data.targets) < 2:
+        raise ValueError("training needs at least 2 configurations (one for validation)")
     val = validation_rows(seed, len(data.targets), config.validation_fraction)
     fit_rows = np.setdiff1d(np.arange(len(data.targets)), val)
     train_data, val_data = data.rows(fit_rows), data.rows(val)
     counted = train_data.assigned.astype(bool)
+    if not counted.any():
+        raise ValueError("the training rows have no assigned robot")
     rate = float(np.sum(train_data.converged & counted) / max(np.sum(counted), 1))
     if not 0.0 < rate < 1.0:
         raise ValueError(f"the training rows hold one class only (convergence rate {rate:.3f})")
@@ -218,7 +240,7 @@ def train(
         "validation_configurations": int(len(val)),
         "history": history,
     }
-    return Trained(spec, final, calibrate(final, graph, val_data), summary)
+    return Trained(spec, final, calibrate(final, graph, val_data, rate), summary)
 
 
 @partial(jax.jit, static_argnames=("config", "total_steps"))
@@ -259,7 +281,7 @@ def _fit(params, graph, train_data, val_data, rate, key, config, plan: Schedule,
             best, best_loss, since_best = trainable, record["validation_loss"], 0
         else:
             since_best += 1
-            if since_best > config.patience:
+            if since_best >= config.patience:
                 break
     return best, history
 
@@ -276,12 +298,15 @@ def _validate(params, graph, val_data: Configurations, rate: float) -> dict:
     }
 
 
-def calibrate(params, graph, val_data: Configurations) -> Calibration:
-    """Platt scaling on the validation split; the threshold keeps the decision z > 0."""
+def calibrate(params, graph, val_data: Configurations, prior: float) -> Calibration:
+    """Platt scaling on the validation split; the threshold keeps the decision z > 0. Without
+    a usable fit (a <= 0), only the balanced loss's shift of the log-odds is undone:
+    (1, logit(prior))."""
     logits = logits_in_chunks(params, graph, val_data)
-    a, b = fit_platt(logits, val_data.converged.astype(bool), val_data.assigned.astype(bool))
+    truth, counted = val_data.converged.astype(bool), val_data.assigned.astype(bool)
+    a, b = fit_platt(logits, truth, counted, prior) if counted.any() else (0.0, 0.0)
     if not (np.isfinite(a) and np.isfinite(b) and a > 0):
-        a, b = 1.0, 0.0
+        a, b = 1.0, float(np.log(prior / (1.0 - prior)))
     return Calibration(a, b, float(1.0 / (1.0 + np.exp(-b))))
 
 
