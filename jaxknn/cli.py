@@ -331,17 +331,12 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
             for p in write_evaluation_plots(args.plots, swarm, result, payload, nb.neighbour_count)
         ]
     if args.predictor == "learned":
-        from jaxknn.learned_cli import comparison_table, evaluate_learned
-        from jaxknn.report import console
+        from jaxknn.learned_cli import calibration_plot, evaluate_learned
 
         payload["learned"] = evaluate_learned(args, swarm, result.test_rows, nb.neighbour_count)
-    if "learned" in payload and args.plots is not None:
-        from jaxknn.learned_cli import calibration_plot
-
-        payload["plots"].append(str(calibration_plot(args.plots, payload)))
+        if args.plots is not None:
+            payload["plots"].append(str(calibration_plot(args.plots, payload)))
     print_evaluation(path, swarm, payload, quiet=args.quiet)
-    if "learned" in payload and not args.quiet:
-        console().print(comparison_table(payload))
     return {**payload, "_datasets": {"data": path}}
 
 
@@ -398,6 +393,22 @@ def cmd_predict(args: argparse.Namespace) -> dict:
     return {**payload, "_datasets": datasets}
 
 
+GEOMETRY_ATTRIBUTES = ("pitch_mm", "alpha_arm_mm", "beta_arm_mm")
+
+
+def check_same_layout(plan, plan_path: Path, centers, geometry: dict, whose: str) -> None:
+    """Refuse a plan whose centres (to 1 µm) or geometry (to 1e-9 relative) differ from
+    ``whose`` (a history's or a model's)."""
+    same = plan.centers.shape == centers.shape and np.allclose(
+        plan.centers, centers, rtol=0, atol=1e-6
+    )
+    if not same:
+        raise UsageError(f"{plan_path}: the plan's layout differs from the {whose}")
+    for name, value in geometry.items():
+        if not math.isclose(getattr(plan, name), value, rel_tol=1e-9):
+            raise UsageError(f"{plan_path}: the plan's {name} differs from the {whose}")
+
+
 def _knn_prediction(args: argparse.Namespace, plan, plan_path: Path):
     """(Gamma, y, setting) of a plan by the k-NN against a history."""
     from jaxknn.cv import predict_plan
@@ -407,16 +418,8 @@ def _knn_prediction(args: argparse.Namespace, plan, plan_path: Path):
 
     history_path = Path(args.history)
     swarm = read_swarm(history_path, require_labels=True)
-    same_layout = plan.centers.shape == swarm.centers.shape and np.allclose(
-        plan.centers, swarm.centers, rtol=0, atol=1e-6
-    )
-    if not same_layout:
-        raise UsageError(
-            f"{plan_path}: the plan's layout differs from the history's ({history_path})"
-        )
-    for attr in ("pitch_mm", "alpha_arm_mm", "beta_arm_mm"):
-        if not math.isclose(getattr(plan, attr), getattr(swarm, attr), rel_tol=1e-9):
-            raise UsageError(f"{plan_path}: the plan's {attr} differs from the history's")
+    geometry = {name: getattr(swarm, name) for name in GEOMETRY_ATTRIBUTES}
+    check_same_layout(plan, plan_path, swarm.centers, geometry, f"history's ({history_path})")
     _check_setting(args, swarm.n_configs, "configurations in the history")
     _check_memory(
         f"--plan {plan_path} ({plan.n_configs} configurations): the prediction",

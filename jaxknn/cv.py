@@ -39,10 +39,11 @@ class Splits(NamedTuple):
 HOLDOUT_STREAM = 2**31 - 1  # fold_in index of the held-out split (tuning); CV uses 0, 1, ...
 
 
-def holdout_rows(seed: int, n_configs: int, size: int) -> np.ndarray:
-    """The held-out rows of ``jaxknn tune`` (ascending): the ``size`` rows with the smallest
-    keys of ``jax.random.bits(fold_in(key(seed), HOLDOUT_STREAM), (N,), uint32)``."""
-    key = jax.random.fold_in(jax.random.key(seed), HOLDOUT_STREAM)
+def holdout_rows(seed: int, n_configs: int, size: int, stream: int = HOLDOUT_STREAM) -> np.ndarray:
+    """Held-out rows (ascending): the ``size`` rows with the smallest keys of
+    ``jax.random.bits(fold_in(key(seed), stream), (N,), uint32)``; ``HOLDOUT_STREAM`` is
+    ``jaxknn tune``'s."""
+    key = jax.random.fold_in(jax.random.key(seed), stream)
     return np.sort(np.asarray(make_splits(key[None], n_configs, size).test_rows[0]))
 
 

@@ -5,18 +5,14 @@
 from __future__ import annotations
 
 import argparse
-import math
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
-from rich.table import Table
 
 from jaxknn import __version__
 
 PREDICTORS = ("knn", "learned")
-MIN_RATE_SHOWN = 0.7  # the min-rate decision's accuracy over plans shown in the table
 
 
 def add_train_parser(commands, add_common, seed_type, positive_int) -> None:
@@ -61,7 +57,7 @@ def cmd_train(args: argparse.Namespace) -> dict:
     from jaxknn.cli import _dataset_arg
     from jaxknn.dataset import file_sha256, read_swarm
     from jaxknn.model_file import write_model
-    from jaxknn.report import console
+    from jaxknn.report import _fmt, console
 
     path = _dataset_arg(args)
     swarm = read_swarm(path, require_labels=True)
@@ -90,7 +86,7 @@ def cmd_train(args: argparse.Namespace) -> dict:
             f"trained on {trained.record['training_configurations']} configurations of "
             f"{swarm.n_robots} robots in {seconds:.1f} s ({payload['steps_run']} steps, best at "
             f"{payload['best_step']}): validation balanced accuracy "
-            f"{100 * best['validation_balanced_accuracy']:.2f} % → [bold]{args.output}[/]"
+            f"{_fmt(best['validation_balanced_accuracy'])} → [bold]{args.output}[/]"
         )
     return {**payload, "_datasets": {"data": path}}
 
@@ -98,19 +94,12 @@ def cmd_train(args: argparse.Namespace) -> dict:
 def model_prediction(args: argparse.Namespace, plan, plan_path: Path):
     """(Gamma, y, description) of a plan by a model file; another layout or geometry is
     refused in one line."""
-    from jaxknn.cli import UsageError
+    from jaxknn.cli import check_same_layout
     from jaxknn.learned import predict_swarm
     from jaxknn.model_file import read_model
 
     model = read_model(args.model)
-    same_layout = plan.centers.shape == model.centers.shape and np.allclose(
-        plan.centers, model.centers, rtol=0, atol=1e-6
-    )
-    if not same_layout:
-        raise UsageError(f"{plan_path}: the plan's layout differs from the model's ({args.model})")
-    for name, value in model.geometry.items():
-        if not math.isclose(getattr(plan, name), value, rel_tol=1e-9):
-            raise UsageError(f"{plan_path}: the plan's {name} differs from the model's")
+    check_same_layout(plan, plan_path, model.centers, model.geometry, f"model's ({args.model})")
     gamma, prediction = predict_swarm(model.trained, plan)
     description = {"predictor": "learned", "model": str(args.model),
                    "threshold": model.trained.calibration.threshold}  # fmt: skip
@@ -145,33 +134,6 @@ def evaluate_learned(args: argparse.Namespace, swarm, test_rows: np.ndarray, nei
         ),  # fmt: skip
         "seconds": time.perf_counter() - started,
     }
-
-
-def comparison_table(payload: dict) -> Table:
-    """The learned predictor beside the k-NN and the baselines, pooled over the same splits."""
-    from jaxknn.report import _fmt, baseline_rows
-
-    learned = payload["learned"]
-    table = Table(title=f"predictors on the same {learned['iterations']} splits (pooled)")
-    columns = ("predictor", "TPR", "TNR", "balanced acc.", "F1", "rate MAE", "ECE",
-               f"rate >= {MIN_RATE_SHOWN:g} right")  # fmt: skip
-    for column in columns:
-        table.add_column(column, justify="right")
-    rows: list[tuple[str, dict, Any]] = [
-        ("learned", learned["metrics"], learned["observation"]),
-        (f"k-NN, k={payload['setting']['k']}", payload["metrics"], payload["observation"]),
-    ]
-    rows += [(label, block, None) for label, block in baseline_rows(payload["baselines"])]
-    for label, block, observation in rows:
-        pooled = block["pooled"]
-        extra = ("", "", "") if observation is None else (
-            _fmt(observation["expected_rate_mae"]),
-            _fmt(observation["expected_calibration_error"]),
-            _fmt(observation["min_rate_decision_accuracy"][f"{MIN_RATE_SHOWN:.2f}"]),
-        )  # fmt: skip
-        table.add_row(label, *(_fmt(pooled[m]) for m in ("tpr", "tnr", "balanced_accuracy", "f1")),
-                      *extra)  # fmt: skip
-    return table
 
 
 def calibration_plot(directory: Path, payload: dict) -> Path:

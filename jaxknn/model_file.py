@@ -30,7 +30,13 @@ from typing import Any, NamedTuple
 import h5py
 import numpy as np
 
-from jaxknn.dataset import DatasetError, _guarded, open_swarm_file
+from jaxknn.dataset import (
+    DatasetError,
+    _attribute_number,
+    _attribute_text,
+    _guarded,
+    open_swarm_file,
+)
 from jaxknn.learned.features import EDGE_FEATURES, FEATURE_VERSION, NODE_FEATURES
 from jaxknn.learned.model import ModelSpec, init
 from jaxknn.learned.train import Calibration, Trained
@@ -141,7 +147,7 @@ def _array(file: Path, handle: h5py.File, name: str) -> np.ndarray:
 def _read_spec(file: Path, handle: h5py.File) -> ModelSpec:
     """Schema, feature version and names, and the model's shape, each checked."""
     attrs = handle.attrs
-    schema = _text(attrs.get("schema", ""))
+    schema = _attribute_text(file, attrs, "schema") if "schema" in attrs else ""
     if schema != MODEL_SCHEMA:
         raise DatasetError(file, "/", f"schema {schema!r} is not {MODEL_SCHEMA!r}")
     version = _integer(file, attrs, "feature_version")
@@ -179,9 +185,9 @@ def _read_open(file: Path, handle: h5py.File) -> ModelFile:
     if centers.ndim != 2 or centers.shape[1] != 2 or not np.all(np.isfinite(centers)):
         raise DatasetError(file, "/layout/centers", "must be finite (n, 2) centres")
     attrs = handle.attrs
-    record = json.loads(_text(attrs.get("record", "{}")))
+    record = json.loads(_attribute_text(file, attrs, "record")) if "record" in attrs else {}
     record["training_rate"] = _number(file, attrs, "training_rate")
-    geometry = {name: _number(file, attrs, name) for name in GEOMETRY}
+    geometry = {name: _attribute_number(file, attrs, name) for name in GEOMETRY}
     provenance = {
         key: (_text(value) if isinstance(value, (bytes, str)) else np.asarray(value).tolist())
         for key, value in attrs.items()

@@ -189,6 +189,36 @@ def print_evaluation(path: Path, swarm, payload: dict, quiet: bool) -> None:
         f"{_fmt(observation['predicted_rate_correlation'], percent=False)}; expected rate MAE "
         f"{_fmt(observation['expected_rate_mae'])}"
     )
+    if "learned" in payload:
+        console().print(comparison_table(payload))
+
+
+MIN_RATE_SHOWN = 0.7  # the min-rate decision's accuracy over plans in the comparison table
+
+
+def comparison_table(payload: dict) -> Table:
+    """The learned predictor beside the k-NN and the baselines, pooled over the same splits."""
+    learned = payload["learned"]
+    table = Table(title=f"predictors on the same {learned['iterations']} splits (pooled)")
+    columns = ("predictor", "TPR", "TNR", "balanced acc.", "F1", "rate MAE", "ECE",
+               f"rate >= {MIN_RATE_SHOWN:g} right")  # fmt: skip
+    for column in columns:
+        table.add_column(column, justify="right")
+    rows: list[tuple[str, dict, Any]] = [
+        ("learned", learned["metrics"], learned["observation"]),
+        (f"k-NN, k={payload['setting']['k']}", payload["metrics"], payload["observation"]),
+    ]
+    rows += [(label, block, None) for label, block in baseline_rows(payload["baselines"])]
+    for label, block, observation in rows:
+        pooled = block["pooled"]
+        extra = ("", "", "") if observation is None else (
+            _fmt(observation["expected_rate_mae"]),
+            _fmt(observation["expected_calibration_error"]),
+            _fmt(observation["min_rate_decision_accuracy"][f"{MIN_RATE_SHOWN:.2f}"]),
+        )  # fmt: skip
+        table.add_row(label, *(_fmt(pooled[m]) for m in ("tpr", "tnr", "balanced_accuracy", "f1")),
+                      *extra)  # fmt: skip
+    return table
 
 
 def print_prediction(path: Path, payload: dict, min_rate: float | None, quiet: bool) -> None:

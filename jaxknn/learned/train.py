@@ -28,8 +28,10 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from jaxknn.cv import holdout_rows, run_in_chunks
 from jaxknn.learned.features import EDGE_FEATURES, NODE_FEATURES, SwarmGraph, features
 from jaxknn.learned.model import ModelSpec, apply, init, with_scaling
+from jaxknn.metrics import confusion_counts, rates
 
 VALIDATION_STREAM = 2**31 - 2  # fold_in index of the validation split
 
@@ -96,12 +98,10 @@ def balanced_loss(params, graph, batch: Configurations, rate) -> jax.Array:
 
 
 def validation_rows(seed: int, n_configs: int, fraction: float) -> np.ndarray:
-    """The validation configurations (ascending): the smallest keys of
-    ``jax.random.bits(fold_in(key(seed), VALIDATION_STREAM), (N,))``, at least one row."""
+    """The validation configurations (ascending): ``cv.holdout_rows`` on its own stream,
+    round(fraction N) rows, at least one and at most N - 1."""
     size = int(min(max(1, round(fraction * n_configs)), n_configs - 1))
-    key = jax.random.fold_in(jax.random.key(seed), VALIDATION_STREAM)
-    bits = np.asarray(jax.random.bits(key, (n_configs,), jnp.uint32))
-    return np.sort(np.argsort(bits, kind="stable")[:size])
+    return holdout_rows(seed, n_configs, size, VALIDATION_STREAM)
 
 
 @jax.jit
@@ -110,14 +110,11 @@ def _forward(params, graph: SwarmGraph, targets, parity, priority, assigned) -> 
 
 
 def logits_in_chunks(params, graph, data: Configurations, chunk: int = 32) -> np.ndarray:
-    """Network logits (N, n) of many configurations, ``chunk`` at a time (one compiled shape,
-    shared by every call with the same layout size)."""
-    n = len(data.targets)
-    out = []
-    for start in range(0, n, chunk):
-        take = np.minimum(np.arange(start, start + chunk), n - 1)
-        out.append(np.asarray(_forward(params, graph, *(a[take] for a in data[:4])))[: n - start])
-    return np.concatenate(out)[:n] if out else np.zeros((0, data.targets.shape[1]))
+    """Network logits (N, n) of many configurations, ``chunk`` at a time (``cv.run_in_chunks``:
+    one compiled shape, shared by every call with the same layout size)."""
+    if len(data.targets) == 0:
+        return np.zeros((0, data.targets.shape[1]))
+    return run_in_chunks(lambda *arrays: _forward(params, graph, *arrays), data[:4], chunk)
 
 
 def _platt_nll(a: float, b: float, z: np.ndarray, y: np.ndarray) -> float:
@@ -152,13 +149,6 @@ def fit_platt(
         if np.max(np.abs(step)) < 1e-10:
             break
     return float(a), float(b)
-
-
-def _balanced_accuracy(prediction, truth, counted) -> float:
-    tp = np.sum(prediction & truth & counted)
-    tn = np.sum(~prediction & ~truth & counted)
-    positives, negatives = np.sum(truth & counted), np.sum(~truth & counted)
-    return float((tp / max(positives, 1) + tn / max(negatives, 1)) / 2)
 
 
 def _batches(key: jax.Array, n_rows: int, batch_size: int, total_steps: int):
@@ -294,7 +284,9 @@ def _validate(params, graph, val_data: Configurations, rate: float) -> dict:
     bce = np.asarray(optax.sigmoid_binary_cross_entropy(logits, truth.astype(np.float32)))
     return {
         "validation_loss": float(np.sum(w * bce) / max(np.sum(w), 1e-12)),
-        "validation_balanced_accuracy": _balanced_accuracy(logits > 0, truth, counted),
+        "validation_balanced_accuracy": rates(**confusion_counts(logits > 0, truth, counted))[
+            "balanced_accuracy"
+        ],
     }
 
 
