@@ -266,7 +266,7 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
             "configurations in the dataset)"
         )
     _check_setting(args, swarm.n_configs - args.test_size, "configurations after the test set")
-    runs = 1 if args.no_baselines or args.global_distance else 2
+    runs = 2 if baseline_level(args) == "all" and not args.global_distance else 1
     _check_memory(
         f"--iterations {args.iterations} --test-size {args.test_size}: the cross-validation",
         limits.cross_validation_bytes(
@@ -302,14 +302,7 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
         result.counted.reshape(-1, n),
     )
     baselines = compute_baselines(
-        args,
-        swarm,
-        nb,
-        neighbours,
-        history,
-        result.test_rows,
-        setting,
-        skip_global=args.no_baselines,
+        args, swarm, nb, neighbours, history, result.test_rows, setting, baseline_level(args)
     )
     payload = {
         "setting": setting._asdict(),
@@ -468,14 +461,25 @@ def _grid_from_args(args: argparse.Namespace):
     return Grid(*arrays, paired=args.alpha_equals_beta)
 
 
+BASELINE_LEVELS = ("all", "cheap", "none")
+
+
+def baseline_level(args: argparse.Namespace) -> str:
+    """``--baselines`` (default ``cheap``); the older ``--no-baselines`` meant ``cheap``."""
+    return "cheap" if args.no_baselines else args.baselines
+
+
 def compute_baselines(
-    args, swarm, nb, neighbours, history, test_rows, setting, skip_global: bool
+    args, swarm, nb, neighbours, history, test_rows, setting, level: str = "cheap"
 ) -> dict:
     """The baselines on the method's own splits (``test_rows`` (I, S)), each
-    ``{"metrics": block, ...}``: always converges; each robot's training convergence rate
-    against its own best threshold in 0:1:0.01 (chosen by pooled balanced accuracy on these
-    same folds, which can only flatter it; robots' rates mostly exceed any q the method uses);
-    and the paper's global distance at ``setting`` (skipped with ``skip_global``)."""
+    ``{"metrics": block, ...}``. ``cheap`` (arithmetic on the labels): always converges; each
+    robot's training convergence rate against its own best threshold in 0:1:0.01 (chosen by
+    pooled balanced accuracy on these same folds, which can only flatter it). ``all`` adds the
+    paper's global distance at ``setting`` (a second full search; not with ``setting`` None or
+    ``--global-distance``); ``none`` gives ``{}``."""
+    if level == "none":
+        return {}
     from jaxknn.baselines import best_training_rate_threshold, training_rate_prediction
     from jaxknn.cv import cross_validate
     from jaxknn.metrics import metric_block
@@ -495,7 +499,7 @@ def compute_baselines(
         "always_converges": {"metrics": block(np.ones_like(truth))},
         "training_rate": {"q": best_q, "metrics": block(rate_prediction)},
     }
-    if not skip_global and not args.global_distance:
+    if level == "all" and setting is not None and not args.global_distance:
         iterations, test_size = test_rows.shape
         with progress("baseline: global distance", test_rows.size, args.quiet) as tick:
             unlocalised = cross_validate(
@@ -569,7 +573,7 @@ def cmd_sweep(args: argparse.Namespace) -> dict:
     summary["baselines"] = compute_baselines(
         args, swarm, nb, neighbours, history, splits.test_rows,
         Setting(best["k"], best["alpha"], best["beta"], best["q"]) if best else None,
-        skip_global=args.no_baselines or best is None,
+        baseline_level(args),
     )  # fmt: skip
     if args.out is not None:
         write_sweep(args.out, summary)
@@ -936,6 +940,14 @@ def _add_radius(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_baselines(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--baselines", choices=BASELINE_LEVELS, default="cheap",
+        help="cheap (default): always converges and the training rate, from label counts; all: "
+        "also the paper's global distance (a second full search); none",
+    )  # fmt: skip
+
+
 def build_parser() -> argparse.ArgumentParser:
     from jaxknn.learned_cli import PREDICTORS, add_epochs, add_train_parser
 
@@ -954,8 +966,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_numerics(evaluate, with_cv=True)
     evaluate.add_argument("--plots", type=Path, metavar="DIR", help="write PNG figures here")
     evaluate.add_argument(
-        "--no-baselines", action="store_true", help="skip the global-distance baseline run"
-    )
+        "--no-baselines", action="store_true", help=argparse.SUPPRESS
+    )  # before --baselines: it skipped the global distance, now the default
+    _add_baselines(evaluate)
     evaluate.add_argument(
         "--predictor", choices=PREDICTORS, default="knn",
         help="learned: also train the learned predictor on every split, beside the k-NN",
@@ -994,8 +1007,9 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--out", type=Path, metavar="FILE.h5", help="metrics as HDF5 grid arrays")
     sweep.add_argument("--plots", type=Path, metavar="DIR", help="write PNG figures here")
     sweep.add_argument(
-        "--no-baselines", action="store_true", help="skip the global-distance baseline run"
-    )
+        "--no-baselines", action="store_true", help=argparse.SUPPRESS
+    )  # before --baselines: it skipped the global distance, now the default
+    _add_baselines(sweep)
     sweep.add_argument("--global-distance", action="store_true")
     sweep.add_argument("--float64", action="store_true")
     sweep.add_argument("--chunk", type=positive_int, default=4)

@@ -144,7 +144,9 @@ def neighbour_table(metrics: dict) -> Table:
 
 
 def baseline_rows(baselines: dict) -> list[tuple[str, dict]]:
-    """(label, metric block) of each baseline."""
+    """(label, metric block) of each baseline (none with ``--baselines none``)."""
+    if not baselines:
+        return []
     rows = [("always converges", baselines["always_converges"]["metrics"])]
     rate = baselines["training_rate"]
     rows.append((f"robot's training rate > {rate['q']:g}", rate["metrics"]))
@@ -311,6 +313,8 @@ def print_sweep(path: Path, payload: dict, tpr_floor: float, quiet: bool) -> Non
             _fmt(pooled["f1"]),
         )
     console().print(table)
+    if not payload["baselines"]:
+        return
     base = Table(title="baselines on the same splits (pooled)")
     for column in ("baseline", "TPR", "TNR", "balanced acc.", "F1"):
         base.add_column(column, justify="right")

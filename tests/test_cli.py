@@ -119,6 +119,39 @@ def test_evaluate_matches_reference_and_is_reproducible(tmp_path, capsys):
     assert {name: pooled[name] for name in counts} == {k: int(v) for k, v in counts.items()}
 
 
+def test_baseline_levels(tmp_path, capsys):
+    """--baselines cheap (default) leaves out the global distance, all adds it (the same as
+    evaluate --global-distance on the same splits), none drops every baseline; the method's own
+    numbers never change."""
+    data = tmp_path / "d.h5"
+    write_foreign(data)
+    common = ["evaluate", data, "--k", "5", "--iterations", "3", "--test-size", "8", "--quiet"]
+    results = {}
+    for level in ("cheap", "all", "none"):
+        assert (
+            run(capsys, *common, "--baselines", level, "--json", tmp_path / f"{level}.json")[0] == 0
+        )
+        results[level] = json.loads((tmp_path / f"{level}.json").read_text())
+    assert run(capsys, *common, "--json", tmp_path / "default.json")[0] == 0
+    default = json.loads((tmp_path / "default.json").read_text())
+    assert set(default["baselines"]) == {"always_converges", "training_rate"}
+    assert default["baselines"] == results["cheap"]["baselines"]
+    assert set(results["all"]["baselines"]) == {
+        "always_converges",
+        "training_rate",
+        "global_distance",
+    }
+    assert results["none"]["baselines"] == {}
+    assert all(r["metrics"] == default["metrics"] for r in results.values())
+    assert run(capsys, *common, "--global-distance", "--json", tmp_path / "g.json")[0] == 0
+    unlocalised = json.loads((tmp_path / "g.json").read_text())["metrics"]
+    assert results["all"]["baselines"]["global_distance"]["metrics"] == unlocalised
+    code, out, _ = run(capsys, *common[:-1], "--baselines", "none")
+    assert code == 0 and "confusion matrix" in out
+    code, _, err = run(capsys, *common, "--baselines", "some")
+    assert code == 2 and len(err.strip().splitlines()) == 1
+
+
 def test_undefined_rates_are_null(tmp_path, capsys):
     data = tmp_path / "d.h5"
     write_foreign(data)

@@ -274,6 +274,8 @@ def test_sweep_reports_baselines_on_the_same_splits(tmp_path):
         "9",
         "--seed",
         "4",
+        "--baselines",
+        "all",
         "--quiet",
         "--json",
         str(out),
