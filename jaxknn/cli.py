@@ -403,14 +403,19 @@ def check_same_layout(plan, plan_path: Path, centers, geometry: dict, whose: str
 
 
 def _knn_prediction(args: argparse.Namespace, plan, plan_path: Path):
-    """(Gamma, y, setting) of a plan by the k-NN against a history."""
+    """(Gamma, y, setting) of a plan by the k-NN against a history (read through
+    :mod:`jaxknn.history_cache`: a large history read before is not decompressed again)."""
+    import jax.numpy as jnp
+
     from jaxknn.cv import predict_plan
-    from jaxknn.dataset import read_swarm
+    from jaxknn.history_cache import read_history
+    from jaxknn.layout import neighbourhoods
     from jaxknn.predict import Setting
     from jaxknn.report import progress
+    from jaxknn.search import History, neighbour_arrays
 
     history_path = Path(args.history)
-    swarm = read_swarm(history_path, require_labels=True)
+    swarm = read_history(history_path)
     geometry = {name: getattr(swarm, name) for name in GEOMETRY_ATTRIBUTES}
     check_same_layout(plan, plan_path, swarm.centers, geometry, f"history's ({history_path})")
     _check_setting(args, swarm.n_configs, "configurations in the history")
@@ -420,12 +425,15 @@ def _knn_prediction(args: argparse.Namespace, plan, plan_path: Path):
             swarm.n_configs, plan.n_configs, swarm.n_robots, args.chunk, _itemsize(args)
         ),
     )
-    nb, neighbours, history = _prepare(swarm, args)
+    dtype = np.float64 if args.float64 else np.float32
+    nb = neighbourhoods(swarm.centers, swarm.pitch_mm, args.radius_factor)
+    arrays = ((swarm.x, dtype), (swarm.y, dtype), (swarm.converged, bool), (swarm.assigned, bool))
+    history = History(*(jnp.asarray(np.asarray(a, t)) for a, t in arrays))
     setting = Setting(args.k, args.alpha, args.beta, args.q)
     with progress("prediction", plan.n_configs, args.quiet) as tick:
         gamma, prediction = predict_plan(
             history,
-            neighbours,
+            neighbour_arrays(nb),
             plan.targets,
             setting,
             localised=not args.global_distance,

@@ -252,6 +252,25 @@ def cross_validate(
     )
 
 
+@partial(jax.jit, static_argnames=("k_max", "localised", "mesh"))
+def _plan_chunk(history, neighbours, setting, test_targets, k_max, localised, mesh=None):
+    """Gamma (C, n) of C plan configurations against every row of the history: the weights,
+    the search and the closed form in one program (one compilation, one cache entry)."""
+
+    def jobs(history, neighbours, setting, test_targets):
+        train_mask = jnp.ones(history.x.shape[1], bool)
+        weights = training_weights(history, train_mask, history.x.dtype)
+
+        def one(targets: jax.Array) -> jax.Array:
+            result = search(targets, train_mask, history, neighbours, k_max, localised)
+            return probability(result, weights, neighbours, setting.k, setting.alpha, setting.beta)
+
+        return jax.vmap(one)(test_targets)
+
+    run = over_jobs(jobs, mesh, n_shared=3, n_per_job=1)
+    return run(history, neighbours, setting, test_targets)
+
+
 def predict_plan(
     history: History,
     neighbours: NeighbourArrays,
@@ -260,18 +279,23 @@ def predict_plan(
     localised: bool = True,
     chunk: int = DEFAULT_CHUNK,
     on_chunk: Callable[[int, int], None] | None = None,
+    devices: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(Gamma, y), each (T, n), for a plan's configurations against the whole history."""
-    train_mask = jnp.ones((1, history.x.shape[1]), bool)
-    gamma = gamma_for_jobs(
-        history,
-        neighbours,
-        plan_targets,
-        np.zeros(len(plan_targets), np.int32),
-        train_mask,
-        setting,
-        localised=localised,
-        chunk=chunk,
-        on_chunk=on_chunk,
-    )
+    """(Gamma, y), each (T, n), for a plan's configurations against the whole history, in
+    chunks of ``chunk`` configurations split over ``devices`` (one device for a single one).
+    ``setting.alpha`` and ``setting.beta`` may be per-robot arrays (n,)."""
+    dtype = np.dtype(history.x.dtype)
+    k_max = int(np.max(setting.k))
+    mesh = job_mesh(1 if len(plan_targets) == 1 else devices)
+    corrections = (np.asarray(v, dtype) for v in (setting.alpha, setting.beta, setting.q))
+    values = Setting(np.asarray(setting.k, np.int32), *corrections)
+    shared = replicate((history, neighbours, values), mesh)
+
+    def chunk_fn(targets: np.ndarray) -> jax.Array:
+        return _plan_chunk(*shared, np.asarray(targets, dtype), k_max=k_max,
+                           localised=localised, mesh=mesh)  # fmt: skip
+
+    chunk = min(chunk, len(plan_targets))
+    chunk = -(-chunk // device_count(mesh)) * device_count(mesh)
+    gamma = run_in_chunks(chunk_fn, (plan_targets,), chunk, on_chunk)
     return gamma, gamma > np.asarray(setting.q, gamma.dtype)

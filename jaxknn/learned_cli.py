@@ -26,10 +26,11 @@ def add_train_parser(commands, add_common, seed_type, positive_int) -> None:
     train.set_defaults(handler=cmd_train)
 
 
-def add_epochs(parser: argparse.ArgumentParser, positive_int) -> None:
-    from jaxknn.learned import TrainConfig
+DEFAULT_EPOCHS = 30  # TrainConfig().epochs, kept here so that parsing imports no JAX (tested)
 
-    default = TrainConfig().epochs
+
+def add_epochs(parser: argparse.ArgumentParser, positive_int) -> None:
+    default = DEFAULT_EPOCHS
     parser.add_argument(
         "--epochs", type=positive_int, default=default,
         help=f"most training epochs (early stopping on a validation split; default {default})",
@@ -129,7 +130,9 @@ def evaluate_learned(args: argparse.Namespace, swarm, test_rows: np.ndarray, nei
         "epochs": args.epochs,
         "metrics": metric_block(prediction, truth, counted, neighbour_count),
         "observation": observation_summary(
-            prediction.reshape(-1, n), gamma.reshape(-1, n), truth.reshape(-1, n),
+            prediction.reshape(-1, n),
+            gamma.reshape(-1, n),
+            truth.reshape(-1, n),
             counted.reshape(-1, n),
         ),  # fmt: skip
         "seconds": time.perf_counter() - started,

@@ -204,6 +204,17 @@ def _compile(cxx: list[str], library: Path) -> Path:
 
 
 @cache
+def only_cpus() -> bool:
+    """Whether the CPU is the only backend JAX has in this process (no accelerator at all)."""
+    from jax.extend.backend import backends
+
+    try:
+        return set(backends()) == {"cpu"}
+    except RuntimeError:
+        return False
+
+
+@cache
 def available() -> bool:
     """Build, load and register the kernel once per process; False (with a warning) if that
     fails, and False without building where it would not be used: ``JAXKNN_NATIVE=off``, or a

@@ -65,23 +65,25 @@ class SearchResult(NamedTuple):
 def history_from_arrays(
     targets: np.ndarray, converged: np.ndarray, assigned: np.ndarray, dtype=jnp.float32
 ) -> History:
-    """Configuration-major NumPy arrays ``(N, n, 2)``, ``(N, n)`` to a robot-major History."""
+    """Configuration-major NumPy arrays ``(N, n, 2)``, ``(N, n)`` to a robot-major History
+    (converted on the host: no device program to compile)."""
+    dtype = np.dtype(dtype)
     return History(
-        x=jnp.asarray(np.ascontiguousarray(targets[..., 0].T), dtype=dtype),
-        y=jnp.asarray(np.ascontiguousarray(targets[..., 1].T), dtype=dtype),
-        converged=jnp.asarray(np.ascontiguousarray(converged.T), dtype=bool),
-        assigned=jnp.asarray(np.ascontiguousarray(assigned.T), dtype=bool),
+        x=jnp.asarray(np.ascontiguousarray(targets[..., 0].T, dtype=dtype)),
+        y=jnp.asarray(np.ascontiguousarray(targets[..., 1].T, dtype=dtype)),
+        converged=jnp.asarray(np.ascontiguousarray(converged.T, dtype=bool)),
+        assigned=jnp.asarray(np.ascontiguousarray(assigned.T, dtype=bool)),
     )
 
 
 def neighbour_arrays(neighbourhoods: Neighbourhoods) -> NeighbourArrays:
     """Move the neighbourhood arrays of a layout to the device."""
     return NeighbourArrays(
-        index=jnp.asarray(neighbourhoods.index, jnp.int32),
-        mask=jnp.asarray(neighbourhoods.mask),
-        reverse_slot=jnp.asarray(neighbourhoods.reverse_slot, jnp.int32),
-        eta=jnp.asarray(neighbourhoods.eta, jnp.int32),
-        total=jnp.asarray(neighbourhoods.total),
+        index=jnp.asarray(np.asarray(neighbourhoods.index, np.int32)),
+        mask=jnp.asarray(np.asarray(neighbourhoods.mask, bool)),
+        reverse_slot=jnp.asarray(np.asarray(neighbourhoods.reverse_slot, np.int32)),
+        eta=jnp.asarray(np.asarray(neighbourhoods.eta, np.int32)),
+        total=jnp.asarray(np.asarray(neighbourhoods.total, bool)),
     )
 
 
@@ -215,7 +217,8 @@ def nearest_rows(
 ) -> jax.Array:
     """The top-``k_max`` rows of every neighbourhood: on a CPU by the fused kernel of
     :mod:`jaxknn.native` when it is available, else (and on accelerators) by
-    :func:`xla_nearest_rows`. Both give the same rows."""
+    :func:`xla_nearest_rows`. Both give the same rows. Where every device is a CPU the kernel
+    is called directly; otherwise the choice is left to the platform the program runs on."""
     xla = partial(
         xla_nearest_rows, history=history, neighbours=neighbours, k_max=k_max, localised=localised
     )
@@ -227,6 +230,8 @@ def nearest_rows(
             test_targets, train_mask, history.x, history.y, neighbours.index, neighbours.mask, k_max
         )
 
+    if native.only_cpus():  # nothing to choose: one branch to trace and compile, not two
+        return fused(test_targets, train_mask)
     return jax.lax.platform_dependent(test_targets, train_mask, cpu=fused, default=xla)
 
 
