@@ -397,6 +397,14 @@ def _context_from_robot_major(nbr, nmask, cx, cy, tx, ty, at, bt, ops, assigned,
     )  # fmt: skip
 
 
+ORDERS = ("sequential", "synchronous")
+
+
+def _check_order(order: str) -> None:
+    if order not in ORDERS:
+        raise ValueError(f"order must be one of {', '.join(ORDERS)}, got {order!r}")
+
+
 def _check_anti_stall(anti_stall: str) -> None:
     if anti_stall not in ("original", "second_joint"):
         raise ValueError(f"anti_stall must be 'original' or 'second_joint', got {anti_stall!r}")
@@ -414,6 +422,35 @@ def initial_state(context: ControllerContext) -> ControllerState:
         jnp.zeros((n, B), bool), jnp.full((n, B), -1, jnp.int32),
         jnp.full((n, B), jnp.inf, f32), jnp.zeros((n, B), jnp.int32),
     )  # fmt: skip
+
+
+def shape_rate(
+    v: Array, prev: Array, vmin: float, vmax: float, t: Array, symmetric_dead_band: bool = False
+) -> Array:
+    """Velocity shaping of one joint's rate ``v`` after the rate ``prev`` of the last step.
+
+    In the original's order: a reversal -> 0; growth above x1.2 -> ``1.2 prev``, a drop of
+    more than 40 % (from ``|prev| >= vmin``) -> ``0.8 prev``; from rest (and at step 0)
+    ``+-vmin``; saturation at ``vmax``; the dead band (readings 6 and 7).
+    """
+    rev = ((prev < 0) & (v > 0)) | ((prev > 0) & (v < 0))
+    v = jnp.where(rev, 0.0, v)
+    big = jnp.abs(prev) >= vmin
+    sp = jnp.where(big, prev, 1.0)
+    up = big & (jnp.abs(v) > jnp.abs(prev)) & ((v - prev) / sp > 0.2)
+    down = big & (jnp.abs(v) > vmin / 2) & (jnp.abs(v) < jnp.abs(prev)) & ((prev - v) / sp > 0.4)
+    v = jnp.where(up, 1.2 * prev, jnp.where(down, 0.8 * prev, v))
+    v = jnp.where(prev == 0, jnp.sign(v) * vmin, v)
+    v = jnp.where(t == 0, jnp.sign(v) * vmin, v)
+    v = jnp.clip(v, -vmax, vmax)
+    pos0 = (v >= 0) & (v < vmin / 2)
+    posm = (v > vmin / 2) & (v <= vmin)
+    if symmetric_dead_band:
+        neg0 = (v <= 0) & (v > -vmin / 2)
+        negm = (v < -vmin / 2) & (v >= -vmin)
+        return jnp.where(pos0 | neg0, 0.0, jnp.where(posm, vmin, jnp.where(negm, -vmin, v)))
+    neg0 = (v > -vmin) & (v <= 0)
+    return jnp.where(pos0 | neg0, 0.0, jnp.where(posm, vmin, v))
 
 
 def controller_step(
@@ -661,30 +698,8 @@ def controller_step(
     vb = jnp.where(far & slow_b, vb + add_b, vb)
     add_b = jnp.where(far & ~slow_b, s.mean_b + jnp.sign(s.mean_b) * STALL_SPEED, add_b)
 
-    def shape_rate(v, prev, vmin, vmax):
-        rev = ((prev < 0) & (v > 0)) | ((prev > 0) & (v < 0))
-        v = jnp.where(rev, 0.0, v)
-        big = jnp.abs(prev) >= vmin
-        sp = jnp.where(big, prev, 1.0)
-        up = big & (jnp.abs(v) > jnp.abs(prev)) & ((v - prev) / sp > 0.2)
-        down = (
-            big & (jnp.abs(v) > vmin / 2) & (jnp.abs(v) < jnp.abs(prev)) & ((prev - v) / sp > 0.4)
-        )
-        v = jnp.where(up, 1.2 * prev, jnp.where(down, 0.8 * prev, v))
-        v = jnp.where(prev == 0, jnp.sign(v) * vmin, v)
-        v = jnp.where(t == 0, jnp.sign(v) * vmin, v)
-        v = jnp.clip(v, -vmax, vmax)
-        pos0 = (v >= 0) & (v < vmin / 2)
-        posm = (v > vmin / 2) & (v <= vmin)
-        if symmetric_dead_band:
-            neg0 = (v <= 0) & (v > -vmin / 2)
-            negm = (v < -vmin / 2) & (v >= -vmin)
-            return jnp.where(pos0 | neg0, 0.0, jnp.where(posm, vmin, jnp.where(negm, -vmin, v)))
-        neg0 = (v > -vmin) & (v <= 0)
-        return jnp.where(pos0 | neg0, 0.0, jnp.where(posm, vmin, v))
-
-    va = shape_rate(va, s.va, VMIN_A, VMAX_A)
-    vb = shape_rate(vb, s.vb, VMIN_B, VMAX_B)
+    va = shape_rate(va, s.va, VMIN_A, VMAX_A, t, symmetric_dead_band)
+    vb = shape_rate(vb, s.vb, VMIN_B, VMAX_B, t, symmetric_dead_band)
     va = jnp.where(assigned, va, 0.0)
     vb = jnp.where(assigned, vb, 0.0)
 
@@ -853,15 +868,30 @@ def simulate_batch(
     n_steps: int = N_STEPS,
     symmetric_dead_band: bool = False,
     anti_stall: str = "original",
+    order: str = "synchronous",
 ) -> SimulationResult:
     """Run the DNF controller on ``B`` configurations of one swarm.
 
     ``targets (B, n, 2)`` mm; ``centers (n, 2)``; ``priority (B, n)`` 1..4 (default 1);
     ``parity (B, n)`` +1 right-armed / -1 left-armed (default +1); ``assigned (B, n)`` bool
     (default True; unassigned robots stay folded).  One compilation per ``(B, n)`` shape.
-    The same run, step by step: ``controller_context``, ``initial_state``, ``controller_step``
-    (``n_steps`` times) and ``controller_result``.
+    ``order="sequential"`` updates the robots one by one in layout order with every flag of
+    the priority layer in place, as the original (``jaxknn.simulator.sequential``); the
+    synchronous order reads step ``t`` of every flag.  Without the priority layer the two
+    orders are the same controller, and the synchronous step runs.
+    The synchronous run, step by step: ``controller_context``, ``initial_state``,
+    ``controller_step`` (``n_steps`` times) and ``controller_result``.
     """
+    _check_order(order)
+    if order == "sequential" and priority_layer:
+        if anti_stall != "original":
+            raise ValueError("order='sequential' runs the original's anti-stall rule only")
+        from .simulator.sequential import simulate_sequential
+
+        return simulate_sequential(
+            targets, centers, l1, l2, priority, parity, assigned,
+            n_steps=n_steps, symmetric_dead_band=symmetric_dead_band,
+        )  # fmt: skip
     args = _prepare(targets, centers, l1, l2, priority, parity, assigned, anti_stall)
     return _simulate_jit(
         *args,

@@ -1,0 +1,621 @@
+"""The controller in the original's update order: robot by robot, every flag in place.
+
+The original (``path_generator.py`` / ``pa_dnf.py`` of the MOONS code) loops over the robots in
+layout order within each time step.  Robot ``i`` reads every neighbour's *position* at step
+``t`` (positions are written to ``t + 1``), but the flags of the priority layer (attracted,
+yielding to, remembered pressure, arrived, deadlock pair, pseudo-priority, repulsive target)
+and the neighbours' mean speeds as they stand when its turn comes: already updated for robots
+``< i``, not yet for robots ``> i``; and robot ``i``'s own update changes its neighbours'
+flags in place.  Within one robot, the neighbours are visited one by one in the original's
+order (the near ring, then the far ones, each by row then column), and each visit runs, in
+order: new deadlock, end of deadlock, status change, repulsion zone, arrived, release.
+
+A step is three stages:
+
+1. ``pair_geometry``: everything that depends on positions only (all robots at once).
+2. ``layer_pass``: ``lax.scan`` over the robots, each a fixed unrolled loop over its neighbour
+   slots, vectorised over the configurations (the trailing axis ``B``).
+3. ``advance``: rates from the flags each robot had at the end of its own turn, velocity
+   shaping, integration (all robots at once; rates never feed back into the layer within a
+   step, so this is exact).
+
+Readings of this mode (numbers continue ``jaxknn.simulate``'s):
+
+16. Joint angles are integrated without clamping, as the original.
+17. The release of robots that yielded to a robot that stops yielding (the original's depth-
+    first ``firstDepth_StatusChange_ChainPositioner``, one branch) runs once at the end of that
+    robot's turn rather than at the neighbour visit where it stopped, to ``CHAIN_DEPTH_SEQ``
+    levels; the first level is the first neighbour (in visit order) yielding to it.
+18. The original calls its status change up to six times per neighbour (one per pair of
+    points in the zone); the calls after the first change nothing, so it runs once when any
+    pair is in the zone (6.8 mm, 7.8 mm while yielding).
+19. Unassigned robots take no part in the layer (reading 13) and repel with zone 7.5 mm.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array, lax
+
+from .. import kinematics as kin
+from .. import simulate as sim
+
+CHAIN_DEPTH_SEQ = 8
+NEAR_FACTOR = 1.25  # a neighbour closer than this many lattice pitches is "near"
+
+
+def original_neighbour_order(centers: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Neighbour slots in the original's visiting order, padded with the robot itself.
+
+    ``PositionerGrid._define_neighbours`` lists the near ring first and the far neighbours
+    after it, each in its offset table's order, which on the hexagonal grid is by row
+    (increasing y), then by column (increasing x).  Near: centre distance below
+    ``NEAR_FACTOR`` times the smallest one in the layout.  Returns ``idx (n, K)`` int32 and
+    ``mask (n, K)`` bool as ``simulate.neighbour_arrays``.
+    """
+    c = np.asarray(centers, np.float64)
+    n = c.shape[0]
+    d = np.sqrt(((c[:, None, :] - c[None, :, :]) ** 2).sum(-1))
+    adj = (d < radius) & ~np.eye(n, dtype=bool)
+    pitch = float(d[adj].min()) if adj.any() else 1.0
+    orders = []
+    for i in range(n):
+        js = np.flatnonzero(adj[i])
+        row = np.round((c[js, 1] - c[i, 1]) / (0.25 * pitch))
+        far = d[i, js] >= NEAR_FACTOR * pitch
+        orders.append(js[np.lexsort((c[js, 0] - c[i, 0], row, far))])
+    k = max([1, *map(len, orders)])
+    idx = np.tile(np.arange(n, dtype=np.int32)[:, None], (1, k))
+    mask = np.zeros((n, k), bool)
+    for i, js in enumerate(orders):
+        idx[i, : len(js)] = js
+        mask[i, : len(js)] = True
+    return idx, mask
+
+
+class SequentialContext(NamedTuple):
+    """The fixed part of a run: ``base`` (neighbour slots in visiting order, self-padded) and
+    the slots of the flag arrays, ``flag_nbr (n + 1, K)`` padded with the spare row ``n``."""
+
+    base: sim.ControllerContext
+    flag_nbr: Array
+    flag_real: Array
+
+
+class Flags(NamedTuple):
+    """The priority layer's flags, ``(n + 1, B)`` (row ``n`` is a spare for padded slots)."""
+
+    attracted: Array  # bool, statusForceAttr == ON
+    yield_to: Array  # int32, statusMemID: the robot it yields to, -1 none
+    mem_pr: Array  # float32, statusMemPr
+    moving: Array  # bool, statusArr == ON (not arrived)
+    pair: Array  # int32, statusDeadlock_sp: 0 none, else 1 + the robot that formed the pair
+    pseudo: Array  # float32, pseudo_priority
+    rt_x: Array  # float32, repulsiveTarget (mm)
+    rt_y: Array
+
+
+class Motion(NamedTuple):
+    """Joint state and speed memories, ``(n, B)`` (buffers ``(7, n, B)``)."""
+
+    a: Array
+    b: Array
+    va: Array
+    vb: Array
+    buf_a: Array
+    buf_b: Array
+    mean_a: Array
+    mean_b: Array
+    add_a: Array
+    add_b: Array
+    conv_since: Array
+    min_d2: Array
+    hits: Array
+
+
+class SequentialState(NamedTuple):
+    motion: Motion
+    flags: Flags
+
+
+class PairGeometry(NamedTuple):
+    """Per robot ``i`` and neighbour slot ``k``, ``(n, K, B)``, from the positions at step t."""
+
+    dead: Array  # bool: the original's deadlock test with i as the agent
+    apart: Array  # bool: closest parts more than STOP_DEADLOCK apart
+    touching: Array  # bool: j's elbow and mid-arm both within Z_ON of i's tip
+    zone2: Array  # squared closest distance of i's points to j's tip or mid-arm
+    push_on: Array  # (2, n, K, B) joint rates of the repulsion, influence zone Z_ON
+    push_off: Array  # the same with zone Z_OFF (j arrived and attracted)
+    hits_on: Array  # int32: pole-guard clamps with zone Z_ON
+    hits_off: Array
+    min_d2: Array  # (n, B) closest approach so far
+    to_target: Array  # (n, B) distance of the tip to its target
+
+
+class Visit(NamedTuple):
+    """What robot ``i``'s turn reads, one row of the scan (per-neighbour arrays ``(K, B)``)."""
+
+    i: Array
+    nbr: Array  # (K,) flag rows of the neighbours
+    real: Array  # (K,) bool
+    dead: Array
+    apart: Array
+    touching: Array
+    zone2: Array
+    inter: Array  # (K, B) bool: both assigned, a real slot
+    ops: Array  # (B,) own dataset priority
+    ops_n: Array
+    berr: Array  # (B,) |b - b*|
+    slow: Array  # (B,) own second-joint mean speed below STALL_SPEED (old mean)
+    slow_n: Array  # neighbours', as they stand at i's turn
+    to_target: Array
+    to_target_n: Array
+    tx: Array
+    ty: Array
+    tx_n: Array
+    ty_n: Array
+    assigned: Array
+
+
+class TurnResult(NamedTuple):
+    """Robot ``i``'s flags at the end of its own turn, and the zones its visits chose."""
+
+    attracted: Array
+    pair: Array
+    pseudo: Array
+    rt_x: Array
+    rt_y: Array
+    zone_off: Array  # (K, B)
+
+
+def pair_geometry(ctx: sim.ControllerContext, motion: Motion) -> PairGeometry:
+    """Stage 1: distances, deadlock tests and repulsion of every robot pair, at step t."""
+    c = jnp.stack(
+        [jnp.broadcast_to(ctx.cx, ctx.tx.shape), jnp.broadcast_to(ctx.cy, ctx.ty.shape)], -1
+    )
+    a, b = motion.a, motion.b
+    pts = [
+        kin.elbow(c, a, ctx.l1),
+        kin.mid_arm(c, a, b, ctx.l1, ctx.l2),
+        kin.forward(c, a, b, ctx.l1, ctx.l2),
+    ]
+    own = [(p[..., 0], p[..., 1]) for p in pts]
+    nbr = [(x[ctx.nbr], y[ctx.nbr]) for x, y in own]
+    cache: dict[tuple[int, int], tuple[Array, Array, Array]] = {}
+
+    def pair(p: int, q: int) -> tuple[Array, Array, Array]:
+        if (p, q) not in cache:
+            dx = own[p][0][:, None] - nbr[q][0]
+            dy = own[p][1][:, None] - nbr[q][1]
+            cache[p, q] = (dx, dy, dx * dx + dy * dy)
+        return cache[p, q]
+
+    def dist2(p: int, q: int) -> Array:
+        return pair(p, q)[2]
+
+    me = sim._Pts(*(v[:, None] for xy in own for v in xy), ctx.tx[:, None], ctx.ty[:, None])
+    them = sim._Pts(*(v for xy in nbr for v in xy), ctx.txN, ctx.tyN)
+    dead, _, close2 = sim._deadlock_geometry(me, them, dist2)
+    m3 = ctx.nmask[:, :, None]
+    z_on2 = sim.Z_ON * sim.Z_ON
+    touching = (dist2(2, 0) < z_on2) & (dist2(2, 1) < z_on2)
+    zone2 = jnp.min(jnp.stack([dist2(p, q) for p in (0, 1, 2) for q in (2, 1)]), axis=0)
+    jac = kin.tip_jacobian(a, b, ctx.l1, ctx.l2)[:, None]  # (n, 1, B, 2, 2)
+    push_on, hits_on = _repulsion(pair, ctx.coefN, jac, m3, z_on2)
+    push_off, hits_off = _repulsion(pair, ctx.coefN, jac, m3, sim.Z_OFF * sim.Z_OFF)
+    min_d2 = motion.min_d2
+    for p, q in ((2, 2), (2, 1), (1, 1), (1, 2)):
+        min_d2 = jnp.minimum(min_d2, jnp.min(jnp.where(m3, dist2(p, q), jnp.inf), axis=1))
+    tip = pts[2]
+    to_target = jnp.sqrt((tip[..., 0] - ctx.tx) ** 2 + (tip[..., 1] - ctx.ty) ** 2)
+    return PairGeometry(
+        dead & m3, (close2 > sim.STOP_DEADLOCK**2) & m3, touching & m3, zone2,
+        push_on, push_off, hits_on, hits_off, min_d2, to_target,
+    )  # fmt: skip
+
+
+def _repulsion(pair, coef: Array, jac: Array, m3: Array, zone2: float) -> tuple[Array, Array]:
+    """Joint rates ``K_REP J^T sum_pairs w (x_i - x_j)`` of one slot, ``w = coef / (d^2 - 1)^2``
+    on the pairs (tip, tip), (tip, mid), (mid, mid) closer than the zone; and the guard's clamps."""
+    rate_a = rate_b = 0.0
+    hits = jnp.zeros(coef.shape, jnp.int32)
+    for p, q in ((2, 2), (2, 1), (1, 1)):
+        dx, dy, dd = pair(p, q)
+        act = m3 & (dd < zone2)
+        gap = dd - 1.0
+        hits = hits + (act & (gap < sim.GUARD_FLOOR)).astype(jnp.int32)
+        w = jnp.where(act, coef / jnp.maximum(gap, sim.GUARD_FLOOR) ** 2, 0.0)
+        rate_a = rate_a + w * (dx * jac[..., 0, 0] + dy * jac[..., 1, 0])
+        rate_b = rate_b + w * (dx * jac[..., 0, 1] + dy * jac[..., 1, 1])
+    return sim.K_REP * jnp.stack([rate_a, rate_b]), hits
+
+
+def _where(mask: Array, new: Flags, old: Flags) -> Flags:
+    return Flags(*(jnp.where(mask, u, v) for u, v in zip(new, old, strict=True)))
+
+
+def _new_deadlock(me: Flags, you: Flags, v: Visit, k: int, t: Array) -> tuple[Flags, Flags]:
+    """``localize_deadlock``: equal priorities, both attracted, in no pair, i not arrived, from
+    step 11; slow (both second-joint means below 0.08 rad/s) or touching; and the geometric
+    test says deadlock.  The one farther from its target (ties: i) wins: pseudo-priority + 1,
+    and the loser's repulsive target is the winner's target."""
+    slow = v.slow & v.slow_n[k]
+    form = (
+        v.inter[k] & (t > sim.DEADLOCK_FROM_STEP) & me.moving & me.attracted & you.attracted
+        & (v.ops == v.ops_n[k]) & (me.pair == 0) & (you.pair == 0)
+        & (slow | v.touching[k]) & v.dead[k]
+    )  # fmt: skip
+    i_wins = ~(v.to_target < v.to_target_n[k])
+    pid = (v.i + 1).astype(jnp.int32)
+    me = me._replace(
+        pair=jnp.where(form, pid, me.pair),
+        pseudo=jnp.where(form & i_wins, v.ops + 1.0, me.pseudo),
+        rt_x=jnp.where(form & ~i_wins, v.tx_n[k], me.rt_x),
+        rt_y=jnp.where(form & ~i_wins, v.ty_n[k], me.rt_y),
+    )
+    you = you._replace(
+        pair=jnp.where(form, pid, you.pair),
+        pseudo=jnp.where(form & ~i_wins, v.ops_n[k] + 1.0, you.pseudo),
+        rt_x=jnp.where(form & i_wins, v.tx, you.rt_x),
+        rt_y=jnp.where(form & i_wins, v.ty, you.rt_y),
+    )
+    return me, you
+
+
+def _end_deadlock(me: Flags, you: Flags, v: Visit, k: int) -> tuple[Flags, Flags]:
+    """Stopping criteria, seen from i when it is the winner of the pair it shares with j: the
+    pair ends when the test no longer says deadlock, both arrived, or they are apart; a j that
+    yielded to i is attracted again (its memory is kept, as the original)."""
+    check = v.inter[k] & (me.pair == you.pair) & (me.pseudo > v.ops)
+    end = check & (~v.dead[k] | (~me.moving & ~you.moving) | v.apart[k])
+    zero = jnp.zeros_like(me.rt_x)
+    me = me._replace(
+        pair=jnp.where(end, 0, me.pair), pseudo=jnp.where(end, v.ops, me.pseudo),
+        rt_x=jnp.where(end, zero, me.rt_x), rt_y=jnp.where(end, zero, me.rt_y),
+    )  # fmt: skip
+    back = end & (you.yield_to == v.i) & ~you.attracted
+    you = you._replace(
+        pair=jnp.where(end, 0, you.pair), attracted=you.attracted | back,
+        rt_x=jnp.where(end, zero, you.rt_x), rt_y=jnp.where(end, zero, you.rt_y),
+    )  # fmt: skip
+    return me, you
+
+
+def _status_change(me: Flags, you: Flags, v: Visit, k: int) -> tuple[Flags, Array, Array, Array]:
+    """``agent_status_change`` of i against j, the original's 16 cases in closed form.
+
+    It is called when a point of i is in j's zone (6.8 mm, 7.8 mm while i yields); j counts
+    when it is not arrived or yields itself.  By (i attracted, j attracted) and (i, j in a
+    pair) the original compares one number of i's with one of j's and, when j's is larger,
+    i yields to j (stops being attracted) and remembers j's number (``remember``):
+
+    * both in a pair: i's pseudo-priority (its memory while yielding) against j's;
+    * only i in a pair: i's dataset priority against j's (its memory while yielding); i also
+      leaves its pair (``leave``: the caller releases its partner);
+    * otherwise: i's dataset priority (its memory while yielding) against j's dataset
+      priority (j's memory while it yields and is in no pair).
+
+    Returns ``(me, flag, leave, called)``: ``flag`` is the original's ``flagC`` (False: j holds
+    i), meaningful where ``called``.
+    """
+    zone = jnp.where(me.attracted, sim.STATUS_ZONE, sim.STATUS_ZONE + sim.STATUS_MARGIN)
+    called = v.inter[k] & (v.zone2[k] < zone * zone)
+    gate = called & (you.moving | ~you.attracted)
+    both, mine_only = (me.pair > 0) & (you.pair > 0), (me.pair > 0) & (you.pair == 0)
+    ops, ops_n = v.ops, v.ops_n[k]
+    yours_live = jnp.where(you.attracted, you.pseudo, you.mem_pr)
+    mine = jnp.where(
+        both, jnp.where(me.attracted, me.pseudo, me.mem_pr),
+        jnp.where(mine_only | me.attracted, ops, me.mem_pr),
+    )  # fmt: skip
+    yours = jnp.where(
+        both, yours_live, jnp.where((you.pair > 0) | you.attracted, ops_n, you.mem_pr)
+    )
+    remember = jnp.where(
+        both, yours_live,
+        jnp.where(you.pair > 0, ops_n, jnp.where(you.attracted, jnp.where(me.attracted, you.pseudo, ops_n), you.mem_pr)),
+    )  # fmt: skip
+    press = gate & (mine < yours)
+    leave = press & mine_only
+    me = me._replace(
+        attracted=me.attracted & ~press,
+        yield_to=jnp.where(press, v.nbr[k], me.yield_to),
+        mem_pr=jnp.where(press, remember, me.mem_pr),
+        pair=jnp.where(leave, 0, me.pair),
+        pseudo=jnp.where(leave, ops, me.pseudo),
+    )
+    flag = ~(gate & (press | (me.yield_to == v.nbr[k])))
+    return me, flag, leave, called
+
+
+def _first(mask: Array) -> Array:
+    """One-hot over the slot axis 0: the first True of each column."""
+    return mask & (jnp.cumsum(mask, axis=0) == 1)
+
+
+def _row(block: Flags, k: Array) -> Flags:
+    return Flags(*(f[k] for f in block))
+
+
+def _set_row(block: Flags, k: Array, row: Flags) -> Flags:
+    return Flags(*(f.at[k].set(r) for f, r in zip(block, row, strict=True)))
+
+
+def _release_partner(block: Flags, v: Visit, leave: Array, winner: Array) -> Flags:
+    """``reset_status_FromDeadlockSituationToNone``: the *first* neighbour (visit order) in a
+    pair leaves it, whoever it is paired with; a loser leaving also resets that neighbour's
+    pseudo-priority."""
+    hit = _first(leave[None] & v.real[:, None] & (block.pair > 0))
+    return block._replace(
+        pair=jnp.where(hit, 0, block.pair),
+        pseudo=jnp.where(hit & ~winner[None], v.ops_n, block.pseudo),
+    )
+
+
+def _visit(k: Array, carry: tuple, v: Visit, t: Array) -> tuple:
+    """Robot i's visit of its k-th neighbour, in the order of the original loop's body."""
+    me, block, status, released, zones = carry
+    me, you = _new_deadlock(me, _row(block, k), v, k, t)
+    me, you = _end_deadlock(me, you, v, k)
+    winner = me.pseudo > v.ops
+    me, flag, leave, called = _status_change(me, you, v, k)
+    block = _release_partner(_set_row(block, k, you), v, leave, winner)
+    you = _row(block, k)
+    zones = zones.at[k].set(~you.moving & you.attracted)
+    status = jnp.where(called, flag, status)
+    mine = v.assigned & v.real[k]
+    arrive = mine & (v.berr < sim.ARRIVE_IN)
+    depart = mine & (v.berr > sim.ARRIVE_OUT) & me.attracted
+    me = me._replace(moving=jnp.where(arrive, False, jnp.where(depart, True, me.moving)))
+    free = v.real[k] & status & (me.yield_to == v.nbr[k])
+    return _freed(me, free), block, status, released | free, zones
+
+
+def _release_yielders(block: Flags, v: Visit, released: Array) -> tuple[Flags, Array]:
+    """First level of the chain release: the first neighbour yielding to i is attracted again.
+    Returns the rows and that neighbour's flag row (-1 where none)."""
+    hit = _first(released[None] & v.real[:, None] & (block.yield_to == v.i) & ~block.attracted)
+    nxt = jnp.max(jnp.where(hit, v.nbr[:, None], -1), axis=0)
+    return _freed(block, hit), nxt
+
+
+def _freed(row: Flags, hit: Array) -> Flags:
+    return row._replace(
+        attracted=row.attracted | hit,
+        yield_to=jnp.where(hit, -1, row.yield_to),
+        mem_pr=jnp.where(hit, 0.0, row.mem_pr),
+    )
+
+
+def _chain(flags: Flags, start: Array, nbr: Array, real: Array) -> Flags:
+    """Deeper levels of the chain release from ``start (B,)`` (flag rows, -1 none), following
+    at each level the first neighbour yielding to the last released robot."""
+    spare = flags.attracted.shape[0] - 1
+    cols = jnp.arange(start.shape[0])
+
+    def level(_, carry):
+        flags, cur = carry
+        row = jnp.where(cur >= 0, cur, spare)
+        slots, ok = nbr[row], real[row]  # (B, K)
+        cand = ok & (flags.yield_to[slots, cols[:, None]] == cur[:, None])
+        cand = cand & ~flags.attracted[slots, cols[:, None]]
+        found = cand.any(axis=1)
+        nxt = jnp.where(found, slots[cols, jnp.argmax(cand, axis=1)], -1)
+        at = jnp.where(found, nxt, spare)
+        freed = _freed(Flags(*(f[at, cols] for f in flags)), found)
+        return Flags(*(f.at[at, cols].set(g) for f, g in zip(flags, freed, strict=True))), nxt
+
+    return lax.fori_loop(0, CHAIN_DEPTH_SEQ - 1, level, (flags, start))[0]
+
+
+def _turn(flags: Flags, v: Visit, t: Array, nbr: Array, real: Array) -> tuple[Flags, TurnResult]:
+    """Robot i's turn: visit every neighbour slot in order, then release its yielders."""
+    me = _row(flags, v.i)
+    block = Flags(*(f[v.nbr] for f in flags))
+    off = jnp.zeros(me.attracted.shape, bool)
+    carry = (me, block, ~off, off, jnp.zeros(block.attracted.shape, bool))
+    me, block, _, released, zones = lax.fori_loop(
+        0, v.nbr.shape[0], lambda k, c: _visit(k, c, v, t), carry
+    )
+    block, nxt = _release_yielders(block, v, released)
+    flags = Flags(
+        *(f.at[v.nbr].set(b).at[v.i].set(m) for f, b, m in zip(flags, block, me, strict=True))
+    )
+    flags = lax.cond(jnp.any(nxt >= 0), lambda f: _chain(f, nxt, nbr, real), lambda f: f, flags)
+    return flags, TurnResult(me.attracted, me.pair, me.pseudo, me.rt_x, me.rt_y, zones)
+
+
+def layer_pass(
+    sctx: SequentialContext, flags: Flags, geo: PairGeometry, motion: Motion, t: Array
+) -> tuple[Flags, TurnResult]:
+    """Stage 2: every robot's turn in layout order (``lax.scan`` over robots).
+
+    Neighbours' second-joint mean speeds are read as they stand at i's turn: the mean of
+    step t for robots before i (each robot refreshes its mean during its own turn), that of
+    step t - 1 for the others and for i itself.
+    """
+    ctx = sctx.base
+    n = ctx.tx.shape[0]
+    fresh = jnp.where(
+        t >= sim.MEAN_WINDOW + 1, jnp.sum(motion.buf_b, axis=0) / sim.MEAN_WINDOW, motion.mean_b
+    )
+    slow_old = jnp.abs(motion.mean_b) < sim.STALL_SPEED
+    slow_new = jnp.abs(fresh) < sim.STALL_SPEED
+    before = (ctx.nbr < jnp.arange(n, dtype=jnp.int32)[:, None])[:, :, None]
+    visits = Visit(
+        i=jnp.arange(n, dtype=jnp.int32), nbr=sctx.flag_nbr[:n], real=sctx.flag_real[:n],
+        dead=geo.dead, apart=geo.apart, touching=geo.touching, zone2=geo.zone2,
+        inter=ctx.nmask[:, :, None] & ctx.assigned[:, None] & ctx.assignedN,
+        ops=ctx.ops, ops_n=ctx.opsN, berr=jnp.abs(motion.b - ctx.bt),
+        slow=slow_old, slow_n=jnp.where(before, slow_new[ctx.nbr], slow_old[ctx.nbr]),
+        to_target=geo.to_target, to_target_n=geo.to_target[ctx.nbr],
+        tx=ctx.tx, ty=ctx.ty, tx_n=ctx.txN, ty_n=ctx.tyN, assigned=ctx.assigned,
+    )  # fmt: skip
+
+    def turn(flags: Flags, v: Visit) -> tuple[Flags, TurnResult]:
+        return _turn(flags, v, t, sctx.flag_nbr, sctx.flag_real)
+
+    return lax.scan(turn, flags, visits)
+
+
+def _attraction(
+    ctx: sim.ControllerContext, motion: Motion, turns: TurnResult
+) -> tuple[Array, Array, Array]:
+    """``-0.2 sign(q - q*) (p + 1.8) / 2`` per joint outside its tolerance, off while yielding
+    and for the loser of a pair (pair set, pseudo-priority = dataset priority)."""
+    loser = (turns.pair > 0) & (turns.pseudo == ctx.ops)
+    size = sim.K_ATTR * (turns.pseudo + sim.CONST_ATTRACTIVE) / 2
+    on = turns.attracted & ~loser & ctx.assigned
+    ea, eb = motion.a - ctx.at, motion.b - ctx.bt
+    va = jnp.where(on & (jnp.abs(ea) > sim.ATTR_TOL_A), -jnp.sign(ea) * size, 0.0)
+    vb = jnp.where(on & (jnp.abs(eb) > sim.ATTR_TOL_B), -jnp.sign(eb) * size, 0.0)
+    return va, vb, loser
+
+
+def _away_from_winner(
+    ctx: sim.ControllerContext, motion: Motion, turns: TurnResult
+) -> tuple[Array, Array]:
+    """The loser's push: ``-((v_max + v_min) / 2.4) J^T unit(r - tip)``, ``r`` its repulsive
+    target (the winner's target)."""
+    c = jnp.stack(
+        [jnp.broadcast_to(ctx.cx, ctx.tx.shape), jnp.broadcast_to(ctx.cy, ctx.ty.shape)], -1
+    )
+    tip = kin.forward(c, motion.a, motion.b, ctx.l1, ctx.l2)
+    jac = kin.tip_jacobian(motion.a, motion.b, ctx.l1, ctx.l2)
+    ux, uy = turns.rt_x - tip[..., 0], turns.rt_y - tip[..., 1]
+    norm = jnp.sqrt(ux * ux + uy * uy)
+    ux, uy = ux / norm, uy / norm
+    ka = (sim.VMAX_A + sim.VMIN_A) / sim.REPULSIVE_TARGET_FACTOR
+    kb = (sim.VMAX_B + sim.VMIN_B) / sim.REPULSIVE_TARGET_FACTOR
+    return -ka * (ux * jac[..., 0, 0] + uy * jac[..., 1, 0]), -kb * (
+        ux * jac[..., 0, 1] + uy * jac[..., 1, 1]
+    )
+
+
+def _anti_stall(
+    motion: Motion, va: Array, vb: Array, far: Array
+) -> tuple[Array, Array, Array, Array]:
+    """Reading 5: below 0.08 rad/s mean speed the remembered offset is added, above it the
+    offset is refreshed to ``mean + 0.08 sign(mean)``; only while the second joint is far."""
+    out = []
+    for v, mean, add in ((va, motion.mean_a, motion.add_a), (vb, motion.mean_b, motion.add_b)):
+        slow = jnp.abs(mean) < sim.STALL_SPEED
+        out.append(jnp.where(far & slow, v + add, v))
+        out.append(jnp.where(far & ~slow, mean + jnp.sign(mean) * sim.STALL_SPEED, add))
+    va, add_a, vb, add_b = out
+    return va, vb, add_a, add_b
+
+
+def advance(
+    ctx: sim.ControllerContext, motion: Motion, geo: PairGeometry, turns: TurnResult, t: Array,
+    symmetric_dead_band: bool = False,
+) -> Motion:  # fmt: skip
+    """Stage 3: rates from the turns' flags, shaping, and the move to step t + 1."""
+    va, vb, loser = _attraction(ctx, motion, turns)
+    push = jnp.sum(jnp.where(turns.zone_off[None], geo.push_off, geo.push_on), axis=2)
+    va, vb = va + push[0], vb + push[1]
+    away_a, away_b = _away_from_winner(ctx, motion, turns)
+    va, vb = jnp.where(loser, va + away_a, va), jnp.where(loser, vb + away_b, vb)
+    va, vb, add_a, add_b = _anti_stall(motion, va, vb, jnp.abs(motion.b - ctx.bt) > sim.STALL_FAR)
+    va = jnp.where(
+        ctx.assigned,
+        sim.shape_rate(va, motion.va, sim.VMIN_A, sim.VMAX_A, t, symmetric_dead_band),
+        0.0,
+    )
+    vb = jnp.where(
+        ctx.assigned,
+        sim.shape_rate(vb, motion.vb, sim.VMIN_B, sim.VMAX_B, t, symmetric_dead_band),
+        0.0,
+    )
+    a, b = motion.a + sim.DT * va, motion.b + sim.DT * vb
+    late = t >= sim.MEAN_WINDOW + 1
+    crit = (jnp.abs(a - ctx.at) < sim.LABEL_TOL) & (jnp.abs(b - ctx.bt) < sim.LABEL_TOL)
+    hits = jnp.sum(jnp.where(turns.zone_off, geo.hits_off, geo.hits_on), axis=1)
+    return Motion(
+        a, b, va, vb,
+        jnp.concatenate([motion.buf_a[1:], va[None]]), jnp.concatenate([motion.buf_b[1:], vb[None]]),
+        jnp.where(late, jnp.sum(motion.buf_a, axis=0) / sim.MEAN_WINDOW, motion.mean_a),
+        jnp.where(late, jnp.sum(motion.buf_b, axis=0) / sim.MEAN_WINDOW, motion.mean_b),
+        add_a, add_b,
+        jnp.where(crit, jnp.where(motion.conv_since < 0, t + 1, motion.conv_since), -1),
+        geo.min_d2, motion.hits + hits,
+    )  # fmt: skip
+
+
+def initial_state(sctx: SequentialContext) -> SequentialState:
+    """All robots folded and at rest; every flag at the original's start (attracted, not
+    arrived, no memory, no pair, pseudo-priority = priority, repulsive target (0, 0))."""
+    ctx = sctx.base
+    n, batch = ctx.tx.shape
+    z = jnp.zeros((n, batch), jnp.float32)
+    buf = jnp.zeros((sim.MEAN_WINDOW + 1, n, batch), jnp.float32)
+    motion = Motion(
+        z, z, z, z, buf, buf, z, z, z, z, jnp.full((n, batch), -1, jnp.int32),
+        jnp.full((n, batch), jnp.inf, jnp.float32), jnp.zeros((n, batch), jnp.int32),
+    )  # fmt: skip
+    f = jnp.zeros((n + 1, batch), jnp.float32)
+    pseudo = jnp.concatenate([ctx.ops, jnp.ones((1, batch), jnp.float32)])
+    flags = Flags(
+        jnp.ones((n + 1, batch), bool), jnp.full((n + 1, batch), -1, jnp.int32), f,
+        jnp.ones((n + 1, batch), bool), jnp.zeros((n + 1, batch), jnp.int32), pseudo, f, f,
+    )  # fmt: skip
+    return SequentialState(motion, flags)
+
+
+def step(
+    sctx: SequentialContext, state: SequentialState, t: Array, symmetric_dead_band: bool = False
+) -> SequentialState:
+    """One update of 0.25 s in the original's order: geometry, the robots' turns, the move."""
+    geo = pair_geometry(sctx.base, state.motion)
+    flags, turns = layer_pass(sctx, state.flags, geo, state.motion, t)
+    motion = advance(sctx.base, state.motion, geo, turns, t, symmetric_dead_band)
+    return SequentialState(motion, flags)
+
+
+def flag_slots(nbr: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The neighbour slots of the flag arrays: padding and the spare row ``n`` point to ``n``."""
+    n, k = nbr.shape
+    idx = np.concatenate([np.where(mask, nbr, n), np.full((1, k), n)]).astype(np.int32)
+    return idx, np.concatenate([mask, np.zeros((1, k), bool)])
+
+
+def _run(sctx: SequentialContext, n_steps: int, symmetric_dead_band: bool) -> sim.SimulationResult:
+    def body(state: SequentialState, t: Array):
+        return step(sctx, state, t, symmetric_dead_band), None
+
+    state, _ = lax.scan(body, initial_state(sctx), jnp.arange(n_steps, dtype=jnp.int32))
+    return sim.controller_result(sctx.base, state.motion)
+
+
+@partial(jax.jit, static_argnames=("l1", "l2", "n_steps", "symmetric_dead_band"))
+def _simulate_jit(
+    nbr, nmask, flag_nbr, flag_real, centers, targets, priority, parity, assigned, **kw
+):
+    base = sim._context_arrays(
+        nbr, nmask, centers, targets, priority, parity, assigned, l1=kw["l1"], l2=kw["l2"]
+    )
+    return _run(
+        SequentialContext(base, flag_nbr, flag_real), kw["n_steps"], kw["symmetric_dead_band"]
+    )
+
+
+def simulate_sequential(
+    targets, centers, l1: float, l2: float, priority=None, parity=None, assigned=None,
+    *, n_steps: int = sim.N_STEPS, symmetric_dead_band: bool = False,
+) -> sim.SimulationResult:  # fmt: skip
+    """Run ``B`` configurations in the original's order; arguments as ``simulate_batch``."""
+    args = list(sim._prepare(targets, centers, l1, l2, priority, parity, assigned))
+    nbr, mask = original_neighbour_order(
+        np.asarray(args[2], np.float64), sim.neighbour_radius(l1, l2)
+    )
+    flag_nbr, flag_real = flag_slots(nbr, mask)
+    return _simulate_jit(
+        jnp.asarray(nbr), jnp.asarray(mask), jnp.asarray(flag_nbr), jnp.asarray(flag_real), *args[2:],
+        l1=float(l1), l2=float(l2), n_steps=int(n_steps), symmetric_dead_band=bool(symmetric_dead_band),
+    )  # fmt: skip
