@@ -37,7 +37,12 @@ import numpy as np
 SOURCE = Path(__file__).with_name("native") / "nearest.cc"
 FLAGS = ("-O3", "-march=native", "-fno-math-errno", "-ffp-contract=off", "-std=c++17")
 TARGETS = {np.dtype(np.float32): "jaxknn_nearest_f32", np.dtype(np.float64): "jaxknn_nearest_f64"}
-_SYMBOLS = {"jaxknn_nearest_f32": "JaxknnNearestF32", "jaxknn_nearest_f64": "JaxknnNearestF64"}
+_SYMBOLS = {
+    "jaxknn_nearest_f32": "JaxknnNearestF32",
+    "jaxknn_nearest_f64": "JaxknnNearestF64",
+    "jaxknn_sweep_grid_f32": "JaxknnSweepGridF32",
+    "jaxknn_sweep_grid_f64": "JaxknnSweepGridF64",
+}
 
 
 class NativeBuildError(RuntimeError):
@@ -262,3 +267,36 @@ def nearest_rows(
     )
     inputs = (test_targets.astype(dtype), train_mask, x, y, index, slot_mask)
     return call(*(jax.lax.stop_gradient(a) for a in inputs))
+
+
+def sweep_grid(
+    hits: jax.Array,
+    valid: jax.Array,
+    weights: jax.Array,
+    correctors: jax.Array,
+    q: jax.Array,
+    grid_k: jax.Array,
+    robots: jax.Array,
+    eta: jax.Array,
+    slot_mask: jax.Array,
+    code: jax.Array,
+    real: jax.Array,
+    n_codes: int,
+) -> jax.Array:
+    """counts[k, a, code, bin] of one part of the robots over a chunk of jobs, from the
+    robot-view cumulative counts ``hits``, ``valid`` (C, n, M, k_max) and the weights (C, n):
+    Gamma of every robot at every (k, corrector) and its q bin, as :mod:`jaxknn.sweep` computes
+    them (the same floating-point operations, so the same bins), counted. CPU only."""
+    dtype = np.dtype(weights.dtype)
+    call = jax.ffi.ffi_call(
+        f"jaxknn_sweep_grid_{'f32' if dtype == np.float32 else 'f64'}",
+        jax.ShapeDtypeStruct(
+            (grid_k.shape[0], correctors.shape[0], n_codes, q.shape[0] + 1), np.int32
+        ),  # fmt: skip
+        vmap_method="sequential",
+    )
+    ints = (hits, valid)
+    return call(*(a.astype(np.int32) for a in ints), weights, correctors.astype(dtype),
+                q.astype(dtype), grid_k.astype(np.int32), robots.astype(np.int32),
+                eta.astype(np.int32), slot_mask.astype(bool), code.astype(np.int32),
+                real.astype(bool))  # fmt: skip

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxknn import native
 from jaxknn.compat import enable_x64
 from jaxknn.cv import Splits
 from jaxknn.metrics import (
@@ -166,8 +167,10 @@ def _histogram(bins, code, real, n_correctors, n_groups, n_q):
     """Counts of (k, corrector, group, class, bin) over a chunk's robots (one split).
 
     bins (C, K, A, m); code (C, m): group * 2 + class (0 converged, 1 not), or -1 (not
-    counted); real (C,), false for padding jobs. Uncounted entries go to one dropped segment."""
+    counted); real (C,), false for padding jobs. Uncounted entries go to one dropped segment.
+    (The XLA path; on a CPU the kernel's :func:`jaxknn.native.sweep_grid` counts instead.)"""
     n_k = bins.shape[1]
+    shape = (n_k, n_correctors, n_groups, 2, n_q + 1)
     cells = n_k * n_correctors * n_groups * 2 * (n_q + 1)
     k_index = jnp.arange(n_k)[None, :, None, None]
     a_index = jnp.arange(n_correctors)[None, None, :, None]
@@ -178,7 +181,7 @@ def _histogram(bins, code, real, n_correctors, n_groups, n_q):
     counts = jax.ops.segment_sum(
         jnp.ones(segment.size, jnp.int32), segment.reshape(-1), num_segments=cells + 1
     )
-    return counts[:cells].reshape(n_k, n_correctors, n_groups, 2, n_q + 1)
+    return counts[:cells].reshape(shape)
 
 
 @partial(
@@ -212,40 +215,66 @@ def _sweep_chunk(
 
     def jobs(history, neighbours, train_masks, weights, grid_k, grid_alpha, grid_beta, grid_q,
              robots, split, test_targets, codes, real):  # fmt: skip
-        total_robots, partial_robots = robots
-
         def one(targets):
             result = search(targets, train_masks[split], history, neighbours, k_max, localised)
-            hits, valid = (
-                jnp.moveaxis(jnp.take(c, grid_k - 1, axis=-1), -1, 0)  # (K, n, M)
-                for c in robot_view(result, neighbours)
-            )
+            return robot_view(result, neighbours)  # each (n, M, k_max)
 
-            def part(robots, correctors):
-                w, mask = weights[split][robots], neighbours.mask[robots]
-                h, v = hits[:, robots].astype(w.dtype), valid[:, robots].astype(w.dtype)  # once
-                eta = neighbours.eta[robots]
-
-                def bins_at(corrector):  # one corrector at a time: (K, robots, M) stays in cache
-                    gamma = robot_probability(h, v, w * corrector, mask, eta)
-                    return threshold_bins(gamma, grid_q, uniform)
-
-                return jnp.moveaxis(jax.lax.map(bins_at, correctors), 0, 1)  # (K, C, robots)
-
-            return part(total_robots, grid_alpha), part(partial_robots, grid_beta)
-
-        bins = jax.vmap(one)(test_targets)
+        hits, valid = jax.vmap(one)(test_targets)
+        parts = zip(robots, (grid_alpha, grid_beta), codes, group_counts, strict=True)
+        if native.available() and native.only_cpus():
+            w = jnp.broadcast_to(weights[split], (len(test_targets), weights.shape[1]))
+            return tuple(
+                native.sweep_grid(hits, valid, w, correctors, grid_q, grid_k, part_robots,
+                                  neighbours.eta, neighbours.mask, code, real, groups * 2)
+                .reshape(len(grid_k), len(correctors), groups, 2, len(grid_q) + 1)
+                for part_robots, correctors, code, groups in parts
+            )  # fmt: skip
         return tuple(
-            _histogram(part_bins, code, real, len(correctors), groups, len(grid_q))
-            for part_bins, code, correctors, groups in zip(
-                bins, codes, (grid_alpha, grid_beta), group_counts, strict=True
-            )
+            _histogram(
+                _grid_bins(
+                    hits,
+                    valid,
+                    weights[split],
+                    part_robots,
+                    correctors,
+                    grid_k,
+                    grid_q,
+                    neighbours,
+                    uniform,
+                ),
+                code,
+                real,
+                len(correctors),
+                groups,
+                len(grid_q),
+            )  # fmt: skip
+            for part_robots, correctors, code, groups in parts
         )
 
     run = over_jobs(jobs, mesh, n_shared=10, n_per_job=3, summed=True)
     histograms = run(history, neighbours, train_masks, weights, grid_k, grid_alpha, grid_beta,
                      grid_q, robots, split, test_targets, codes, real)  # fmt: skip
     return tuple(acc.at[split].add(h) for acc, h in zip(accumulator, histograms, strict=True))
+
+
+def _grid_bins(hits, valid, weights, robots, correctors, grid_k, grid_q, neighbours, uniform):
+    """q bins (C, K, A, m) of one part of the robots at every (k, corrector), from the robot-view
+    counts ``hits``, ``valid`` (C, n, M, k_max) of a chunk of jobs (XLA: any platform)."""
+    w, mask, eta = weights[robots], neighbours.mask[robots], neighbours.eta[robots]
+
+    def per_job(hits, valid):
+        h, v = (
+            jnp.moveaxis(jnp.take(c[robots], grid_k - 1, axis=-1), -1, 0).astype(w.dtype)
+            for c in (hits, valid)
+        )  # (K, robots, M), converted once
+
+        def bins_at(corrector):  # one corrector at a time: (K, robots, M) stays in cache
+            return threshold_bins(robot_probability(h, v, w * corrector, mask, eta), grid_q,
+                                  uniform)  # fmt: skip
+
+        return jnp.moveaxis(jax.lax.map(bins_at, correctors), 0, 1)  # (K, A, robots)
+
+    return jax.vmap(per_job)(hits, valid)
 
 
 def _class_codes(truth, counted, robots, group_of_robot):

@@ -286,3 +286,41 @@ def test_the_cache_is_created_private_and_reused_without_a_compiler(monkeypatch,
     assert library.stat().st_mode & 0o022 == 0
     monkeypatch.setenv("CXX", "no-such-compiler-jaxknn")
     assert native.build() == library
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_sweep_grid_counts_equal_the_xla_grid(dtype):
+    """The kernel's Gamma, bins and counts of a sweep equal the XLA path's (robot_probability,
+    threshold_bins, segment_sum) integer for integer, on random counts with ties at every q."""
+    from jaxknn.sweep import _grid_bins, _histogram
+
+    if not native.available():
+        pytest.skip("no C++ compiler")
+    rng = np.random.default_rng(7)
+    centers = layout("holes", 19, rng)
+    nb = neighbourhoods(centers, PITCH)
+    neighbours = neighbour_arrays(nb)
+    jobs, n, m_slots, k_max = 3, len(centers), nb.index.shape[1], 12
+    valid = np.broadcast_to(np.arange(1, k_max + 1, dtype=np.int32), (jobs, n, m_slots, k_max))
+    valid = valid - np.cumsum(rng.random(valid.shape) < 0.1, axis=-1).astype(np.int32)
+    hits = np.minimum(np.cumsum(rng.random(valid.shape) < 0.6, axis=-1), valid).astype(np.int32)
+    weights = rng.choice([0.0, 0.5, 1.0, 1.7, 3.0], size=n).astype(dtype)
+    robots = np.flatnonzero(rng.random(n) < 0.7).astype(np.int32)
+    correctors = np.array([0.8, 0.9, 1.0, 1.13], dtype)
+    grid_k = np.array([1, 2, 5, 12], np.int32)
+    q = np.array([0.0, 0.25, 0.5, 0.6, 0.75, 1.0], dtype)  # Gamma often lands on these
+    groups = 3
+    code = rng.integers(-1, 2 * groups, (jobs, len(robots))).astype(np.int32)
+    real = np.array([True, True, False])
+    kernel = native.sweep_grid(
+        *(jnp.asarray(a) for a in (hits, valid, np.broadcast_to(weights, (jobs, n)))),
+        *(jnp.asarray(a) for a in (correctors, q, grid_k, robots)),
+        neighbours.eta, neighbours.mask, jnp.asarray(code), jnp.asarray(real), 2 * groups,
+    )  # fmt: skip
+    bins = _grid_bins(jnp.asarray(hits), jnp.asarray(valid), jnp.asarray(weights),
+                      jnp.asarray(robots), jnp.asarray(correctors), jnp.asarray(grid_k),
+                      jnp.asarray(q), neighbours, False)  # fmt: skip
+    xla = _histogram(bins, jnp.asarray(code), jnp.asarray(real), len(correctors), groups,
+                     len(q))  # fmt: skip
+    np.testing.assert_array_equal(np.asarray(kernel).reshape(xla.shape), np.asarray(xla))
+    assert int(np.asarray(xla).sum()) == int((code[real] >= 0).sum()) * 4 * 4

@@ -335,6 +335,200 @@ ffi::Error nearest_rows(ffi::Buffer<D> targets, ffi::Buffer<ffi::PRED> train_mas
   return ffi::Error::Success();
 }
 
+// A sweep's grid for one part of the robots (jaxknn.sweep), straight from the search's
+// robot-view cumulative counts: for every real job c, k = grid_k[ki], corrector a and robot
+// r = robots[j] with code[c, j] >= 0,
+//   w' = weights[r] * corrector[a],  c1 = hits[c, r, s, k - 1],  c0 = valid[c, r, s, k - 1] - c1,
+//   Gamma_hat_s = c1 / (c1 + w' c0) (0 where that is 0),  Gamma = (sum_s in slot order) / eta[r],
+//   bin = #{i : q_i < Gamma},  counts[ki, a, code[c, j], bin] += 1.
+// The arithmetic is jaxknn.predict's, rounded as XLA's CPU code rounds it (c1 + w' c0 as one
+// fma where the machine has FMA; tested bit for bit), so the counts equal an evaluation's.
+//   hits, valid (C, n, M, k_max) int32; weights (C, n); correctors (A,); q (Q,); grid_k (K,),
+//   robots (m,), eta (n,) int32; slot_mask (n, M) bool; code (C, m) int32; real (C,) bool
+//   -> counts (K, A, G2, Q + 1) int32.
+template <typename T>
+inline T fused_denominator(T c1, T w, T c0) {
+#if defined(__FMA__) || defined(__ARM_FEATURE_FMA)
+  return std::fma(w, c0, c1);
+#else
+  return c1 + w * c0;
+#endif
+}
+
+// One job of sweep_grid: its counted robots ordered by code (a counting sort), so that each
+// code's robots are one contiguous block; their c1, c0 (slot-major) at one k; Gamma at one
+// corrector; and for each code, the robots above each q_i counted as one vector reduction
+// (no scatter), turned into bin counts: #{bin = b} = #{bin > b - 1} - #{bin > b}.
+template <typename T>
+class SweepJob {
+ public:
+  SweepJob(int64_t n_slots, int64_t m, int64_t n_codes, int64_t n_q)
+      : n_slots_(n_slots), m_(m), n_codes_(n_codes), n_q_(n_q), robot_(m), first_(n_codes + 1),
+        c1_(n_slots * m), c0_(n_slots * m), use_(n_slots * m), eta_(m), weight_(m), w_(m),
+        gamma_(m), above_(n_q) {}
+
+  void order(const int32_t* codes, const int32_t* robots, const int32_t* eta,
+             const bool* slot_mask, const T* weights) {
+    std::fill(first_.begin(), first_.end(), 0);
+    for (int64_t j = 0; j < m_; ++j) {
+      if (codes[j] >= 0) ++first_[codes[j] + 1];
+    }
+    for (int64_t g = 0; g < n_codes_; ++g) first_[g + 1] += first_[g];
+    std::vector<int64_t> next(first_.begin(), first_.end() - 1);
+    for (int64_t j = 0; j < m_; ++j) {
+      if (codes[j] >= 0) robot_[next[codes[j]]++] = robots[j];
+    }
+    counted_ = first_[n_codes_];
+    for (int64_t j = 0; j < counted_; ++j) {
+      const int64_t r = robot_[j];
+      eta_[j] = static_cast<T>(eta[r]);
+      weight_[j] = weights[r];
+      for (int64_t s = 0; s < n_slots_; ++s) {
+        use_[s * m_ + j] = s == 0 || slot_mask[r * n_slots_ + s];
+      }
+    }
+  }
+
+  void load(const int32_t* hits, const int32_t* valid, int64_t c, int64_t n, int64_t k_max,
+            int64_t k) {
+    for (int64_t j = 0; j < counted_; ++j) {
+      const int64_t base = (c * n + robot_[j]) * n_slots_ * k_max + k;
+      for (int64_t s = 0; s < n_slots_; ++s) {
+        const T hit = static_cast<T>(hits[base + s * k_max]);
+        c1_[s * m_ + j] = hit;
+        c0_[s * m_ + j] = static_cast<T>(valid[base + s * k_max]) - hit;
+      }
+    }
+  }
+
+  // Not inlined: inlined into sweep_grid, GCC 12 leaves its loops scalar (8x slower).
+  __attribute__((noinline)) void gamma(T corrector) {
+    const int64_t count = counted_, m = m_;  // locals: no store below can change them
+    T* __restrict w = w_.data();
+    T* __restrict g = gamma_.data();
+    const T* __restrict weight = weight_.data();
+    for (int64_t j = 0; j < count; ++j) w[j] = weight[j] * corrector;
+    for (int64_t s = 0; s < n_slots_; ++s) {  // slot 0, the robot itself, always counts
+      const T* __restrict one = c1_.data() + s * m;
+      const T* __restrict zero = c0_.data() + s * m;
+      const unsigned char* __restrict used = use_.data() + s * m;
+      if (s == 0) {
+        for (int64_t j = 0; j < count; ++j) g[j] = primary(one[j], w[j], zero[j]);
+      } else {
+        for (int64_t j = 0; j < count; ++j) {
+          const T value = primary(one[j], w[j], zero[j]);
+          g[j] = g[j] + (used[j] ? value : T(0));
+        }
+      }
+    }
+    const T* __restrict eta = eta_.data();
+    for (int64_t j = 0; j < count; ++j) g[j] = g[j] / eta[j];
+  }
+
+  // c1 / (c1 + w' c0), 0 where the denominator is 0 (jaxknn.predict.primary_probability).
+  static inline T primary(T c1, T w, T c0) {
+    const T den = fused_denominator(c1, w, c0);
+    const T value = c1 / (den > 0 ? den : T(1));
+    return den > 0 ? value : T(0);
+  }
+
+  __attribute__((noinline)) void count(const T* q, int32_t* cells) {
+    const int64_t n_bins = n_q_ + 1, n_q = n_q_;
+    const T* __restrict g = gamma_.data();
+    int32_t* __restrict above = above_.data();
+    for (int64_t code = 0; code < n_codes_; ++code) {
+      const int64_t begin = first_[code], end = first_[code + 1];
+      if (begin == end) continue;
+      for (int64_t i = 0; i < n_q; ++i) {
+        const T threshold = q[i];
+        int32_t sum = 0;
+        for (int64_t j = begin; j < end; ++j) sum += threshold < g[j] ? 1 : 0;
+        above[i] = sum;
+      }
+      int32_t* cell = cells + code * n_bins;
+      int32_t before = static_cast<int32_t>(end - begin);
+      for (int64_t b = 0; b < n_q; ++b) {
+        cell[b] += before - above[b];
+        before = above[b];
+      }
+      cell[n_q] += before;
+    }
+  }
+
+ private:
+  int64_t n_slots_, m_, n_codes_, n_q_, counted_ = 0;
+  std::vector<int64_t> robot_, first_;
+  std::vector<T> c1_, c0_;
+  std::vector<unsigned char> use_;
+  std::vector<T> eta_, weight_, w_, gamma_;
+  std::vector<int32_t> above_;
+};
+
+template <ffi::DataType D>
+ffi::Error sweep_grid(ffi::Buffer<ffi::S32> hits, ffi::Buffer<ffi::S32> valid,
+                      ffi::Buffer<D> weights, ffi::Buffer<D> correctors, ffi::Buffer<D> q,
+                      ffi::Buffer<ffi::S32> grid_k, ffi::Buffer<ffi::S32> robots,
+                      ffi::Buffer<ffi::S32> eta, ffi::Buffer<ffi::PRED> slot_mask,
+                      ffi::Buffer<ffi::S32> code, ffi::Buffer<ffi::PRED> real,
+                      ffi::ResultBuffer<ffi::S32> counts) {
+  using T = ffi::NativeType<D>;
+  auto h = hits.dimensions();
+  auto out = counts->dimensions();
+  if (h.size() != 4 || out.size() != 4) {
+    return ffi::Error::InvalidArgument("sweep_grid: hits (C, n, M, k_max), counts rank 4");
+  }
+  const int64_t jobs = h[0], n = h[1], n_slots = h[2], k_max = h[3];
+  const int64_t n_k = grid_k.element_count(), n_a = correctors.element_count();
+  const int64_t m = robots.element_count(), n_q = q.element_count();
+  const int64_t n_codes = out[2], n_bins = out[3];
+  if (out[0] != n_k || out[1] != n_a || n_bins != n_q + 1 ||
+      static_cast<int64_t>(valid.element_count()) != jobs * n * n_slots * k_max ||
+      static_cast<int64_t>(weights.element_count()) != jobs * n ||
+      static_cast<int64_t>(code.element_count()) != jobs * m ||
+      static_cast<int64_t>(real.element_count()) != jobs ||
+      static_cast<int64_t>(eta.element_count()) != n ||
+      static_cast<int64_t>(slot_mask.element_count()) != n * n_slots) {
+    return ffi::Error::InvalidArgument("sweep_grid: inconsistent shapes");
+  }
+  for (int64_t i = 0; i < n_k; ++i) {
+    if (grid_k.typed_data()[i] < 1 || grid_k.typed_data()[i] > k_max) {
+      return ffi::Error::InvalidArgument("sweep_grid: k outside 1..k_max");
+    }
+  }
+  for (int64_t j = 0; j < m; ++j) {
+    if (robots.typed_data()[j] < 0 || robots.typed_data()[j] >= n) {
+      return ffi::Error::InvalidArgument("sweep_grid: robot index out of range");
+    }
+  }
+  const T* qs = q.typed_data();
+  for (int64_t i = 1; i < n_q; ++i) {
+    if (!(qs[i - 1] < qs[i])) return ffi::Error::InvalidArgument("sweep_grid: q not ascending");
+  }
+  for (int64_t c = 0; c < jobs; ++c) {
+    for (int64_t j = 0; j < m; ++j) {
+      if (code.typed_data()[c * m + j] >= n_codes) {
+        return ffi::Error::InvalidArgument("sweep_grid: code out of range");
+      }
+    }
+  }
+  int32_t* total = counts->typed_data();
+  std::fill(total, total + n_k * n_a * n_codes * n_bins, 0);
+  SweepJob<T> job(n_slots, m, n_codes, n_q);
+  for (int64_t c = 0; c < jobs; ++c) {
+    if (!real.typed_data()[c]) continue;
+    job.order(code.typed_data() + c * m, robots.typed_data(), eta.typed_data(),
+              slot_mask.typed_data(), weights.typed_data() + c * n);
+    for (int64_t ki = 0; ki < n_k; ++ki) {
+      job.load(hits.typed_data(), valid.typed_data(), c, n, k_max, grid_k.typed_data()[ki] - 1);
+      for (int64_t a = 0; a < n_a; ++a) {
+        job.gamma(correctors.typed_data()[a]);
+        job.count(qs, total + (ki * n_a + a) * n_codes * n_bins);
+      }
+    }
+  }
+  return ffi::Error::Success();
+}
+
 }  // namespace
 
 #define JAXKNN_NEAREST_BINDING(D)          \
@@ -351,3 +545,23 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxknnNearestF32, nearest_rows<ffi::F32>,
                               JAXKNN_NEAREST_BINDING(ffi::F32));
 XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxknnNearestF64, nearest_rows<ffi::F64>,
                               JAXKNN_NEAREST_BINDING(ffi::F64));
+
+#define JAXKNN_SWEEP_BINDING(D)            \
+  ffi::Ffi::Bind()                         \
+      .Arg<ffi::Buffer<ffi::S32>>()        \
+      .Arg<ffi::Buffer<ffi::S32>>()        \
+      .Arg<ffi::Buffer<D>>()               \
+      .Arg<ffi::Buffer<D>>()               \
+      .Arg<ffi::Buffer<D>>()               \
+      .Arg<ffi::Buffer<ffi::S32>>()        \
+      .Arg<ffi::Buffer<ffi::S32>>()        \
+      .Arg<ffi::Buffer<ffi::S32>>()        \
+      .Arg<ffi::Buffer<ffi::PRED>>()       \
+      .Arg<ffi::Buffer<ffi::S32>>()        \
+      .Arg<ffi::Buffer<ffi::PRED>>()       \
+      .Ret<ffi::Buffer<ffi::S32>>()
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxknnSweepGridF32, sweep_grid<ffi::F32>,
+                              JAXKNN_SWEEP_BINDING(ffi::F32));
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxknnSweepGridF64, sweep_grid<ffi::F64>,
+                              JAXKNN_SWEEP_BINDING(ffi::F64));
