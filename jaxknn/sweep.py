@@ -416,12 +416,65 @@ def grid_confusion(counts: SweepCounts, grid: Grid) -> dict[str, np.ndarray]:
 def grid_metrics(
     counts: SweepCounts, grid: Grid, spread: bool = True
 ) -> dict[str, dict[str, np.ndarray]]:
-    """Pooled (and with ``spread`` mean and std) metrics over the grid as one fused float64 XLA
-    program: the (alpha, beta) grid is only formed inside it, never materialised per iteration."""
+    """Pooled (and with ``spread`` mean and std) metrics over the grid as one float64 XLA
+    program. Counts are linear in the iterations, so the pooled ones come from the iterations'
+    summed counts; mean and std run over the iterations one at a time (two passes: the sums,
+    then the squared deviations from the mean), so no (I, *grid) array is ever formed."""
     with enable_x64(True):
-        program = jax.jit(lambda c: grid_metrics_traced(grid_confusion(c, grid), spread))
+        program = jax.jit(lambda c: _grid_metrics_traced(c, grid, spread))
         arrays = program(SweepCounts(*(np.asarray(part) for part in counts)))
         return jax.tree_util.tree_map(np.asarray, arrays)
+
+
+def _grid_metrics_traced(counts: SweepCounts, grid: Grid, spread: bool) -> dict:
+    """pooled, and with ``spread`` mean and std (NaN-aware, ddof = 1, NaN with fewer than two
+    defined values): the definitions of :func:`jaxknn.metrics.grid_metrics_traced`."""
+    pooled_counts = SweepCounts(*(jnp.sum(a, axis=0, keepdims=True) for a in counts))
+    arrays = grid_metrics_traced(grid_confusion(pooled_counts, grid), spread=False)
+    if not spread:
+        return arrays
+
+    def values_at(i):
+        one = SweepCounts(*(jax.lax.dynamic_index_in_dim(a, i, 0, keepdims=True) for a in counts))
+        confusion = {name: a[0] for name, a in grid_confusion(one, grid).items()}
+        rates = rate_arrays(*(confusion[name] for name in COUNT_NAMES), xp=jnp)
+        return {**{n: confusion[n].astype(jnp.float64) for n in COUNT_NAMES}, **rates}
+
+    def add(tree, other):
+        return jax.tree_util.tree_map(jnp.add, tree, other)
+
+    shapes = jax.eval_shape(values_at, 0)
+    zeros = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
+    defined0 = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, jnp.int32), shapes)
+    steps = jnp.arange(counts.tp_total.shape[0])
+
+    def sums(carry, i):
+        v = values_at(i)
+        known = jax.tree_util.tree_map(lambda a: ~jnp.isnan(a), v)
+        total = add(carry[0], jax.tree_util.tree_map(lambda a, k: jnp.where(k, a, 0.0), v, known))
+        return (
+            total,
+            add(carry[1], jax.tree_util.tree_map(lambda k: k.astype(jnp.int32), known)),
+        ), None
+
+    (total, defined), _ = jax.lax.scan(sums, (zeros, defined0), steps)
+    mean = jax.tree_util.tree_map(
+        lambda t, d: jnp.where(d > 0, t / jnp.maximum(d, 1), jnp.nan), total, defined
+    )
+
+    def squares(carry, i):
+        deviation = jax.tree_util.tree_map(
+            lambda a, m: jnp.where(jnp.isnan(a), 0.0, (a - m) ** 2), values_at(i), mean
+        )
+        return add(carry, deviation), None
+
+    squared, _ = jax.lax.scan(squares, zeros, steps)
+    std = jax.tree_util.tree_map(
+        lambda q, d: jnp.where(d > 1, jnp.sqrt(q / jnp.maximum(d - 1, 1)), jnp.nan),
+        squared,
+        defined,
+    )
+    return {**arrays, "mean": mean, "std": std}
 
 
 def _expand(array: np.ndarray, grid: Grid, corrector_axis: str) -> np.ndarray:
