@@ -145,7 +145,7 @@ __all__ = [
     "GENERATOR_VERSION",
 ]
 
-GENERATOR_VERSION = "0.1.0"
+GENERATOR_VERSION = "0.2.0"  # 0.2.0: the original's update order by default
 
 # ---- constants of the controller (simulator.md; the original's names in comments) ----------
 DT = 0.25  # s, time step
@@ -398,6 +398,7 @@ def _context_from_robot_major(nbr, nmask, cx, cy, tx, ty, at, bt, ops, assigned,
 
 
 ORDERS = ("sequential", "synchronous")
+BATCH = {"sequential": 256, "synchronous": 32}  # simulate_to_file's default batch width
 
 
 def _check_order(order: str) -> None:
@@ -868,7 +869,7 @@ def simulate_batch(
     n_steps: int = N_STEPS,
     symmetric_dead_band: bool = False,
     anti_stall: str = "original",
-    order: str = "synchronous",
+    order: str = "sequential",
 ) -> SimulationResult:
     """Run the DNF controller on ``B`` configurations of one swarm.
 
@@ -960,10 +961,11 @@ def simulate_to_file(
     assigned: np.ndarray | None = None,
     priority_layer: bool = True,
     chunk: int = 256,
-    batch: int = 32,
+    batch: int | None = None,
     command: str | None = None,
     on_chunk: Callable[[int, int], None] | None = None,
     compression: str = "gzip",
+    order: str = "sequential",
 ) -> str:
     """Simulate a dataset into ``path`` (``jaxknn.swarm/1``), chunk by chunk, resumably.
 
@@ -975,7 +977,8 @@ def simulate_to_file(
     renames it to ``path`` when complete.  Every simulation call has the fixed shape
     ``(batch, n)`` (the last one padded), so labels do not depend on ``chunk``.
     ``on_chunk(done, total)`` is called after every chunk (and once at the start).
-    Returns the final path.
+    ``order`` as in ``simulate_batch``; ``batch`` defaults to ``BATCH[order]`` (the sequential
+    order runs fastest on wide batches; labels do not depend on it).  Returns the final path.
     """
     import h5py
 
@@ -1006,6 +1009,8 @@ def simulate_to_file(
     assigned = opt(assigned, bool)
     if N <= 0 or n <= 0:
         raise ValueError(f"need at least one configuration and one robot, got N={N}, n={n}")
+    _check_order(order)
+    batch = min(N, BATCH[order] if batch is None else int(batch))
     if chunk < 1 or batch < 1:
         raise ValueError(f"chunk and batch must be positive, got chunk={chunk}, batch={batch}")
 
@@ -1019,6 +1024,7 @@ def simulate_to_file(
         "l2": float(l2),
         "pitch": float(pitch),
         "priority_layer": bool(priority_layer),
+        "order": order,
         "batch": int(batch),
         "centers": _digest(centers),
         "plan": None
@@ -1032,7 +1038,7 @@ def simulate_to_file(
     }
     fp_json = json.dumps(fingerprint, sort_keys=True)
     layer = "on" if priority_layer else "off"
-    generator = f"jaxknn.simulate {GENERATOR_VERSION} (DNF, priority layer {layer})"
+    generator = f"jaxknn.simulate {GENERATOR_VERSION} (DNF, priority layer {layer}, {order} order)"
     rows = max(1, min(N, 64))
 
     if os.path.exists(partial_path) and not _has_progress(partial_path):
@@ -1114,7 +1120,7 @@ def simulate_to_file(
 
                 r = simulate_batch(
                     padded(tg), centers, l1, l2, padded(pri), padded(par), padded(asg),
-                    priority_layer=priority_layer,
+                    priority_layer=priority_layer, order=order,
                 )  # fmt: skip
                 outs.append(jax.tree_util.tree_map(lambda x, k=s1 - s0: np.asarray(x)[:k], r))
             res = SimulationResult(*(np.concatenate(parts) for parts in zip(*outs, strict=True)))

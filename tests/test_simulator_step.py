@@ -21,7 +21,7 @@ def case():
     pr = rng.integers(1, 5, (4, 7))
     asg = np.ones((4, 7), bool)
     asg[1, 3] = False
-    ref = sim.simulate_batch(tg, c, L1, L2, priority=pr, assigned=asg)
+    ref = sim.simulate_batch(tg, c, L1, L2, priority=pr, assigned=asg, order="synchronous")
     return c, tg, pr, asg, ref
 
 

@@ -123,19 +123,25 @@ class SequentialState(NamedTuple):
     flags: Flags
 
 
-class PairGeometry(NamedTuple):
-    """Per robot ``i`` and neighbour slot ``k``, ``(n, K, B)``, from the positions at step t."""
+class Points(NamedTuple):
+    """Every robot's collision points at step t, ``(n, B)`` each (mm)."""
+
+    jx: Array  # elbow
+    jy: Array
+    mx: Array  # middle of the second arm
+    my: Array
+    ex: Array  # tip
+    ey: Array
+
+
+class SlotGeometry(NamedTuple):
+    """Robot i against each neighbour slot, ``(K, B)``, from the positions at step t."""
 
     dead: Array  # bool: the original's deadlock test with i as the agent
     apart: Array  # bool: closest parts more than STOP_DEADLOCK apart
     touching: Array  # bool: j's elbow and mid-arm both within Z_ON of i's tip
     zone2: Array  # squared closest distance of i's points to j's tip or mid-arm
-    push_on: Array  # (2, n, K, B) joint rates of the repulsion, influence zone Z_ON
-    push_off: Array  # the same with zone Z_OFF (j arrived and attracted)
-    hits_on: Array  # int32: pole-guard clamps with zone Z_ON
-    hits_off: Array
-    min_d2: Array  # (n, B) closest approach so far
-    to_target: Array  # (n, B) distance of the tip to its target
+    pairs: tuple  # (dx, dy, d^2) of (tip, tip), (tip, mid), (mid, mid), (mid, tip)
 
 
 class Visit(NamedTuple):
@@ -144,11 +150,13 @@ class Visit(NamedTuple):
     i: Array
     nbr: Array  # (K,) flag rows of the neighbours
     real: Array  # (K,) bool
-    dead: Array
-    apart: Array
-    touching: Array
-    zone2: Array
+    slots: Array  # (K,) geometry rows of the neighbours (padding: i itself)
+    dead: Array | None  # (K, B), filled in by the turn from ``slot_geometry``
+    apart: Array | None
+    touching: Array | None
+    zone2: Array | None
     inter: Array  # (K, B) bool: both assigned, a real slot
+    coef_n: Array  # (K, B) repulsion weights (p_j + 6.2)^2 - 9
     ops: Array  # (B,) own dataset priority
     ops_n: Array
     berr: Array  # (B,) |b - b*|
@@ -171,69 +179,68 @@ class TurnResult(NamedTuple):
     pseudo: Array
     rt_x: Array
     rt_y: Array
-    zone_off: Array  # (K, B)
+    fx: Array  # the repulsion F on i (mm^-3, before J^T)
+    fy: Array
+    hits: Array
+    min_d2: Array
 
 
-def pair_geometry(ctx: sim.ControllerContext, motion: Motion) -> PairGeometry:
-    """Stage 1: distances, deadlock tests and repulsion of every robot pair, at step t."""
+def points(ctx: sim.ControllerContext, motion: Motion) -> Points:
+    """Elbow ``c + l1 e(a)``, mid-arm and tip of every robot (``kinematics``)."""
     c = jnp.stack(
         [jnp.broadcast_to(ctx.cx, ctx.tx.shape), jnp.broadcast_to(ctx.cy, ctx.ty.shape)], -1
     )
-    a, b = motion.a, motion.b
-    pts = [
-        kin.elbow(c, a, ctx.l1),
-        kin.mid_arm(c, a, b, ctx.l1, ctx.l2),
-        kin.forward(c, a, b, ctx.l1, ctx.l2),
-    ]
-    own = [(p[..., 0], p[..., 1]) for p in pts]
-    nbr = [(x[ctx.nbr], y[ctx.nbr]) for x, y in own]
+    a, b, l1, l2 = motion.a, motion.b, ctx.l1, ctx.l2
+    pts = (kin.elbow(c, a, l1), kin.mid_arm(c, a, b, l1, l2), kin.forward(c, a, b, l1, l2))
+    return Points(*(p[..., axis] for p in pts for axis in (0, 1)))
+
+
+def slot_geometry(own: Points, nbr: Points, v: Visit) -> SlotGeometry:
+    """Stage 1 of a turn: distances and the deadlock test of robot i (``own``, rows ``(B,)``)
+    against its neighbour slots (``nbr``, ``(K, B)``)."""
+    mine = ((own.jx, own.jy), (own.mx, own.my), (own.ex, own.ey))
+    theirs = ((nbr.jx, nbr.jy), (nbr.mx, nbr.my), (nbr.ex, nbr.ey))
     cache: dict[tuple[int, int], tuple[Array, Array, Array]] = {}
 
     def pair(p: int, q: int) -> tuple[Array, Array, Array]:
         if (p, q) not in cache:
-            dx = own[p][0][:, None] - nbr[q][0]
-            dy = own[p][1][:, None] - nbr[q][1]
+            dx, dy = mine[p][0] - theirs[q][0], mine[p][1] - theirs[q][1]
             cache[p, q] = (dx, dy, dx * dx + dy * dy)
         return cache[p, q]
 
     def dist2(p: int, q: int) -> Array:
         return pair(p, q)[2]
 
-    me = sim._Pts(*(v[:, None] for xy in own for v in xy), ctx.tx[:, None], ctx.ty[:, None])
-    them = sim._Pts(*(v for xy in nbr for v in xy), ctx.txN, ctx.tyN)
+    me = sim._Pts(*own, v.tx, v.ty)
+    them = sim._Pts(*nbr, v.tx_n, v.ty_n)
     dead, _, close2 = sim._deadlock_geometry(me, them, dist2)
-    m3 = ctx.nmask[:, :, None]
+    real = v.real[:, None]
     z_on2 = sim.Z_ON * sim.Z_ON
     touching = (dist2(2, 0) < z_on2) & (dist2(2, 1) < z_on2)
     zone2 = jnp.min(jnp.stack([dist2(p, q) for p in (0, 1, 2) for q in (2, 1)]), axis=0)
-    jac = kin.tip_jacobian(a, b, ctx.l1, ctx.l2)[:, None]  # (n, 1, B, 2, 2)
-    push_on, hits_on = _repulsion(pair, ctx.coefN, jac, m3, z_on2)
-    push_off, hits_off = _repulsion(pair, ctx.coefN, jac, m3, sim.Z_OFF * sim.Z_OFF)
-    min_d2 = motion.min_d2
-    for p, q in ((2, 2), (2, 1), (1, 1), (1, 2)):
-        min_d2 = jnp.minimum(min_d2, jnp.min(jnp.where(m3, dist2(p, q), jnp.inf), axis=1))
-    tip = pts[2]
-    to_target = jnp.sqrt((tip[..., 0] - ctx.tx) ** 2 + (tip[..., 1] - ctx.ty) ** 2)
-    return PairGeometry(
-        dead & m3, (close2 > sim.STOP_DEADLOCK**2) & m3, touching & m3, zone2,
-        push_on, push_off, hits_on, hits_off, min_d2, to_target,
-    )  # fmt: skip
+    pairs = tuple(pair(p, q) for p, q in ((2, 2), (2, 1), (1, 1), (1, 2)))
+    return SlotGeometry(
+        dead & real, (close2 > sim.STOP_DEADLOCK**2) & real, touching & real, zone2, pairs
+    )
 
 
-def _repulsion(pair, coef: Array, jac: Array, m3: Array, zone2: float) -> tuple[Array, Array]:
-    """Joint rates ``K_REP J^T sum_pairs w (x_i - x_j)`` of one slot, ``w = coef / (d^2 - 1)^2``
-    on the pairs (tip, tip), (tip, mid), (mid, mid) closer than the zone; and the guard's clamps."""
-    rate_a = rate_b = 0.0
-    hits = jnp.zeros(coef.shape, jnp.int32)
-    for p, q in ((2, 2), (2, 1), (1, 1)):
-        dx, dy, dd = pair(p, q)
-        act = m3 & (dd < zone2)
+def _repulsion(g: SlotGeometry, v: Visit, zone_off: Array) -> tuple[Array, Array, Array, Array]:
+    """The repulsion on robot i: ``F = sum_j sum_pairs w (x_i - x_j)``, ``w = coef / (d^2 - 1)^2``
+    on the pairs (tip, tip), (tip, mid), (mid, mid) closer than the zone each visit chose
+    (3.5 mm from an arrived, attracted neighbour, else 7.5 mm); the guard's clamps; and the
+    closest approach of tips and mid-arms.  Returns ``(fx, fy, hits, min_d2)``, ``(B,)`` each."""
+    real = v.real[:, None]
+    zone2 = jnp.where(zone_off, sim.Z_OFF * sim.Z_OFF, sim.Z_ON * sim.Z_ON)
+    fx = fy = 0.0
+    hits = jnp.zeros(v.ops.shape, jnp.int32)
+    for dx, dy, dd in g.pairs[:3]:
+        act = real & (dd < zone2)
         gap = dd - 1.0
-        hits = hits + (act & (gap < sim.GUARD_FLOOR)).astype(jnp.int32)
-        w = jnp.where(act, coef / jnp.maximum(gap, sim.GUARD_FLOOR) ** 2, 0.0)
-        rate_a = rate_a + w * (dx * jac[..., 0, 0] + dy * jac[..., 1, 0])
-        rate_b = rate_b + w * (dx * jac[..., 0, 1] + dy * jac[..., 1, 1])
-    return sim.K_REP * jnp.stack([rate_a, rate_b]), hits
+        hits = hits + jnp.sum(act & (gap < sim.GUARD_FLOOR), axis=0, dtype=jnp.int32)
+        w = jnp.where(act, v.coef_n / jnp.maximum(gap, sim.GUARD_FLOOR) ** 2, 0.0)
+        fx, fy = fx + jnp.sum(w * dx, axis=0), fy + jnp.sum(w * dy, axis=0)
+    min_d2 = jnp.min(jnp.stack([jnp.where(real, dd, jnp.inf) for _, _, dd in g.pairs]), axis=(0, 1))
+    return fx, fy, hits, min_d2
 
 
 def _where(mask: Array, new: Flags, old: Flags) -> Flags:
@@ -365,7 +372,12 @@ def _visit(k: Array, carry: tuple, v: Visit, t: Array) -> tuple:
     me, you = _end_deadlock(me, you, v, k)
     winner = me.pseudo > v.ops
     me, flag, leave, called = _status_change(me, you, v, k)
-    block = _release_partner(_set_row(block, k, you), v, leave, winner)
+    block = lax.cond(
+        jnp.any(leave),
+        lambda b: _release_partner(b, v, leave, winner),
+        lambda b: b,
+        _set_row(block, k, you),
+    )
     you = _row(block, k)
     zones = zones.at[k].set(~you.moving & you.attracted)
     status = jnp.where(called, flag, status)
@@ -414,8 +426,13 @@ def _chain(flags: Flags, start: Array, nbr: Array, real: Array) -> Flags:
     return lax.fori_loop(0, CHAIN_DEPTH_SEQ - 1, level, (flags, start))[0]
 
 
-def _turn(flags: Flags, v: Visit, t: Array, nbr: Array, real: Array) -> tuple[Flags, TurnResult]:
-    """Robot i's turn: visit every neighbour slot in order, then release its yielders."""
+def _turn(
+    flags: Flags, v: Visit, t: Array, pts: Points, nbr: Array, real: Array
+) -> tuple[Flags, TurnResult]:
+    """Robot i's turn: its geometry, the visit of every neighbour slot in order, the release
+    of its yielders, and the repulsion with the zones its visits chose."""
+    g = slot_geometry(Points(*(p[v.i] for p in pts)), Points(*(p[v.slots] for p in pts)), v)
+    v = v._replace(dead=g.dead, apart=g.apart, touching=g.touching, zone2=g.zone2)
     me = _row(flags, v.i)
     block = Flags(*(f[v.nbr] for f in flags))
     off = jnp.zeros(me.attracted.shape, bool)
@@ -424,15 +441,22 @@ def _turn(flags: Flags, v: Visit, t: Array, nbr: Array, real: Array) -> tuple[Fl
         0, v.nbr.shape[0], lambda k, c: _visit(k, c, v, t), carry
     )
     block, nxt = _release_yielders(block, v, released)
-    flags = Flags(
-        *(f.at[v.nbr].set(b).at[v.i].set(m) for f, b, m in zip(flags, block, me, strict=True))
-    )
+    flags = Flags(*(_write_rows(f, b, m, v) for f, b, m in zip(flags, block, me, strict=True)))
     flags = lax.cond(jnp.any(nxt >= 0), lambda f: _chain(f, nxt, nbr, real), lambda f: f, flags)
-    return flags, TurnResult(me.attracted, me.pair, me.pseudo, me.rt_x, me.rt_y, zones)
+    push = _repulsion(g, v, zones)
+    return flags, TurnResult(me.attracted, me.pair, me.pseudo, me.rt_x, me.rt_y, *push)
+
+
+def _write_rows(f: Array, block: Array, me: Array, v: Visit) -> Array:
+    """Rows ``v.nbr`` of ``f`` from ``block`` and row ``v.i`` from ``me``, one dynamic update
+    each (XLA updates a loop-carried buffer in place this way)."""
+    for k in range(block.shape[0]):
+        f = lax.dynamic_update_index_in_dim(f, block[k], v.nbr[k], 0)
+    return lax.dynamic_update_index_in_dim(f, me, v.i, 0)
 
 
 def layer_pass(
-    sctx: SequentialContext, flags: Flags, geo: PairGeometry, motion: Motion, t: Array
+    sctx: SequentialContext, flags: Flags, motion: Motion, t: Array
 ) -> tuple[Flags, TurnResult]:
     """Stage 2: every robot's turn in layout order (``lax.scan`` over robots).
 
@@ -442,6 +466,8 @@ def layer_pass(
     """
     ctx = sctx.base
     n = ctx.tx.shape[0]
+    pts = points(ctx, motion)
+    to_target = jnp.sqrt((pts.ex - ctx.tx) ** 2 + (pts.ey - ctx.ty) ** 2)
     fresh = jnp.where(
         t >= sim.MEAN_WINDOW + 1, jnp.sum(motion.buf_b, axis=0) / sim.MEAN_WINDOW, motion.mean_b
     )
@@ -450,16 +476,16 @@ def layer_pass(
     before = (ctx.nbr < jnp.arange(n, dtype=jnp.int32)[:, None])[:, :, None]
     visits = Visit(
         i=jnp.arange(n, dtype=jnp.int32), nbr=sctx.flag_nbr[:n], real=sctx.flag_real[:n],
-        dead=geo.dead, apart=geo.apart, touching=geo.touching, zone2=geo.zone2,
-        inter=ctx.nmask[:, :, None] & ctx.assigned[:, None] & ctx.assignedN,
+        slots=ctx.nbr, dead=None, apart=None, touching=None, zone2=None,
+        inter=ctx.nmask[:, :, None] & ctx.assigned[:, None] & ctx.assignedN, coef_n=ctx.coefN,
         ops=ctx.ops, ops_n=ctx.opsN, berr=jnp.abs(motion.b - ctx.bt),
         slow=slow_old, slow_n=jnp.where(before, slow_new[ctx.nbr], slow_old[ctx.nbr]),
-        to_target=geo.to_target, to_target_n=geo.to_target[ctx.nbr],
+        to_target=to_target, to_target_n=to_target[ctx.nbr],
         tx=ctx.tx, ty=ctx.ty, tx_n=ctx.txN, ty_n=ctx.tyN, assigned=ctx.assigned,
     )  # fmt: skip
 
     def turn(flags: Flags, v: Visit) -> tuple[Flags, TurnResult]:
-        return _turn(flags, v, t, sctx.flag_nbr, sctx.flag_real)
+        return _turn(flags, v, t, pts, sctx.flag_nbr, sctx.flag_real)
 
     return lax.scan(turn, flags, visits)
 
@@ -513,13 +539,14 @@ def _anti_stall(
 
 
 def advance(
-    ctx: sim.ControllerContext, motion: Motion, geo: PairGeometry, turns: TurnResult, t: Array,
+    ctx: sim.ControllerContext, motion: Motion, turns: TurnResult, t: Array,
     symmetric_dead_band: bool = False,
 ) -> Motion:  # fmt: skip
     """Stage 3: rates from the turns' flags, shaping, and the move to step t + 1."""
     va, vb, loser = _attraction(ctx, motion, turns)
-    push = jnp.sum(jnp.where(turns.zone_off[None], geo.push_off, geo.push_on), axis=2)
-    va, vb = va + push[0], vb + push[1]
+    jac = kin.tip_jacobian(motion.a, motion.b, ctx.l1, ctx.l2)
+    va = va + sim.K_REP * (turns.fx * jac[..., 0, 0] + turns.fy * jac[..., 1, 0])
+    vb = vb + sim.K_REP * (turns.fx * jac[..., 0, 1] + turns.fy * jac[..., 1, 1])
     away_a, away_b = _away_from_winner(ctx, motion, turns)
     va, vb = jnp.where(loser, va + away_a, va), jnp.where(loser, vb + away_b, vb)
     va, vb, add_a, add_b = _anti_stall(motion, va, vb, jnp.abs(motion.b - ctx.bt) > sim.STALL_FAR)
@@ -536,7 +563,6 @@ def advance(
     a, b = motion.a + sim.DT * va, motion.b + sim.DT * vb
     late = t >= sim.MEAN_WINDOW + 1
     crit = (jnp.abs(a - ctx.at) < sim.LABEL_TOL) & (jnp.abs(b - ctx.bt) < sim.LABEL_TOL)
-    hits = jnp.sum(jnp.where(turns.zone_off, geo.hits_off, geo.hits_on), axis=1)
     return Motion(
         a, b, va, vb,
         jnp.concatenate([motion.buf_a[1:], va[None]]), jnp.concatenate([motion.buf_b[1:], vb[None]]),
@@ -544,7 +570,7 @@ def advance(
         jnp.where(late, jnp.sum(motion.buf_b, axis=0) / sim.MEAN_WINDOW, motion.mean_b),
         add_a, add_b,
         jnp.where(crit, jnp.where(motion.conv_since < 0, t + 1, motion.conv_since), -1),
-        geo.min_d2, motion.hits + hits,
+        jnp.minimum(motion.min_d2, turns.min_d2), motion.hits + turns.hits,
     )  # fmt: skip
 
 
@@ -572,9 +598,8 @@ def step(
     sctx: SequentialContext, state: SequentialState, t: Array, symmetric_dead_band: bool = False
 ) -> SequentialState:
     """One update of 0.25 s in the original's order: geometry, the robots' turns, the move."""
-    geo = pair_geometry(sctx.base, state.motion)
-    flags, turns = layer_pass(sctx, state.flags, geo, state.motion, t)
-    motion = advance(sctx.base, state.motion, geo, turns, t, symmetric_dead_band)
+    flags, turns = layer_pass(sctx, state.flags, state.motion, t)
+    motion = advance(sctx.base, state.motion, turns, t, symmetric_dead_band)
     return SequentialState(motion, flags)
 
 
@@ -610,10 +635,8 @@ def simulate_sequential(
     *, n_steps: int = sim.N_STEPS, symmetric_dead_band: bool = False,
 ) -> sim.SimulationResult:  # fmt: skip
     """Run ``B`` configurations in the original's order; arguments as ``simulate_batch``."""
-    args = list(sim._prepare(targets, centers, l1, l2, priority, parity, assigned))
-    nbr, mask = original_neighbour_order(
-        np.asarray(args[2], np.float64), sim.neighbour_radius(l1, l2)
-    )
+    args = sim._prepare(targets, centers, l1, l2, priority, parity, assigned)
+    nbr, mask = original_neighbour_order(np.asarray(centers), sim.neighbour_radius(l1, l2))
     flag_nbr, flag_real = flag_slots(nbr, mask)
     return _simulate_jit(
         jnp.asarray(nbr), jnp.asarray(mask), jnp.asarray(flag_nbr), jnp.asarray(flag_real), *args[2:],
