@@ -24,7 +24,7 @@ import numpy as np
 
 from jaxknn.parallel import device_count, job_mesh, over_jobs, replicate
 from jaxknn.predict import Setting, probability, training_weights
-from jaxknn.search import History, NeighbourArrays, search
+from jaxknn.search import History, NeighbourArrays, over_configurations, search
 
 DEFAULT_CHUNK = 8
 
@@ -89,7 +89,7 @@ def _gamma_chunk(
                 result, weights[split], neighbours, setting.k, setting.alpha, setting.beta
             )
 
-        return jax.vmap(one)(test_targets, job_split)
+        return over_configurations(one, test_targets, job_split)
 
     run = over_jobs(jobs, mesh, n_shared=5, n_per_job=2)
     return run(history, neighbours, train_masks, weights, setting, test_targets, job_split)
@@ -166,7 +166,7 @@ def _counts_chunk(history, neighbours, test_targets, job_split, train_masks, k, 
         result = search(targets, train_masks[split], history, neighbours, k, localised)
         return result.hits[..., k - 1], result.valid[..., k - 1]
 
-    return jax.vmap(one)(test_targets, job_split)
+    return over_configurations(one, test_targets, job_split)
 
 
 def counts_for_jobs(
@@ -265,7 +265,7 @@ def _plan_chunk(history, neighbours, setting, test_targets, k_max, localised, me
             result = search(targets, train_mask, history, neighbours, k_max, localised)
             return probability(result, weights, neighbours, setting.k, setting.alpha, setting.beta)
 
-        return jax.vmap(one)(test_targets)
+        return over_configurations(one, test_targets)
 
     run = over_jobs(jobs, mesh, n_shared=3, n_per_job=1)
     return run(history, neighbours, setting, test_targets)

@@ -108,10 +108,43 @@ def neighbourhood_distances(distances: jax.Array, neighbours: NeighbourArrays) -
 _CHUNK_ELEMENTS = 8_000_000
 
 
+_BLOCK = 16  # training rows per block of the first selection stage
+
+
+def _block_best(blocks: jax.Array) -> jax.Array:
+    """Each block's first entry in ``lax.top_k(-x)``'s order (R, B, L) -> (R, B): its smallest
+    non-NaN value, NaN where all are NaN (top_k ranks NaN after +inf)."""
+    nan = jnp.isnan(blocks)
+    best = jnp.min(jnp.where(nan, jnp.inf, blocks), axis=-1)
+    return jnp.where(jnp.all(nan, axis=-1), jnp.nan, best)
+
+
 def smallest_rows(delta: jax.Array, k: int) -> jax.Array:
     """Column indices of the ``k`` smallest entries of each row of ``delta`` (R, N), ascending,
-    ties to the lower column (``lax.top_k`` keeps the lower index first among equal values)."""
-    return jax.lax.top_k(-delta, k)[1]
+    ties to the lower column, NaN after +inf: exactly ``lax.top_k(-delta, k)[1]``, by a bounded
+    two-stage selection.
+
+    Stage 1 splits the columns into blocks of ``_BLOCK`` and keeps the k blocks whose best
+    entry ranks first (ties to the lower block). Every one of the k smallest entries lies in
+    them: an entry e of another block b ranks after best(b), which ranks after each kept
+    block's best (or ties it, the kept block being the lower one, so its best ranks before e);
+    k entries rank before e.
+    Stage 2 is ``top_k`` over the kept blocks' k * _BLOCK entries in column order. Work and
+    memory beyond the distances: R * (N / _BLOCK + k * _BLOCK), not R * N log k. On a CPU
+    backend one ``top_k`` is used instead (measured faster there); the rows are the same."""
+    rows, n = delta.shape
+    n_blocks = -(-n // _BLOCK)
+    if n_blocks <= 2 * k or jax.default_backend() == "cpu":  # XLA's CPU TopK is faster there
+        return jax.lax.top_k(-delta, k)[1]
+    pad = n_blocks * _BLOCK - n  # NaN padding ranks after every real entry, NaN included
+    padded = jnp.pad(delta, ((0, 0), (0, pad)), constant_values=jnp.nan)
+    blocks = padded.reshape(rows, n_blocks, _BLOCK)
+    minima = _block_best(blocks)
+    kept = jnp.sort(jax.lax.top_k(-minima, k)[1], axis=-1)  # (R, k) blocks, in column order
+    values = jnp.take_along_axis(blocks, kept[..., None], axis=1).reshape(rows, k * _BLOCK)
+    columns = (kept[..., None] * _BLOCK + jnp.arange(_BLOCK)).reshape(rows, k * _BLOCK)
+    best = jax.lax.top_k(-values, k)[1]
+    return jnp.take_along_axis(columns, best, axis=-1)
 
 
 def _merge_smallest(
@@ -233,6 +266,15 @@ def nearest_rows(
     if native.only_cpus():  # nothing to choose: one branch to trace and compile, not two
         return fused(test_targets, train_mask)
     return jax.lax.platform_dependent(test_targets, train_mask, cpu=fused, default=xla)
+
+
+def over_configurations(function, *arrays):
+    """``vmap(function)(*arrays)`` over the leading axis, except on the XLA path of a CPU, where
+    one configuration at a time (``lax.map``) keeps each (n, N) Delta small (a paper-scale
+    cross-validation measured 1.2-1.3x faster than a batch there). The same values either way."""
+    if native.available() or jax.default_backend() != "cpu":
+        return jax.vmap(function)(*arrays)
+    return jax.lax.map(lambda item: function(*item), arrays)
 
 
 def _cumulative(flags: jax.Array) -> jax.Array:

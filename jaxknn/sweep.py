@@ -36,7 +36,7 @@ from jaxknn.metrics import (
 )
 from jaxknn.parallel import device_count, job_mesh, over_jobs, replicate
 from jaxknn.predict import robot_probability, robot_view, training_weights
-from jaxknn.search import History, NeighbourArrays, search
+from jaxknn.search import History, NeighbourArrays, over_configurations, search
 
 
 class GridTooLarge(ValueError):
@@ -219,7 +219,7 @@ def _sweep_chunk(
             result = search(targets, train_masks[split], history, neighbours, k_max, localised)
             return robot_view(result, neighbours)  # each (n, M, k_max)
 
-        hits, valid = jax.vmap(one)(test_targets)
+        hits, valid = over_configurations(one, test_targets)
         parts = zip(robots, (grid_alpha, grid_beta), codes, group_counts, strict=True)
         if native.available() and native.only_cpus():
             w = jnp.broadcast_to(weights[split], (len(test_targets), weights.shape[1]))

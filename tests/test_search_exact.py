@@ -84,3 +84,24 @@ def test_search_equals_plain_top_k(kind, n, n_configs, tied, localised, dtype, p
         fast = jax.jit(jax.vmap(lambda t, m, k=k: search(t, m, hist, nb, k, localised)))
         slow = jax.jit(jax.vmap(lambda t, m, k=k: plain_search(t, m, hist, nb, k, localised)))
         _assert_same(fast(tests, masks), slow(tests, masks))
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_two_stage_selection_is_top_k(dtype, monkeypatch):
+    """The accelerators' bounded two-stage selection (forced here on the CPU) gives exactly
+    lax.top_k's columns on random, tied, +inf and NaN rows, in any block layout."""
+    from jaxknn import search
+
+    monkeypatch.setattr(search.jax, "default_backend", lambda: "gpu")
+    rng = np.random.default_rng(11)
+    for trial in range(60):
+        rows, n = int(rng.integers(1, 5)), int(rng.integers(2, 900))
+        k = int(rng.integers(1, max(2, n // 40)))  # n / 16 blocks > 2 k: both stages run
+        kind = trial % 4
+        delta = rng.integers(0, 4, (rows, n)).astype(dtype) if kind == 1 else rng.random((rows, n))
+        if kind >= 2:
+            delta[rng.random((rows, n)) < 0.3] = np.inf
+            delta[rng.random((rows, n)) < (0.2 if kind == 2 else 0.9)] = np.nan
+        delta = jnp.asarray(delta.astype(dtype))
+        expected = np.asarray(jax.lax.top_k(-delta, k)[1])
+        np.testing.assert_array_equal(np.asarray(search.smallest_rows(delta, k)), expected)

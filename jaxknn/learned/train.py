@@ -256,8 +256,9 @@ def _fit(params, graph, train_data, val_data, rate, key, config, plan: Schedule,
     best, best_loss, since_best, history = trainable, np.inf, 0, []
     batches = _batches(key, len(train_data.targets), plan.batch_size, plan.total_steps)
     for index, rows in enumerate(batches):
-        trainable, opt_state, loss = _step(trainable, opt_state, scaling, graph,
-                                           device.rows(rows), rate, config, plan.total_steps)
+        trainable, opt_state, loss = _step(
+            trainable, opt_state, scaling, graph, device.rows(rows), rate, config, plan.total_steps
+        )
         if (index + 1) % plan.check_every and index + 1 < plan.total_steps:
             continue
         if not np.isfinite(float(loss)):
