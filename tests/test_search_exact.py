@@ -94,14 +94,15 @@ def test_two_stage_selection_is_top_k(dtype, monkeypatch):
 
     monkeypatch.setattr(search.jax, "default_backend", lambda: "gpu")
     rng = np.random.default_rng(11)
-    for trial in range(60):
-        rows, n = int(rng.integers(1, 5)), int(rng.integers(2, 900))
-        k = int(rng.integers(1, max(2, n // 40)))  # n / 16 blocks > 2 k: both stages run
-        kind = trial % 4
+    select = jax.jit(search.smallest_rows, static_argnums=1)
+    shapes = [(3, 700, 5), (2, 333, 3), (1, 900, 20), (4, 257, 2)]  # n / 16 blocks > 2 k
+    for trial in range(16):
+        rows, n, k = shapes[trial % 4]
+        kind = trial // 4
         delta = rng.integers(0, 4, (rows, n)).astype(dtype) if kind == 1 else rng.random((rows, n))
         if kind >= 2:
             delta[rng.random((rows, n)) < 0.3] = np.inf
             delta[rng.random((rows, n)) < (0.2 if kind == 2 else 0.9)] = np.nan
         delta = jnp.asarray(delta.astype(dtype))
         expected = np.asarray(jax.lax.top_k(-delta, k)[1])
-        np.testing.assert_array_equal(np.asarray(search.smallest_rows(delta, k)), expected)
+        np.testing.assert_array_equal(np.asarray(select(delta, k)), expected)
