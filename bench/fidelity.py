@@ -1,6 +1,7 @@
 """Agreement with the original MOONS simulator, robot by robot, and the chaos floor.
 
-    python bench/fidelity.py [--order sequential synchronous] [--sets 114 487] [--json OUT]
+    python bench/fidelity.py [--order sequential synchronous sequential-float64]
+                             [--sets 114 487] [--no-chaos] [--json OUT]
 
 For each reference set of ``tests/data/reference/`` (targets and labels from the original's
 ``pa_dnf.py``), simulates the same targets with jaxknn and reports: the share of robots whose
@@ -24,17 +25,22 @@ import numpy as np
 
 from jaxknn import dataset
 from jaxknn import simulate as sim
+from jaxknn.simulator import sequential as seq
 
 REFERENCE = Path(__file__).resolve().parents[1] / "tests" / "data" / "reference"
 SETS = {"114": "moons114_original_50.h5", "487": "moons487_original_36.h5"}
 
 
 def run(swarm: dataset.Swarm, targets: np.ndarray, order: str) -> tuple[np.ndarray, float]:
-    """Our labels ``(B, n)`` for ``targets`` and the seconds they took (compilation included)."""
+    """Our labels ``(B, n)`` for ``targets`` and the seconds they took (compilation included).
+
+    ``order`` is ``sequential``, ``synchronous`` or ``sequential-float64``."""
     t0 = time.perf_counter()
-    result = sim.simulate_batch(
-        targets, swarm.centers, swarm.alpha_arm_mm, swarm.beta_arm_mm, order=order
-    )
+    geometry = (swarm.centers, swarm.alpha_arm_mm, swarm.beta_arm_mm)
+    if order == "sequential-float64":
+        result = seq.simulate_sequential(targets, *geometry, precision="float64")
+    else:
+        result = sim.simulate_batch(targets, *geometry, order=order)
     labels = np.asarray(result.converged)
     return labels, time.perf_counter() - t0
 
@@ -106,7 +112,12 @@ def markdown(rows: list[dict]) -> str:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--order", nargs="+", default=["sequential", "synchronous"])
+    p.add_argument(
+        "--order",
+        nargs="+",
+        default=["sequential", "synchronous"],
+        choices=["sequential", "synchronous", "sequential-float64"],
+    )
     p.add_argument("--sets", nargs="+", default=list(SETS), choices=list(SETS))
     p.add_argument("--no-chaos", action="store_true", help="skip the perturbed runs")
     p.add_argument("--json", type=Path)

@@ -10,11 +10,19 @@ read).  ``simulate_batch`` is the public entry for arrays, ``simulate_to_file`` 
 chunked HDF5 writer of ``jaxknn.swarm/1`` files.  The step itself is public too, for use inside
 a caller's own ``jit`` / ``vmap`` / ``lax.scan``: ``controller_context`` (the fixed part of a
 run, a ``ControllerContext``), ``initial_state`` (a ``ControllerState``), ``controller_step``
-(one update) and ``controller_result`` (labels of the final state); ``simulate_batch`` is
-exactly these four composed.
+(one update) and ``controller_result`` (labels of the final state) of the synchronous order;
+``simulate_batch(order="synchronous")`` is exactly these four composed.
 
-Controller, per robot ``i`` and step ``t`` (synchronous: everything reads step ``t``)
------------------------------------------------------------------------------------
+Two update orders.  ``order="sequential"`` (the default, ``jaxknn.simulator.sequential``) is
+the original's: robots one by one in layout order, every flag of the priority layer changed in
+place; on the original's own target sets its labels agree with the original's on about 98 % of
+robots (``bench/fidelity.py``).  ``order="synchronous"`` is this module's ``controller_step``:
+every robot reads step ``t`` of every flag (reading 9); it vectorises best and agrees on about
+85 %.  The rules below are common to both; readings 16-19 of the sequential module add the
+original's order and its quirks.
+
+Controller, per robot ``i`` and step ``t``
+-------------------------------------------
 * Attraction, per joint: ``-0.2 sign(q - q*) (p + 1.8) / 2`` while ``|q - q*|`` exceeds 0.019 rad
   (first joint) / 0.025 rad (second); ``p`` the (pseudo-)priority; off while yielding.
 * Repulsion from every robot ``j`` whose centre is closer than ``2 (l1 + l2) + 7.5`` mm, on the
@@ -60,8 +68,8 @@ Readings (where the spec or the original leaves a choice)
 8. Arrived.  A robot is arrived once ``|b - b*| < 0.025``; it stops being arrived once
    ``|b - b*| > 0.035`` *and* it is attracted (the original's hysteresis).  "Arrived" is
    computed with the layer off too, because the repulsion zone (3.5 vs 7.5 mm) depends on it.
-9. Synchronous priority layer.  The original updates robots one by one, flags in place.  Here
-   each step first updates the layer's state from the positions at ``t`` and the flags of
+9. Synchronous priority layer (``order="synchronous"`` only; the sequential order follows
+   the original).  The original updates robots one by one, flags in place.  Here each step first updates the layer's state from the positions at ``t`` and the flags of
    ``t - 1`` (all robots at once), then computes every rate from the new flags.  The layer's
    update runs in this fixed order: arrived -> end of deadlocks -> new deadlocks -> yielding
    -> chain release -> deadlock pairs made mutual.  Robot order never matters except where the
@@ -782,15 +790,15 @@ _STATIC = ("l1", "l2", "priority_layer", "n_steps", "symmetric_dead_band", "anti
 
 def _context_arrays(nbr, nmask, centers, targets, priority, parity, assigned, *, l1, l2):
     """``ControllerContext`` of batch-major inputs: targets ``(B, n, 2)``, the others ``(B, n)``."""
-    c = centers.astype(jnp.float32)
+    c = centers  # float32 (float64 for the sequential order's float64 runs)
     folded = kin.folded_tip(c, l1, l2)
-    tgt = jnp.where(assigned[..., None], targets.astype(jnp.float32), folded[None])
+    tgt = jnp.where(assigned[..., None], targets.astype(c.dtype), folded[None])
     at, bt = kin.inverse(c[None], tgt, l1, l2, parity)
     at = jnp.where(assigned, at, 0.0)
     bt = jnp.where(assigned, bt, 0.0)
     return _context_from_robot_major(
         nbr, nmask, c[:, 0:1], c[:, 1:2], tgt[..., 0].T, tgt[..., 1].T, at.T, bt.T,
-        priority.astype(jnp.float32).T, assigned.T, l1=l1, l2=l2,
+        priority.astype(c.dtype).T, assigned.T, l1=l1, l2=l2,
     )  # fmt: skip
 
 

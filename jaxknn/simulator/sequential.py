@@ -43,6 +43,7 @@ import numpy as np
 from jax import Array, lax
 
 from .. import kinematics as kin
+from ..compat import enable_x64
 from .. import simulate as sim
 
 CHAIN_DEPTH_SEQ = 8
@@ -579,14 +580,15 @@ def initial_state(sctx: SequentialContext) -> SequentialState:
     arrived, no memory, no pair, pseudo-priority = priority, repulsive target (0, 0))."""
     ctx = sctx.base
     n, batch = ctx.tx.shape
-    z = jnp.zeros((n, batch), jnp.float32)
-    buf = jnp.zeros((sim.MEAN_WINDOW + 1, n, batch), jnp.float32)
+    dtype = ctx.tx.dtype
+    z = jnp.zeros((n, batch), dtype)
+    buf = jnp.zeros((sim.MEAN_WINDOW + 1, n, batch), dtype)
     motion = Motion(
         z, z, z, z, buf, buf, z, z, z, z, jnp.full((n, batch), -1, jnp.int32),
-        jnp.full((n, batch), jnp.inf, jnp.float32), jnp.zeros((n, batch), jnp.int32),
+        jnp.full((n, batch), jnp.inf, dtype), jnp.zeros((n, batch), jnp.int32),
     )  # fmt: skip
-    f = jnp.zeros((n + 1, batch), jnp.float32)
-    pseudo = jnp.concatenate([ctx.ops, jnp.ones((1, batch), jnp.float32)])
+    f = jnp.zeros((n + 1, batch), dtype)
+    pseudo = jnp.concatenate([ctx.ops, jnp.ones((1, batch), dtype)])
     flags = Flags(
         jnp.ones((n + 1, batch), bool), jnp.full((n + 1, batch), -1, jnp.int32), f,
         jnp.ones((n + 1, batch), bool), jnp.zeros((n + 1, batch), jnp.int32), pseudo, f, f,
@@ -632,13 +634,28 @@ def _simulate_jit(
 
 def simulate_sequential(
     targets, centers, l1: float, l2: float, priority=None, parity=None, assigned=None,
-    *, n_steps: int = sim.N_STEPS, symmetric_dead_band: bool = False,
+    *, n_steps: int = sim.N_STEPS, symmetric_dead_band: bool = False, precision: str = "float32",
 ) -> sim.SimulationResult:  # fmt: skip
-    """Run ``B`` configurations in the original's order; arguments as ``simulate_batch``."""
-    args = sim._prepare(targets, centers, l1, l2, priority, parity, assigned)
+    """Run ``B`` configurations in the original's order; arguments as ``simulate_batch``.
+
+    ``precision="float64"`` runs the whole controller in float64 (as the original's Python
+    floats), with JAX's x64 mode on for the call; the result's arrays are then NumPy.
+    """
+    if precision not in ("float32", "float64"):
+        raise ValueError(f"precision must be float32 or float64, got {precision!r}")
     nbr, mask = original_neighbour_order(np.asarray(centers), sim.neighbour_radius(l1, l2))
     flag_nbr, flag_real = flag_slots(nbr, mask)
-    return _simulate_jit(
-        jnp.asarray(nbr), jnp.asarray(mask), jnp.asarray(flag_nbr), jnp.asarray(flag_real), *args[2:],
-        l1=float(l1), l2=float(l2), n_steps=int(n_steps), symmetric_dead_band=bool(symmetric_dead_band),
-    )  # fmt: skip
+    static = dict(l1=float(l1), l2=float(l2), n_steps=int(n_steps),
+                  symmetric_dead_band=bool(symmetric_dead_band))  # fmt: skip
+    slots = (jnp.asarray(nbr), jnp.asarray(mask), jnp.asarray(flag_nbr), jnp.asarray(flag_real))
+    if precision == "float32":
+        args = sim._prepare(targets, centers, l1, l2, priority, parity, assigned)
+        return _simulate_jit(*slots, *args[2:], **static)
+    with enable_x64():
+        args = sim._prepare(targets, centers, l1, l2, priority, parity, assigned)
+        wide = (
+            jnp.asarray(np.asarray(centers), jnp.float64),
+            jnp.asarray(np.asarray(targets), jnp.float64),
+        )
+        result = _simulate_jit(*slots, *wide, *args[4:], **static)
+        return sim.SimulationResult(*(np.asarray(x) for x in result))
