@@ -266,6 +266,145 @@ def predict_latency(folder: Path) -> dict:
     }
 
 
+SECTION = "## Whole commands at paper scale"
+
+
+def _timed_command(args: list[str], env: dict | None = None) -> float:
+    start = time.perf_counter()
+    subprocess.run(args, check=True, capture_output=True, env=dict(os.environ, **(env or {})))
+    return time.perf_counter() - start
+
+
+def _median(values) -> float:
+    return float(np.median(values))
+
+
+def whole_commands(dataset: Path, folder: Path, repeats: int) -> list[str]:
+    """Whole ``jaxknn`` commands as a user runs them (wall time of the process, from outside)
+    beside the seconds they report, and the NumPy opponent, all in this one run."""
+    from bench.numpy_vectorised import Model
+    from jaxknn.dataset import Swarm, read_swarm, write_swarm
+    from jaxknn.layout import neighbourhoods
+
+    jaxknn = str(Path(sys.executable).with_name("jaxknn"))
+    swarm = read_swarm(dataset, require_labels=True)
+    geometry = dict(centers=swarm.centers, pitch_mm=swarm.pitch_mm,
+                    alpha_arm_mm=swarm.alpha_arm_mm, beta_arm_mm=swarm.beta_arm_mm)  # fmt: skip
+    plan, small = folder / "plan.h5", folder / "small.h5"
+    write_swarm(plan, Swarm(targets=swarm.targets[:1], **geometry))
+    write_swarm(small, swarm.rows(np.arange(300)))
+    model = folder / "model.h5"
+    subprocess.run([jaxknn, "train", str(small), "-o", str(model), "--epochs", "1", "--quiet"],
+                   check=True, capture_output=True)  # fmt: skip
+    data = str(dataset)
+    lines = [SECTION, ""]
+    load_before = open("/proc/loadavg").read().split()[:3]
+
+    def evaluate(*extra) -> tuple[list, list]:
+        walls, inside = [], []
+        for r in range(repeats):
+            out = folder / f"e{r}.json"
+            walls.append(_timed_command([jaxknn, "evaluate", data, "--k", "64", "--quiet",
+                                         "--json", str(out), *extra]))  # fmt: skip
+            inside.append(json.loads(out.read_text())["seconds"])
+        return walls, inside
+
+    rows = []
+    walls, inside = evaluate()
+    rows.append(("`jaxknn evaluate DATA --k 64` (default: `--baselines cheap`)", walls, inside))
+    evaluate_wall = _median(walls)
+    walls, inside = evaluate("--baselines", "all")
+    rows.append(("`jaxknn evaluate DATA --k 64 --baselines all`", walls, inside))
+    grid = [
+        "--k",
+        "1:64",
+        "--alpha",
+        "0.8:1.2:0.01",
+        "--beta",
+        "0.8:1.2:0.01",
+        "--q",
+        "0.4:0.6:0.01",
+    ]
+    sweep = [jaxknn, "sweep", data, *grid, "--quiet"]
+    sweep_walls = [_timed_command(sweep) for _ in range(repeats)]
+    rows.append(("`jaxknn sweep DATA` issue 4's grid (2 259 264 points)", sweep_walls, None))
+    out_walls = []
+    for _ in range(repeats):  # one file at a time: each is about 0.4 GB
+        out_walls.append(_timed_command([*sweep, "--out", str(folder / "sweep.h5")]))
+        (folder / "sweep.h5").unlink()
+    rows.append(("the same sweep with `--out FILE.h5` (mean / std arrays)", out_walls, None))
+    tune_walls = [_timed_command([jaxknn, "tune", data, "--k", "51", "--quiet"])]
+    rows.append(("`jaxknn tune DATA --k 51`", tune_walls, None))
+    predict = [jaxknn, "predict", "--history", data, "--plan", str(plan), "--quiet"]
+    by_model = [jaxknn, "predict", "--model", str(model), "--plan", str(plan), "--quiet"]
+    _timed_command(predict), _timed_command(by_model)  # warm: caches filled once
+    timings = {"predict": [], "model": [], "import": []}
+    for _ in range(max(5, 2 * repeats)):  # interleaved, so load changes hit all three alike
+        timings["predict"].append(_timed_command(predict))
+        timings["model"].append(_timed_command(by_model))
+        timings["import"].append(_timed_command([sys.executable, "-c", "import jax"]))
+    nbhd = neighbourhoods(swarm.centers, swarm.pitch_mm)
+    opponent = Model(swarm.targets, swarm.converged, swarm.assigned, nbhd)
+    mask = np.ones(swarm.n_configs, bool)
+    mask[:51] = False
+    numpy_times = []
+    for j in range(5):
+        start = time.perf_counter()
+        opponent.predict(swarm.targets[51 + j], mask, 64)
+        numpy_times.append(time.perf_counter() - start)
+    numpy_cv = _median(numpy_times) * 15 * 51
+    load_after = open("/proc/loadavg").read().split()[:3]
+    lines += [
+        f"`python bench/run.py --commands` on `{dataset.name}` ({swarm.n_robots} robots, "
+        f"{swarm.n_configs} configurations, 15 x 51, seed 0), {time.strftime('%Y-%m-%d %H:%M')}; "
+        f"load average before / after {' '.join(load_before)} / {' '.join(load_after)}. Whole = "
+        "wall time of the process measured from outside (`time.perf_counter` around "
+        "`subprocess.run`), medians of the runs listed; reported = the `seconds` of the "
+        "command's JSON (the cross-validation alone).",
+        "",
+        "| command | whole (s) | runs (s) | reported (s) | whole / reported |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for label, walls, inside in rows:
+        reported = "" if inside is None else f"{_median(inside):.2f}"
+        ratio = "" if inside is None else f"{_median(walls) / _median(inside):.2f}"
+        runs = ", ".join(f"{w:.2f}" for w in walls)
+        lines.append(f"| {label} | {_median(walls):.2f} | {runs} | {reported} | {ratio} |")
+    diffs = {name: _median(np.subtract(timings[name], timings["import"]))
+             for name in ("predict", "model")}  # fmt: skip
+    lines += [
+        "",
+        f"- sweep / evaluate (whole commands): {_median(sweep_walls) / evaluate_wall:.2f}; with "
+        f"`--out`: {_median(out_walls) / evaluate_wall:.2f}.",
+        f"- `jaxknn predict --history DATA --plan PLAN --quiet` (one plan configuration, warm): "
+        f"{_median(timings['predict']):.2f} s; `predict --model MODEL --plan PLAN --quiet`: "
+        f'{_median(timings["model"]):.2f} s; `python -c "import jax"`: '
+        f"{_median(timings['import']):.2f} s (medians of {len(timings['import'])} interleaved "
+        f"runs). Median excess over `import jax`: {diffs['predict']:.2f} s (k-NN), "
+        f"{diffs['model']:.2f} s (model).",
+        f"- NumPy opponent (bench/numpy_vectorised.py: float32, argpartition, blocks of 512 "
+        f"rows), same run: {_median(numpy_times):.3f} s per test configuration, "
+        f"{numpy_cv:.0f} s for 15 x 51 (extrapolated from 5); the whole default evaluate is "
+        f"{numpy_cv / evaluate_wall:.1f}x faster, its cross-validation "
+        f"{numpy_cv / _median(rows[0][2]):.1f}x.",
+        "",
+    ]
+    return lines
+
+
+def write_section(lines: list[str]) -> None:
+    """Replace (or append) the whole-commands section of RESULTS.md, leaving the others."""
+    path = HERE / "RESULTS.md"
+    text = path.read_text() if path.exists() else "# Benchmark results\n"
+    if SECTION in text:
+        head, rest = text.split(SECTION, 1)
+        tail = rest[rest.find("\n## ") :] if "\n## " in rest else ""
+        text = head + "\n".join(lines) + tail
+    else:
+        text = text.rstrip("\n") + "\n\n" + "\n".join(lines)
+    path.write_text(text if text.endswith("\n") else text + "\n")
+
+
 def machine_limits():
     a = np.ones(64 * 1024 * 1024 // 4, np.float32)  # 64 MiB
     b = np.empty_like(a)
@@ -297,10 +436,25 @@ def main():
         help="host devices for JAX (test configurations are split over them; default: cores)",
     )  # fmt: skip
     parser.add_argument("--one")
+    parser.add_argument(
+        "--commands", action="store_true",
+        help="only the whole commands at paper scale (datasets/moons487_10100.h5): their section "
+        "of RESULTS.md",
+    )  # fmt: skip
+    parser.add_argument("--repeats", type=int, default=3, help="runs per command (--commands)")
     args = parser.parse_args()
     DEVICES[0] = args.devices
     if args.one:
         print(json.dumps(one(json.loads(args.one))))
+        return
+    if args.commands:
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as scratch:
+            lines = whole_commands(ROOT / "datasets" / "moons487_10100.h5", Path(scratch),
+                                   args.repeats)  # fmt: skip
+        write_section(lines)
+        print("\n".join(lines))
         return
     quick = args.quick
     reps = 3 if quick else 5
@@ -400,7 +554,7 @@ def main():
     lines += [
         "# Benchmark results",
         "",
-        f"Command: `cd /work/main && /work/venv/bin/{command}`"
+        f"Command: `{command}`"
         f" ({'quick: fewer iterations and repetitions' if quick else 'full run'}), "
         f"{time.strftime('%Y-%m-%d %H:%M')}, took {time.time() - started:.0f} s.",
         "",
