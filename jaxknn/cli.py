@@ -259,7 +259,12 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
     from jaxknn.report import print_evaluation, progress
 
     path = _dataset_arg(args)
-    swarm = read_swarm(path, require_labels=True)
+    if args.predictor == "knn" and args.plots is None:  # targets and labels are all it needs
+        from jaxknn.history_cache import read_history, to_swarm
+
+        swarm = to_swarm(read_history(path))
+    else:
+        swarm = read_swarm(path, require_labels=True)
     if args.test_size >= swarm.n_configs:
         raise UsageError(
             f"--test-size {args.test_size} leaves no training set ({swarm.n_configs} "

@@ -72,6 +72,25 @@ def from_swarm(swarm) -> RobotMajor:
     )
 
 
+def to_swarm(history: RobotMajor):
+    """A labelled :class:`jaxknn.dataset.Swarm` of the same targets and labels (configuration-
+    major again), for the k-NN's cross-validation. Parity and priority are not kept in the
+    cache: they take their format defaults here, so use :func:`jaxknn.dataset.read_swarm`
+    where they matter (the learned predictor, figures)."""
+    from jaxknn.dataset import Swarm
+
+    return Swarm(
+        targets=np.stack([history.x.T, history.y.T], axis=-1),
+        centers=np.asarray(history.centers),
+        pitch_mm=history.pitch_mm,
+        alpha_arm_mm=history.alpha_arm_mm,
+        beta_arm_mm=history.beta_arm_mm,
+        converged=np.ascontiguousarray(history.converged.T),
+        assigned=np.ascontiguousarray(history.assigned.T),
+        generator="(read through jaxknn.history_cache)",
+    )
+
+
 def cache_folder() -> tuple[Path | None, bool]:
     """(folder, keep every size): ``$JAXKNN_HISTORY_CACHE`` (every size) or the default folder
     (large histories only); ``(None, False)`` when turned off."""

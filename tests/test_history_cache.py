@@ -85,5 +85,22 @@ def test_predict_from_the_cache_is_the_same(tmp_path, monkeypatch, capsys):
     capsys.readouterr()
 
 
+def test_evaluate_from_the_cache_is_the_same(tmp_path, monkeypatch, capsys):
+    data = tmp_path / "d.h5"
+    write_foreign(data)
+    argv = ["evaluate", str(data), "--k", "5", "--iterations", "3", "--test-size", "8", "--quiet"]
+    monkeypatch.setenv("JAXKNN_HISTORY_CACHE", "off")
+    assert main([*argv, "--json", str(tmp_path / "file.json")]) == 0
+    monkeypatch.setenv("JAXKNN_HISTORY_CACHE", str(tmp_path / "cache"))
+    for name in ("stored", "cached"):
+        assert main([*argv, "--json", str(tmp_path / f"{name}.json")]) == 0
+    results = [
+        json.loads((tmp_path / f"{n}.json").read_text()) for n in ("file", "stored", "cached")
+    ]
+    for key in ("metrics", "observation", "baselines"):
+        assert results[0][key] == results[1][key] == results[2][key]
+    capsys.readouterr()
+
+
 def test_parser_default_epochs_is_the_trainers():
     assert DEFAULT_EPOCHS == TrainConfig().epochs
