@@ -292,8 +292,8 @@ def test_evaluate_runs_the_learned_predictor_on_the_same_splits(tmp_path):
     out = tmp_path / "e.json"
     argv = ["evaluate", str(history), "--predictor", "learned", "--iterations", "2",
             "--test-size", "10", "--epochs", "1", "--no-baselines", "--quiet", "--json", str(out),
-            "--plots", str(tmp_path)]
-    assert main(argv) == 0  # fmt: skip
+            "--plots", str(tmp_path)]  # fmt: skip
+    assert main(argv) == 0
     payload = json.loads(out.read_text())
     learned = payload["learned"]
     assert learned["iterations"] == 2 and learned["epochs"] == 1
