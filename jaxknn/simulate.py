@@ -69,8 +69,9 @@ Readings (where the spec or the original leaves a choice)
    ``|b - b*| > 0.035`` *and* it is attracted (the original's hysteresis).  "Arrived" is
    computed with the layer off too, because the repulsion zone (3.5 vs 7.5 mm) depends on it.
 9. Synchronous priority layer (``order="synchronous"`` only; the sequential order follows
-   the original).  The original updates robots one by one, flags in place.  Here each step first updates the layer's state from the positions at ``t`` and the flags of
-   ``t - 1`` (all robots at once), then computes every rate from the new flags.  The layer's
+   the original).  The original updates robots one by one, flags in place.  Here each step
+   first updates the layer's state from the positions at ``t`` and the flags of ``t - 1``
+   (all robots at once), then computes every rate from the new flags.  The layer's
    update runs in this fixed order: arrived -> end of deadlocks -> new deadlocks -> yielding
    -> chain release -> deadlock pairs made mutual.  Robot order never matters except where the
    original breaks ties by order; there the lower index wins (see 11, 12).
@@ -878,6 +879,7 @@ def simulate_batch(
     symmetric_dead_band: bool = False,
     anti_stall: str = "original",
     order: str = "sequential",
+    precision: str = "float32",
 ) -> SimulationResult:
     """Run the DNF controller on ``B`` configurations of one swarm.
 
@@ -887,7 +889,9 @@ def simulate_batch(
     ``order="sequential"`` updates the robots one by one in layout order with every flag of
     the priority layer in place, as the original (``jaxknn.simulator.sequential``); the
     synchronous order reads step ``t`` of every flag.  Without the priority layer the two
-    orders are the same controller, and the synchronous step runs.
+    orders are the same controller, and the synchronous step runs.  ``precision="float64"``
+    (sequential order only) computes in float64 as the original does: it agrees with the
+    original on more robots (99.0 % against 98.2 % on its 114-robot set) at a higher cost.
     The synchronous run, step by step: ``controller_context``, ``initial_state``,
     ``controller_step`` (``n_steps`` times) and ``controller_result``.
     """
@@ -899,8 +903,10 @@ def simulate_batch(
 
         return simulate_sequential(
             targets, centers, l1, l2, priority, parity, assigned,
-            n_steps=n_steps, symmetric_dead_band=symmetric_dead_band,
+            n_steps=n_steps, symmetric_dead_band=symmetric_dead_band, precision=precision,
         )  # fmt: skip
+    if precision != "float32":
+        raise ValueError("precision='float64' needs order='sequential' with the priority layer")
     args = _prepare(targets, centers, l1, l2, priority, parity, assigned, anti_stall)
     return _simulate_jit(
         *args,
@@ -974,6 +980,7 @@ def simulate_to_file(
     on_chunk: Callable[[int, int], None] | None = None,
     compression: str = "gzip",
     order: str = "sequential",
+    precision: str = "float32",
 ) -> str:
     """Simulate a dataset into ``path`` (``jaxknn.swarm/1``), chunk by chunk, resumably.
 
@@ -1033,6 +1040,7 @@ def simulate_to_file(
         "pitch": float(pitch),
         "priority_layer": bool(priority_layer),
         "order": order,
+        "precision": precision,
         "batch": int(batch),
         "centers": _digest(centers),
         "plan": None
@@ -1046,7 +1054,10 @@ def simulate_to_file(
     }
     fp_json = json.dumps(fingerprint, sort_keys=True)
     layer = "on" if priority_layer else "off"
-    generator = f"jaxknn.simulate {GENERATOR_VERSION} (DNF, priority layer {layer}, {order} order)"
+    wide = ", float64" if precision == "float64" else ""
+    generator = (
+        f"jaxknn.simulate {GENERATOR_VERSION} (DNF, priority layer {layer}, {order} order{wide})"
+    )
     rows = max(1, min(N, 64))
 
     if os.path.exists(partial_path) and not _has_progress(partial_path):
@@ -1128,7 +1139,7 @@ def simulate_to_file(
 
                 r = simulate_batch(
                     padded(tg), centers, l1, l2, padded(pri), padded(par), padded(asg),
-                    priority_layer=priority_layer, order=order,
+                    priority_layer=priority_layer, order=order, precision=precision,
                 )  # fmt: skip
                 outs.append(jax.tree_util.tree_map(lambda x, k=s1 - s0: np.asarray(x)[:k], r))
             res = SimulationResult(*(np.concatenate(parts) for parts in zip(*outs, strict=True)))

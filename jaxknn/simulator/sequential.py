@@ -43,8 +43,8 @@ import numpy as np
 from jax import Array, lax
 
 from .. import kinematics as kin
-from ..compat import enable_x64
 from .. import simulate as sim
+from ..compat import enable_x64
 
 CHAIN_DEPTH_SEQ = 8
 NEAR_FACTOR = 1.25  # a neighbour closer than this many lattice pitches is "near"
@@ -325,9 +325,10 @@ def _status_change(me: Flags, you: Flags, v: Visit, k: int) -> tuple[Flags, Arra
     yours = jnp.where(
         both, yours_live, jnp.where((you.pair > 0) | you.attracted, ops_n, you.mem_pr)
     )
+    attracted_number = jnp.where(me.attracted, you.pseudo, ops_n)
     remember = jnp.where(
         both, yours_live,
-        jnp.where(you.pair > 0, ops_n, jnp.where(you.attracted, jnp.where(me.attracted, you.pseudo, ops_n), you.mem_pr)),
+        jnp.where(you.pair > 0, ops_n, jnp.where(you.attracted, attracted_number, you.mem_pr)),
     )  # fmt: skip
     press = gate & (mine < yours)
     leave = press & mine_only
@@ -566,7 +567,8 @@ def advance(
     crit = (jnp.abs(a - ctx.at) < sim.LABEL_TOL) & (jnp.abs(b - ctx.bt) < sim.LABEL_TOL)
     return Motion(
         a, b, va, vb,
-        jnp.concatenate([motion.buf_a[1:], va[None]]), jnp.concatenate([motion.buf_b[1:], vb[None]]),
+        jnp.concatenate([motion.buf_a[1:], va[None]]),
+        jnp.concatenate([motion.buf_b[1:], vb[None]]),
         jnp.where(late, jnp.sum(motion.buf_a, axis=0) / sim.MEAN_WINDOW, motion.mean_a),
         jnp.where(late, jnp.sum(motion.buf_b, axis=0) / sim.MEAN_WINDOW, motion.mean_b),
         add_a, add_b,
