@@ -30,6 +30,18 @@ Readings of this mode (numbers continue ``jaxknn.simulate``'s):
     points in the zone); the calls after the first change nothing, so it runs once when any
     pair is in the zone (6.8 mm, 7.8 mm while yielding).
 19. Unassigned robots take no part in the layer (reading 13) and repel with zone 7.5 mm.
+
+Re-checked against the original, rule by rule (what it does that is odd, done the same here):
+joint limits are never clamped; the dead band zeroes every negative rate above -v_min
+(``saturate_min``'s second branch is unreachable); the rise/fall rule acts only from
+``|v_prev| >= v_min``; "arrived" is re-evaluated at every neighbour visit, after the status
+change, with its 0.025 / 0.035 rad hysteresis; a deadlock forms from the agent's side only
+(the agent not arrived; no distance limit, so two slow robots far apart can pair for one
+visit), the agent wins ties; a pair ends from its winner's side, and a neighbour that yielded
+to the winner is attracted again with its memory kept; a robot leaving a pair for a third
+robot releases the first neighbour in *any* pair (``reset_status_FromDeadlockSituationToNone``
+breaks at the first); the status flag ``flagStatus`` carries over from one neighbour visit to
+the next; the repulsion weighs a neighbour by its dataset priority, not its pseudo-priority.
 """
 
 from __future__ import annotations
