@@ -19,6 +19,7 @@ import tempfile
 from pathlib import Path
 
 from jaxknn.cli import main as jaxknn
+from jaxknn.dataset import read_swarm
 
 ROOT = Path(__file__).resolve().parent.parent
 CV = ["--iterations", "15", "--test-size", "51", "--seed", "0", "--quiet"]
@@ -53,7 +54,8 @@ def reproduce(swarm: str, data: Path, out: Path) -> list[str]:
     """All experiments of one swarm; returns the markdown rows of the Table-1 comparison."""
     folder = out / f"moons{swarm}"
     folder.mkdir(parents=True, exist_ok=True)
-    lines = [f"\n### {swarm} robots ({data.name})\n"]
+    generator = read_swarm(data).generator
+    lines = [f"\n### {swarm} robots ({data.name}, generator: {generator})\n"]
     lines.append("| k | TPR % | TNR % | balanced acc. % | precision % | F1 % |")
     lines.append("| --- | --- | --- | --- | --- | --- |")
     for k in CONFUSION_K:
@@ -133,6 +135,16 @@ def reproduce(swarm: str, data: Path, out: Path) -> list[str]:
     return lines + ["", *rows]
 
 
+def generators(datasets: Path) -> list[str]:
+    """One line per paper-scale file present: the simulator that made it."""
+    lines = []
+    for swarm in ("116", "487"):
+        data = datasets / f"moons{swarm}_10100.h5"
+        if data.exists():
+            lines.append(f"- `{data.name}`: {read_swarm(data).generator}")
+    return lines
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--datasets", type=Path, default=ROOT / "datasets")
@@ -160,7 +172,10 @@ def main() -> int:
         "# The paper's experiments on our simulated data",
         "",
         "Made by `python scripts/reproduce_paper.py`: 15 iterations x 51 test configurations,",
-        "seed 0, random targets on the MOONS lattice-disc presets simulated by `jaxknn simulate`.",
+        "seed 0, random targets on the MOONS lattice-disc presets simulated by `jaxknn simulate`",
+        "(the generator of each file is in its section's heading).",
+        "",
+        *generators(args.datasets),
         "",
         "## Table 1 settings: ours (pooled over iterations) beside the paper's",
         "",
