@@ -120,3 +120,37 @@ def test_agreement_with_the_original(name):
     )
     agreement = float((np.asarray(got.converged) == s.converged[rows]).mean())
     assert agreement >= 0.95, agreement
+
+
+def test_new_deadlock_the_robot_farther_from_its_target_wins():
+    """localize_deadlock: i (closer to its target) and j both slow, equal priority, the test
+    says deadlock: the pair gets i's id, j's pseudo-priority rises by one, and i (the loser)
+    is pushed from j's target."""
+    v = _visit(1.0, 1.0)._replace(to_target_n=jnp.asarray([[5.0]]), tx_n=jnp.asarray([[3.0]]),
+                                  ty_n=jnp.asarray([[4.0]]))  # fmt: skip
+    me, you = seq._new_deadlock(_flags(), _flags(), v, 0, jnp.asarray(11))
+    assert int(me.pair[0]) == int(you.pair[0]) == 1
+    assert float(me.pseudo[0]) == 1.0 and float(you.pseudo[0]) == 2.0
+    assert (float(me.rt_x[0]), float(me.rt_y[0])) == (3.0, 4.0)
+    # not before step 11, not when i has arrived, not with another priority
+    for t, mine, ops_j in ((10, _flags(), 1.0), (11, _flags(moving=False), 1.0),
+                           (11, _flags(), 2.0)):  # fmt: skip
+        me, you = seq._new_deadlock(mine, _flags(), v._replace(ops_n=jnp.asarray([[ops_j]])),
+                                    0, jnp.asarray(t))  # fmt: skip
+        assert int(me.pair[0]) == int(you.pair[0]) == 0
+
+
+def test_deadlock_ends_from_the_winners_side_and_frees_its_yielder():
+    """Stopping criteria: the winner sees the test no longer say deadlock; both leave the pair,
+    its pseudo-priority returns, and a partner that yielded to it is attracted again with its
+    memory kept (the original resets only statusForceAttr)."""
+    me = _flags(pair=1, pseudo=2.0, rt_x=7.0)
+    you = _flags(pair=1, attracted=False, yield_to=0, mem_pr=2.0, rt_x=3.0)
+    v = _visit(1.0, 1.0)._replace(dead=jnp.zeros((1, 1), bool))
+    me, you = seq._end_deadlock(me, you, v, 0)
+    assert int(me.pair[0]) == int(you.pair[0]) == 0 and float(me.pseudo[0]) == 1.0
+    assert bool(you.attracted[0]) and int(you.yield_to[0]) == 0 and float(you.mem_pr[0]) == 2.0
+    assert float(me.rt_x[0]) == float(you.rt_x[0]) == 0.0
+    # the loser's side does not end it
+    me, you = seq._end_deadlock(_flags(pair=1), _flags(pair=1, pseudo=2.0), v, 0)
+    assert int(me.pair[0]) == int(you.pair[0]) == 1
