@@ -635,8 +635,16 @@ def cmd_simulate(args: argparse.Namespace) -> dict:
     from jaxknn.simulate import PartialFileMismatchError, simulate_to_file
 
     output = Path(args.output)
+    if args.precision == "float64" and (args.order != "sequential" or args.no_priority_layer):
+        raise UsageError("--precision float64 needs the sequential order with the priority layer")
     command = "jaxknn " + " ".join(args.argv_text)
-    common = dict(priority_layer=not args.no_priority_layer, chunk=args.chunk, command=command)
+    common = dict(
+        priority_layer=not args.no_priority_layer,
+        chunk=args.chunk,
+        command=command,
+        order=args.order,
+        precision=args.precision,
+    )
     datasets: dict[str, Path] = {}
     if args.plan is not None:
         if args.swarm is not None or args.configs is not None:
@@ -922,7 +930,7 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
         "--memory-limit",
         type=positive_finite,
         metavar="GB",
-        help=f"refuse work estimated to need more (default {limits.DEFAULT_SHARE:.0%} of memory)",
+        help=f"refuse work estimated to need more (default {limits.DEFAULT_SHARE:.0%}% of memory)",
     )
 
 
@@ -1037,6 +1045,18 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--seed", type=seed_int, default=0)
     simulate.add_argument("--plan", type=Path, help="simulate this plan's own targets instead")
     simulate.add_argument("--no-priority-layer", action="store_true")
+    simulate.add_argument(
+        "--order",
+        choices=("sequential", "synchronous"),
+        default="sequential",
+        help="update order: the original's robot by robot (default), or all at once",
+    )
+    simulate.add_argument(
+        "--precision",
+        choices=("float32", "float64"),
+        default="float32",
+        help="float64 (sequential order only) agrees with the original on a few more robots",
+    )
     simulate.add_argument("--chunk", type=positive_int, default=256, help="configs per write")
     simulate.add_argument("-o", "--output", required=True, type=Path)
     _add_common(simulate)

@@ -130,3 +130,30 @@ def test_simulate_plan_honours_assigned_and_layout(tmp_path):
     np.testing.assert_array_equal(done.priority, 2)
     with h5py.File(out) as f:
         np.testing.assert_allclose(f["meta/final_angles"][1, 2], 0.0, atol=1e-6)  # stayed folded
+
+
+def test_simulate_order_and_precision(tmp_path, capsys):
+    """--order picks the update order (the labels of simulate_batch in that order); float64
+    needs the sequential order."""
+    from jaxknn import simulate as sim
+
+    base = ["simulate", "--swarm", "7", "--configs", "3", "--seed", "4", "--quiet"]
+    for order in ("sequential", "synchronous"):
+        out = tmp_path / f"{order}.h5"
+        assert main([*base, "--order", order, "-o", str(out)]) == 0
+        swarm = read_swarm(out, require_labels=True)
+        assert f"{order} order" in swarm.generator
+        direct = sim.simulate_batch(swarm.targets, swarm.centers, 8.0, 17.0, order=order)
+        assert np.array_equal(np.asarray(direct.converged), swarm.converged)
+    refused = [
+        *base,
+        "--order",
+        "synchronous",
+        "--precision",
+        "float64",
+        "-o",
+        str(tmp_path / "x.h5"),
+    ]
+    assert main(refused) == 2
+    assert "float64 needs the sequential order" in capsys.readouterr().err
+    assert not (tmp_path / "x.h5").exists()
