@@ -1,6 +1,6 @@
 """Train the learned predictor on part of the embedded dataset and predict the rest, from Python.
 
-    python scripts/examples/learned_predictor.py
+python scripts/examples/learned_predictor.py
 """
 
 from __future__ import annotations
