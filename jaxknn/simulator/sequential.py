@@ -10,12 +10,15 @@ flags in place.  Within one robot, the neighbours are visited one by one in the 
 order (the near ring, then the far ones, each by row then column), and each visit runs, in
 order: new deadlock, end of deadlock, status change, repulsion zone, arrived, release.
 
-A step is three stages:
+A step (``step``) is ``layer_pass`` then ``advance``:
 
-1. ``pair_geometry``: everything that depends on positions only (all robots at once).
-2. ``layer_pass``: ``lax.scan`` over the robots, each a fixed unrolled loop over its neighbour
-   slots, vectorised over the configurations (the trailing axis ``B``).
-3. ``advance``: rates from the flags each robot had at the end of its own turn, velocity
+1. ``layer_pass``: ``points`` of every robot at step t, then ``lax.scan`` over the robots in
+   layout order; each turn (``_turn``) computes its ``slot_geometry`` (distances and the
+   deadlock test against its neighbour slots, which depend on positions only), visits the
+   slots in order (``_visit`` in a ``fori_loop``), releases its yielders and sums its
+   repulsion with the zones its visits chose.  Everything is vectorised over the
+   configurations (the trailing axis ``B``).
+2. ``advance``: rates from the flags each robot had at the end of its own turn, velocity
    shaping, integration (all robots at once; rates never feed back into the layer within a
    step, so this is exact).
 
@@ -254,10 +257,6 @@ def _repulsion(g: SlotGeometry, v: Visit, zone_off: Array) -> tuple[Array, Array
         fx, fy = fx + jnp.sum(w * dx, axis=0), fy + jnp.sum(w * dy, axis=0)
     min_d2 = jnp.min(jnp.stack([jnp.where(real, dd, jnp.inf) for _, _, dd in g.pairs]), axis=(0, 1))
     return fx, fy, hits, min_d2
-
-
-def _where(mask: Array, new: Flags, old: Flags) -> Flags:
-    return Flags(*(jnp.where(mask, u, v) for u, v in zip(new, old, strict=True)))
 
 
 def _new_deadlock(me: Flags, you: Flags, v: Visit, k: int, t: Array) -> tuple[Flags, Flags]:
