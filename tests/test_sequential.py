@@ -58,12 +58,19 @@ def _flags(**values):
     return seq.Flags(*(jnp.asarray([v]) for v in base.values()))
 
 
+# one neighbour slot: the deadlock test says deadlock, not apart, not touching, in the zone
+GEOMETRY = seq.SlotGeometry(
+    dead=jnp.ones((1, 1), bool), apart=jnp.zeros((1, 1), bool),
+    touching=jnp.zeros((1, 1), bool), zone2=jnp.ones((1, 1)), pairs=(),
+)  # fmt: skip
+
+
 def _visit(ops_i, ops_j):
     one = jnp.ones((1, 1))
     return seq.Visit(
         i=jnp.asarray(0), nbr=jnp.asarray([1]), real=jnp.asarray([True]), slots=jnp.asarray([1]),
         coef_n=one,
-        dead=one > 0, apart=one < 0, touching=one < 0, zone2=one, inter=one > 0,
+        inter=one > 0,
         ops=jnp.asarray([ops_i]), ops_n=jnp.asarray([[ops_j]]), berr=jnp.ones(1),
         slow=jnp.ones(1, bool), slow_n=one > 0, to_target=jnp.ones(1), to_target_n=one,
         tx=jnp.zeros(1), ty=jnp.zeros(1), tx_n=one, ty_n=one, assigned=jnp.ones(1, bool),
@@ -80,7 +87,7 @@ def test_status_change_matches_the_originals_sixteen_cases():
         me = _flags(attracted=bool(aA), mem_pr=pr_i, pair=2 * sa, pseudo=float(ps_i),
                     yield_to=-1 if aA else 5)  # fmt: skip
         you = _flags(attracted=bool(nA), mem_pr=pr_j, pair=3 * sn, pseudo=float(ps_j))
-        got, flag, leave, called = seq._status_change(me, you, _visit(ops_i, ops_j), 0)
+        got, flag, leave, called = seq._status_change(me, you, _visit(ops_i, ops_j), GEOMETRY, 0)
         want = _literal_status_change(aA, nA, sa, sn, ops_i, ops_j, pr_i, pr_j, ps_i, ps_j)
         changed, sets_off, remembered, leaves = want
         assert bool(called[0])
@@ -94,7 +101,7 @@ def test_status_change_matches_the_originals_sixteen_cases():
 
 def test_arrived_neighbour_that_is_attracted_does_not_count():
     me, you = _flags(), _flags(moving=False)
-    got, flag, _, called = seq._status_change(me, you, _visit(1.0, 4.0), 0)
+    got, flag, _, called = seq._status_change(me, you, _visit(1.0, 4.0), GEOMETRY, 0)
     assert bool(called[0]) and bool(flag[0]) and bool(got.attracted[0])
 
 
@@ -128,7 +135,7 @@ def test_new_deadlock_the_robot_farther_from_its_target_wins():
     is pushed from j's target."""
     v = _visit(1.0, 1.0)._replace(to_target_n=jnp.asarray([[5.0]]), tx_n=jnp.asarray([[3.0]]),
                                   ty_n=jnp.asarray([[4.0]]))  # fmt: skip
-    me, you = seq._new_deadlock(_flags(), _flags(), v, 0, jnp.asarray(11))
+    me, you = seq._new_deadlock(_flags(), _flags(), v, GEOMETRY, 0, jnp.asarray(11))
     assert int(me.pair[0]) == int(you.pair[0]) == 1
     assert float(me.pseudo[0]) == 1.0 and float(you.pseudo[0]) == 2.0
     assert (float(me.rt_x[0]), float(me.rt_y[0])) == (3.0, 4.0)
@@ -136,8 +143,12 @@ def test_new_deadlock_the_robot_farther_from_its_target_wins():
     for t, mine, ops_j in ((10, _flags(), 1.0), (11, _flags(moving=False), 1.0),
                            (11, _flags(), 2.0)):  # fmt: skip
         me, you = seq._new_deadlock(mine, _flags(), v._replace(ops_n=jnp.asarray([[ops_j]])),
-                                    0, jnp.asarray(t))  # fmt: skip
+                                    GEOMETRY, 0, jnp.asarray(t))  # fmt: skip
         assert int(me.pair[0]) == int(you.pair[0]) == 0
+    # nor when the original's test does not say deadlock
+    no = GEOMETRY._replace(dead=jnp.zeros((1, 1), bool))
+    me, you = seq._new_deadlock(_flags(), _flags(), v, no, 0, jnp.asarray(11))
+    assert int(me.pair[0]) == int(you.pair[0]) == 0
 
 
 def test_deadlock_ends_from_the_winners_side_and_frees_its_yielder():
@@ -146,11 +157,11 @@ def test_deadlock_ends_from_the_winners_side_and_frees_its_yielder():
     memory kept (the original resets only statusForceAttr)."""
     me = _flags(pair=1, pseudo=2.0, rt_x=7.0)
     you = _flags(pair=1, attracted=False, yield_to=0, mem_pr=2.0, rt_x=3.0)
-    v = _visit(1.0, 1.0)._replace(dead=jnp.zeros((1, 1), bool))
-    me, you = seq._end_deadlock(me, you, v, 0)
+    v, g = _visit(1.0, 1.0), GEOMETRY._replace(dead=jnp.zeros((1, 1), bool))
+    me, you = seq._end_deadlock(me, you, v, g, 0)
     assert int(me.pair[0]) == int(you.pair[0]) == 0 and float(me.pseudo[0]) == 1.0
     assert bool(you.attracted[0]) and int(you.yield_to[0]) == 0 and float(you.mem_pr[0]) == 2.0
     assert float(me.rt_x[0]) == float(you.rt_x[0]) == 0.0
     # the loser's side does not end it
-    me, you = seq._end_deadlock(_flags(pair=1), _flags(pair=1, pseudo=2.0), v, 0)
+    me, you = seq._end_deadlock(_flags(pair=1), _flags(pair=1, pseudo=2.0), v, g, 0)
     assert int(me.pair[0]) == int(you.pair[0]) == 1

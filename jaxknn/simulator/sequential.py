@@ -167,10 +167,6 @@ class Visit(NamedTuple):
     nbr: Array  # (K,) flag rows of the neighbours
     real: Array  # (K,) bool
     slots: Array  # (K,) geometry rows of the neighbours (padding: i itself)
-    dead: Array | None  # (K, B), filled in by the turn from ``slot_geometry``
-    apart: Array | None
-    touching: Array | None
-    zone2: Array | None
     inter: Array  # (K, B) bool: both assigned, a real slot
     coef_n: Array  # (K, B) repulsion weights (p_j + 6.2)^2 - 9
     ops: Array  # (B,) own dataset priority
@@ -201,11 +197,16 @@ class TurnResult(NamedTuple):
     min_d2: Array
 
 
-def points(ctx: sim.ControllerContext, motion: Motion) -> Points:
-    """Elbow ``c + l1 e(a)``, mid-arm and tip of every robot (``kinematics``)."""
-    c = jnp.stack(
+def _centres(ctx: sim.ControllerContext) -> Array:
+    """Robot centres broadcast to ``(n, B, 2)``, for ``kinematics``."""
+    return jnp.stack(
         [jnp.broadcast_to(ctx.cx, ctx.tx.shape), jnp.broadcast_to(ctx.cy, ctx.ty.shape)], -1
     )
+
+
+def points(ctx: sim.ControllerContext, motion: Motion) -> Points:
+    """Elbow ``c + l1 e(a)``, mid-arm and tip of every robot (``kinematics``)."""
+    c = _centres(ctx)
     a, b, l1, l2 = motion.a, motion.b, ctx.l1, ctx.l2
     pts = (kin.elbow(c, a, l1), kin.mid_arm(c, a, b, l1, l2), kin.forward(c, a, b, l1, l2))
     return Points(*(p[..., axis] for p in pts for axis in (0, 1)))
@@ -259,7 +260,9 @@ def _repulsion(g: SlotGeometry, v: Visit, zone_off: Array) -> tuple[Array, Array
     return fx, fy, hits, min_d2
 
 
-def _new_deadlock(me: Flags, you: Flags, v: Visit, k: int, t: Array) -> tuple[Flags, Flags]:
+def _new_deadlock(
+    me: Flags, you: Flags, v: Visit, g: SlotGeometry, k: int, t: Array
+) -> tuple[Flags, Flags]:
     """``localize_deadlock``: equal priorities, both attracted, in no pair, i not arrived, from
     step 11; slow (both second-joint means below 0.08 rad/s) or touching; and the geometric
     test says deadlock.  The one farther from its target (ties: i) wins: pseudo-priority + 1,
@@ -268,7 +271,7 @@ def _new_deadlock(me: Flags, you: Flags, v: Visit, k: int, t: Array) -> tuple[Fl
     form = (
         v.inter[k] & (t > sim.DEADLOCK_FROM_STEP) & me.moving & me.attracted & you.attracted
         & (v.ops == v.ops_n[k]) & (me.pair == 0) & (you.pair == 0)
-        & (slow | v.touching[k]) & v.dead[k]
+        & (slow | g.touching[k]) & g.dead[k]
     )  # fmt: skip
     i_wins = ~(v.to_target < v.to_target_n[k])
     pid = (v.i + 1).astype(jnp.int32)
@@ -287,12 +290,12 @@ def _new_deadlock(me: Flags, you: Flags, v: Visit, k: int, t: Array) -> tuple[Fl
     return me, you
 
 
-def _end_deadlock(me: Flags, you: Flags, v: Visit, k: int) -> tuple[Flags, Flags]:
+def _end_deadlock(me: Flags, you: Flags, v: Visit, g: SlotGeometry, k: int) -> tuple[Flags, Flags]:
     """Stopping criteria, seen from i when it is the winner of the pair it shares with j: the
     pair ends when the test no longer says deadlock, both arrived, or they are apart; a j that
     yielded to i is attracted again (its memory is kept, as the original)."""
     check = v.inter[k] & (me.pair == you.pair) & (me.pseudo > v.ops)
-    end = check & (~v.dead[k] | (~me.moving & ~you.moving) | v.apart[k])
+    end = check & (~g.dead[k] | (~me.moving & ~you.moving) | g.apart[k])
     zero = jnp.zeros_like(me.rt_x)
     me = me._replace(
         pair=jnp.where(end, 0, me.pair), pseudo=jnp.where(end, v.ops, me.pseudo),
@@ -306,7 +309,9 @@ def _end_deadlock(me: Flags, you: Flags, v: Visit, k: int) -> tuple[Flags, Flags
     return me, you
 
 
-def _status_change(me: Flags, you: Flags, v: Visit, k: int) -> tuple[Flags, Array, Array, Array]:
+def _status_change(
+    me: Flags, you: Flags, v: Visit, g: SlotGeometry, k: int
+) -> tuple[Flags, Array, Array, Array]:
     """``agent_status_change`` of i against j, the original's 16 cases in closed form.
 
     It is called when a point of i is in j's zone (6.8 mm, 7.8 mm while i yields); j counts
@@ -324,7 +329,7 @@ def _status_change(me: Flags, you: Flags, v: Visit, k: int) -> tuple[Flags, Arra
     i), meaningful where ``called``.
     """
     zone = jnp.where(me.attracted, sim.STATUS_ZONE, sim.STATUS_ZONE + sim.STATUS_MARGIN)
-    called = v.inter[k] & (v.zone2[k] < zone * zone)
+    called = v.inter[k] & (g.zone2[k] < zone * zone)
     gate = called & (you.moving | ~you.attracted)
     both, mine_only = (me.pair > 0) & (you.pair > 0), (me.pair > 0) & (you.pair == 0)
     ops, ops_n = v.ops, v.ops_n[k]
@@ -378,13 +383,13 @@ def _release_partner(block: Flags, v: Visit, leave: Array, winner: Array) -> Fla
     )
 
 
-def _visit(k: Array, carry: tuple, v: Visit, t: Array) -> tuple:
+def _visit(k: Array, carry: tuple, v: Visit, g: SlotGeometry, t: Array) -> tuple:
     """Robot i's visit of its k-th neighbour, in the order of the original loop's body."""
     me, block, status, released, zones = carry
-    me, you = _new_deadlock(me, _row(block, k), v, k, t)
-    me, you = _end_deadlock(me, you, v, k)
+    me, you = _new_deadlock(me, _row(block, k), v, g, k, t)
+    me, you = _end_deadlock(me, you, v, g, k)
     winner = me.pseudo > v.ops
-    me, flag, leave, called = _status_change(me, you, v, k)
+    me, flag, leave, called = _status_change(me, you, v, g, k)
     block = lax.cond(
         jnp.any(leave),
         lambda b: _release_partner(b, v, leave, winner),
@@ -445,13 +450,12 @@ def _turn(
     """Robot i's turn: its geometry, the visit of every neighbour slot in order, the release
     of its yielders, and the repulsion with the zones its visits chose."""
     g = slot_geometry(Points(*(p[v.i] for p in pts)), Points(*(p[v.slots] for p in pts)), v)
-    v = v._replace(dead=g.dead, apart=g.apart, touching=g.touching, zone2=g.zone2)
     me = _row(flags, v.i)
     block = Flags(*(f[v.nbr] for f in flags))
     off = jnp.zeros(me.attracted.shape, bool)
     carry = (me, block, ~off, off, jnp.zeros(block.attracted.shape, bool))
     me, block, _, released, zones = lax.fori_loop(
-        0, v.nbr.shape[0], lambda k, c: _visit(k, c, v, t), carry
+        0, v.nbr.shape[0], lambda k, c: _visit(k, c, v, g, t), carry
     )
     block, nxt = _release_yielders(block, v, released)
     flags = Flags(*(_write_rows(f, b, m, v) for f, b, m in zip(flags, block, me, strict=True)))
@@ -489,7 +493,7 @@ def layer_pass(
     before = (ctx.nbr < jnp.arange(n, dtype=jnp.int32)[:, None])[:, :, None]
     visits = Visit(
         i=jnp.arange(n, dtype=jnp.int32), nbr=sctx.flag_nbr[:n], real=sctx.flag_real[:n],
-        slots=ctx.nbr, dead=None, apart=None, touching=None, zone2=None,
+        slots=ctx.nbr,
         inter=ctx.nmask[:, :, None] & ctx.assigned[:, None] & ctx.assignedN, coef_n=ctx.coefN,
         ops=ctx.ops, ops_n=ctx.opsN, berr=jnp.abs(motion.b - ctx.bt),
         slow=slow_old, slow_n=jnp.where(before, slow_new[ctx.nbr], slow_old[ctx.nbr]),
@@ -518,15 +522,11 @@ def _attraction(
 
 
 def _away_from_winner(
-    ctx: sim.ControllerContext, motion: Motion, turns: TurnResult
+    ctx: sim.ControllerContext, motion: Motion, turns: TurnResult, jac: Array
 ) -> tuple[Array, Array]:
     """The loser's push: ``-((v_max + v_min) / 2.4) J^T unit(r - tip)``, ``r`` its repulsive
-    target (the winner's target)."""
-    c = jnp.stack(
-        [jnp.broadcast_to(ctx.cx, ctx.tx.shape), jnp.broadcast_to(ctx.cy, ctx.ty.shape)], -1
-    )
-    tip = kin.forward(c, motion.a, motion.b, ctx.l1, ctx.l2)
-    jac = kin.tip_jacobian(motion.a, motion.b, ctx.l1, ctx.l2)
+    target (the winner's target); ``jac`` the tip Jacobian ``(n, B, 2, 2)``."""
+    tip = kin.forward(_centres(ctx), motion.a, motion.b, ctx.l1, ctx.l2)
     ux, uy = turns.rt_x - tip[..., 0], turns.rt_y - tip[..., 1]
     norm = jnp.sqrt(ux * ux + uy * uy)
     ux, uy = ux / norm, uy / norm
@@ -555,12 +555,12 @@ def advance(
     ctx: sim.ControllerContext, motion: Motion, turns: TurnResult, t: Array,
     symmetric_dead_band: bool = False,
 ) -> Motion:  # fmt: skip
-    """Stage 3: rates from the turns' flags, shaping, and the move to step t + 1."""
+    """Stage 2: rates from the turns' flags, shaping, and the move to step t + 1."""
     va, vb, loser = _attraction(ctx, motion, turns)
     jac = kin.tip_jacobian(motion.a, motion.b, ctx.l1, ctx.l2)
     va = va + sim.K_REP * (turns.fx * jac[..., 0, 0] + turns.fy * jac[..., 1, 0])
     vb = vb + sim.K_REP * (turns.fx * jac[..., 0, 1] + turns.fy * jac[..., 1, 1])
-    away_a, away_b = _away_from_winner(ctx, motion, turns)
+    away_a, away_b = _away_from_winner(ctx, motion, turns, jac)
     va, vb = jnp.where(loser, va + away_a, va), jnp.where(loser, vb + away_b, vb)
     va, vb, add_a, add_b = _anti_stall(motion, va, vb, jnp.abs(motion.b - ctx.bt) > sim.STALL_FAR)
     va = jnp.where(
