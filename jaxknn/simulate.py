@@ -896,6 +896,8 @@ def simulate_batch(
     ``controller_step`` (``n_steps`` times) and ``controller_result``.
     """
     _check_order(order)
+    if precision not in ("float32", "float64"):
+        raise ValueError(f"precision must be float32 or float64, got {precision!r}")
     if order == "sequential" and priority_layer:
         if anti_stall != "original":
             raise ValueError("order='sequential' runs the original's anti-stall rule only")
