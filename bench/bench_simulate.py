@@ -20,8 +20,8 @@ import time
 import jax
 import numpy as np
 
-from jaxknn import simulate as sim
 from jaxknn.layout import hex_lattice
+from jaxknn.simulator import controller as sim
 
 PITCH, L1, L2 = 25.26, 8.0, 17.0
 

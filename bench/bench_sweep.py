@@ -19,12 +19,12 @@ import time
 import jax
 import numpy as np
 
-from jaxknn.cv import cross_validate, make_splits, split_keys
-from jaxknn.dataset import read_swarm
+from jaxknn.experiments.cv import cross_validate, make_splits, split_keys
+from jaxknn.experiments.sweep import Grid, grid_metrics, make_groups, parse_range, sweep_counts
+from jaxknn.io.dataset import read_swarm
 from jaxknn.layout import neighbourhoods
 from jaxknn.predict import Setting
 from jaxknn.search import history_from_arrays, neighbour_arrays
-from jaxknn.sweep import Grid, grid_metrics, make_groups, parse_range, sweep_counts
 
 
 def timed(fn, repeats: int) -> tuple[float, list[float]]:

@@ -15,7 +15,8 @@ is simulated ``R`` times, every run with every target moved by an independent di
 Re-projection is radial about the robot's centre ``c``: with ``u = t + d - c``,
 ``t' = c + u · clip(|u|, r₀, r₁) / |u|``, ``(r₀, r₁) = (|l₂ - l₁|, l₁ + l₂)``.
 
-Precision.  ``jaxknn.simulate`` runs in float32 throughout (it casts targets and centres to
+Precision.  ``jaxknn.simulator.controller`` runs in float32 throughout
+(it casts targets and centres to
 float32 itself), so the runs are float32.  The displacements are added in float64 and the
 targets rounded once to float32: at the 487-robot swarm's outermost centres (~300 mm) one
 float32 step is 3e-5 mm = 0.03 µm, well below ε = 1 µm.  The simulator is called on
@@ -57,9 +58,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from jaxknn import simulate as sim
 from jaxknn.kinematics import reach_annulus
 from jaxknn.layout import MOONS, Geometry, hex_lattice
+from jaxknn.simulator import controller as sim
 
 BOOTSTRAP = 1000
 
@@ -302,7 +303,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         "seed": args.seed,
         "noise": args.noise,
         "ties": "converged" if (args.runs - 1) % 2 == 0 else "none (odd number of voters)",
-        "precision": "float32 simulation (jaxknn.simulate), float64 perturbation",
+        "precision": "float32 simulation (jaxknn.simulator.controller), float64 perturbation",
         "batch": args.batch,
         "machine": {
             "platform": platform.platform(),

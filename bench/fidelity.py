@@ -23,8 +23,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jaxknn import dataset
-from jaxknn import simulate as sim
+from jaxknn.io import dataset
+from jaxknn.simulator import controller as sim
 from jaxknn.simulator import sequential as seq
 
 REFERENCE = Path(__file__).resolve().parents[1] / "tests" / "data" / "reference"

@@ -38,8 +38,8 @@ def exact_arrays(history: Path, out: Path) -> None:
     import jax
     import jax.numpy as jnp
 
-    from jaxknn.cv import cross_validate, make_splits, split_keys
-    from jaxknn.dataset import read_swarm
+    from jaxknn.experiments.cv import cross_validate, make_splits, split_keys
+    from jaxknn.io.dataset import read_swarm
     from jaxknn.layout import neighbourhoods
     from jaxknn.predict import Setting
     from jaxknn.search import history_from_arrays, neighbour_arrays, search
@@ -78,7 +78,7 @@ def main() -> None:
     import jax
     from run import workload
 
-    from jaxknn.dataset import Swarm, write_swarm
+    from jaxknn.io.dataset import Swarm, write_swarm
     from jaxknn.layout import MOONS
 
     started = time.perf_counter()

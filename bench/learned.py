@@ -10,7 +10,8 @@ the plan, over the assigned robots:
 
 * ``knn_paper``: the paper's k-NN at k = 13, alpha = beta = 1, q = 0.5;
 * ``knn_tuned``: the k-NN at the (k, alpha = beta, q) of best balanced accuracy in a sweep over
-  the history alone (``jaxknn.sweep``: Monte Carlo splits of the history, as ``jaxknn sweep``);
+  the history alone (``jaxknn.experiments.sweep``: Monte Carlo splits of the history, as
+  ``jaxknn sweep``);
 * ``learned``: ``jaxknn.learned.fit`` then ``predict_swarm`` (Gamma is Platt-calibrated);
 * ``gbm``: scikit-learn ``HistGradientBoostingClassifier`` (class-balanced) over 22 plain
   per-robot features (:func:`gbm_features`); its probabilities are class-balanced, hence not
@@ -37,13 +38,13 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jaxknn.cv import make_splits, predict_plan, split_keys
-from jaxknn.dataset import Swarm, file_sha256, read_swarm
+from jaxknn.experiments.cv import make_splits, predict_plan, split_keys
+from jaxknn.experiments.sweep import Grid, make_groups, parse_range, sweep_counts, sweep_summary
+from jaxknn.io.dataset import Swarm, file_sha256, read_swarm
 from jaxknn.layout import neighbourhoods
 from jaxknn.metrics import calibration_error, confusion_counts, rates
 from jaxknn.predict import Setting
 from jaxknn.search import history_from_arrays, neighbour_arrays
-from jaxknn.sweep import Grid, make_groups, parse_range, sweep_counts, sweep_summary
 
 BENCH = Path(__file__).resolve().parent
 PAPER_SETTING = Setting(13, 1.0, 1.0, 0.5)

@@ -76,7 +76,7 @@ def one(spec):
     import jax
     import jax.numpy as jnp
 
-    from jaxknn.cv import cross_validate, gamma_for_jobs, make_splits, split_keys
+    from jaxknn.experiments.cv import cross_validate, gamma_for_jobs, make_splits, split_keys
     from jaxknn.predict import Setting
     from jaxknn.search import history_from_arrays, neighbour_arrays
 
@@ -171,7 +171,7 @@ def one(spec):
         )
         out.update(per_config=time.perf_counter() - start)
     elif kind == "f32_vs_f64":
-        from jaxknn.cv import _gamma_chunk  # noqa: F401  (same program as cross_validate)
+        from jaxknn.experiments.cv import _gamma_chunk  # noqa: F401  (same program as cross_validate)
         from jaxknn.search import search
 
         nb = neighbour_arrays(nbhd)
@@ -231,7 +231,7 @@ def predict_latency(folder: Path) -> dict:
     """Whole ``jaxknn predict`` commands, one plan configuration against a synthetic 487 x 10100
     history: the first ever on a machine (kernel build + XLA compilation), cold (XLA compile
     cache empty) and warm (median of 3); and ``import jax`` alone (median of 3)."""
-    from jaxknn.dataset import Swarm, write_swarm
+    from jaxknn.io.dataset import Swarm, write_swarm
     from jaxknn.layout import MOONS
 
     targets, converged, assigned, centers, _ = workload(487, 10100)
@@ -283,7 +283,7 @@ def whole_commands(dataset: Path, folder: Path, repeats: int) -> list[str]:
     """Whole ``jaxknn`` commands as a user runs them (wall time of the process, from outside)
     beside the seconds they report, and the NumPy opponent, all in this one run."""
     from bench.numpy_vectorised import Model
-    from jaxknn.dataset import Swarm, read_swarm, write_swarm
+    from jaxknn.io.dataset import Swarm, read_swarm, write_swarm
     from jaxknn.layout import neighbourhoods
 
     jaxknn = str(Path(sys.executable).with_name("jaxknn"))

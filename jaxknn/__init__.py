@@ -36,7 +36,7 @@ _EXPORTS = {
     "jaxknn.layout": (
         "Geometry", "MOONS", "SDSS", "hex_lattice", "read_centers_csv", "neighbourhoods",
     ),
-    "jaxknn.dataset": ("Swarm", "read_swarm", "write_swarm", "merge_swarms", "DatasetError"),
+    "jaxknn.io.dataset": ("Swarm", "read_swarm", "write_swarm", "merge_swarms", "DatasetError"),
     "jaxknn.search": (
         "History", "NeighbourArrays", "SearchResult", "history_from_arrays",
         "neighbour_arrays",
@@ -45,12 +45,16 @@ _EXPORTS = {
         "Setting", "training_weights", "corrected_weights", "primary_probability", "localise",
         "decide", "probability",
     ),
-    "jaxknn.cv": ("Splits", "split_keys", "make_splits", "cross_validate", "predict_plan"),
+    "jaxknn.experiments.cv": (
+        "Splits", "split_keys", "make_splits", "cross_validate", "predict_plan",
+    ),
     "jaxknn.metrics": ("confusion_counts", "rates", "metric_block"),
-    "jaxknn.sweep": ("Grid", "parse_range", "make_groups", "sweep_counts", "grid_confusion"),
+    "jaxknn.experiments.sweep": (
+        "Grid", "parse_range", "make_groups", "sweep_counts", "grid_confusion",
+    ),
     "jaxknn.tune": ("TuningCounts", "gamma_from_counts", "soft_objective"),
     "jaxknn.distributed": ("training_mesh", "shard_history", "sharded_search"),
-    "jaxknn.simulate": (
+    "jaxknn.simulator.controller": (
         "simulate_batch", "SimulationResult", "ControllerContext", "ControllerState",
         "controller_context", "initial_state", "controller_step", "controller_result",
     ),

@@ -211,7 +211,8 @@ def rate_arrays(tp, fp, tn, fn, xp=np) -> dict:
 def grid_metrics_traced(per_iteration: dict, spread: bool = True) -> dict:
     """From counts over (I, *grid): pooled counts and rates, and (with ``spread``) mean / std
     across iterations (NaN-aware, ddof = 1, NaN with fewer than two defined values), each over
-    the grid. Traceable: run it inside a jitted program (see ``jaxknn.sweep.grid_metrics``)."""
+    the grid. Traceable: run it inside a jitted program (see
+    ``jaxknn.experiments.sweep.grid_metrics``)."""
     import jax.numpy as jnp
 
     pooled_counts = {name: jnp.sum(per_iteration[name], axis=0) for name in COUNT_NAMES}

@@ -285,7 +285,8 @@ def sweep_grid(
 ) -> jax.Array:
     """counts[k, a, code, bin] of one part of the robots over a chunk of jobs, from the
     robot-view cumulative counts ``hits``, ``valid`` (C, n, M, k_max) and the weights (C, n):
-    Gamma of every robot at every (k, corrector) and its q bin, as :mod:`jaxknn.sweep` computes
+    Gamma of every robot at every (k, corrector) and its q bin, as
+    :mod:`jaxknn.experiments.sweep` computes
     them (the same floating-point operations, so the same bins), counted. CPU only."""
     dtype = np.dtype(weights.dtype)
     call = jax.ffi.ffi_call(

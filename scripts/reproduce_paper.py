@@ -19,7 +19,7 @@ import tempfile
 from pathlib import Path
 
 from jaxknn.cli import main as jaxknn
-from jaxknn.dataset import read_swarm
+from jaxknn.io.dataset import read_swarm
 
 ROOT = Path(__file__).resolve().parent.parent
 CV = ["--iterations", "15", "--test-size", "51", "--seed", "0", "--quiet"]

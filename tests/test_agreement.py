@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from jaxknn import reference
-from jaxknn.cv import cross_validate, make_splits, predict_plan, split_keys
+from jaxknn.experiments.cv import cross_validate, make_splits, predict_plan, split_keys
 from jaxknn.layout import neighbourhoods
 from jaxknn.predict import Setting
 from jaxknn.search import history_from_arrays, neighbour_arrays

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from jaxknn.baselines import training_rate_prediction, training_rates
+from jaxknn.experiments.baselines import training_rate_prediction, training_rates
 
 
 def test_training_rates_by_hand():
@@ -21,7 +21,7 @@ def test_training_rates_by_hand():
 def test_best_threshold_equals_the_brute_force_choice():
     """The counts-based threshold choice picks what scoring every threshold's predictions
     with metric_block picks (the first of the best), on random labels with unassigned rows."""
-    from jaxknn.baselines import best_training_rate_threshold
+    from jaxknn.experiments.baselines import best_training_rate_threshold
     from jaxknn.metrics import metric_block
 
     rng = np.random.default_rng(0)

@@ -10,7 +10,7 @@ import pytest
 
 from jaxknn import reference
 from jaxknn.cli import main
-from jaxknn.cv import make_splits, split_keys
+from jaxknn.experiments.cv import make_splits, split_keys
 from jaxknn.layout import hex_lattice
 from jaxknn.metrics import METRIC_NAMES, confusion_counts
 

@@ -8,7 +8,7 @@ import h5py
 import numpy as np
 
 from jaxknn.cli import main
-from jaxknn.dataset import read_swarm
+from jaxknn.io.dataset import read_swarm
 from jaxknn.layout import hex_lattice
 
 
@@ -135,7 +135,7 @@ def test_simulate_plan_honours_assigned_and_layout(tmp_path):
 def test_simulate_order_and_precision(tmp_path, capsys):
     """--order picks the update order (the labels of simulate_batch in that order); float64
     needs the sequential order."""
-    from jaxknn import simulate as sim
+    from jaxknn.simulator import controller as sim
 
     base = ["simulate", "--swarm", "7", "--configs", "3", "--seed", "4", "--quiet"]
     for order in ("sequential", "synchronous"):

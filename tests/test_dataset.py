@@ -1,4 +1,4 @@
-"""The ``jaxknn.swarm/1`` HDF5 format (jaxknn/dataset.py) against spec/dataset-format.md.
+"""The ``jaxknn.swarm/1`` HDF5 format (jaxknn/io/dataset.py) against spec/dataset-format.md.
 
 Files that stand for "a file another tool wrote" are written here with plain h5py, never through
 write_swarm: :func:`valid_fields` builds a valid full dataset (7 robots on hex_lattice(7), N = 5,
@@ -15,7 +15,7 @@ import h5py
 import numpy as np
 import pytest
 
-from jaxknn.dataset import (
+from jaxknn.io.dataset import (
     SCHEMA,
     DatasetError,
     Swarm,

@@ -20,7 +20,7 @@ SCRIPT = textwrap.dedent(
     import jax.numpy as jnp
     import numpy as np
     from jaxknn.distributed import shard_history, sharded_search, training_mesh
-    from jaxknn.cv import make_splits, split_keys
+    from jaxknn.experiments.cv import make_splits, split_keys
     from jaxknn.layout import neighbourhoods
     from jaxknn.search import history_from_arrays, neighbour_arrays, search
     from tests.helpers import PITCH, history, layout
@@ -52,10 +52,10 @@ SCRIPT = textwrap.dedent(
     print("SHARDED-EQUALS-SINGLE")
 
     # test configurations split over the 4 devices (jaxknn.parallel) give the same numbers
-    from jaxknn.cv import cross_validate
+    from jaxknn.experiments.cv import cross_validate
     from jaxknn.layout import neighbourhoods as layout_neighbourhoods
     from jaxknn.predict import Setting
-    from jaxknn.sweep import Grid, make_groups, sweep_counts
+    from jaxknn.experiments.sweep import Grid, make_groups, sweep_counts
     rng = np.random.default_rng(9)
     centers = layout("holes", 25, rng)
     targets, converged, assigned = history(centers, 70, rng, duplicates=10)

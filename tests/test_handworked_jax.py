@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxknn.cv import predict_plan
+from jaxknn.experiments.cv import predict_plan
 from jaxknn.layout import neighbourhoods
 from jaxknn.predict import Setting, training_weights
 from jaxknn.search import history_from_arrays, neighbour_arrays

@@ -9,11 +9,11 @@ import os
 import numpy as np
 import pytest
 
-from jaxknn import history_cache
 from jaxknn.cli import main
-from jaxknn.dataset import read_swarm
+from jaxknn.cli.learned import DEFAULT_EPOCHS
+from jaxknn.io import history_cache
+from jaxknn.io.dataset import read_swarm
 from jaxknn.learned import TrainConfig
-from jaxknn.learned_cli import DEFAULT_EPOCHS
 from tests.test_cli import write_foreign
 
 

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from jaxknn.cli import default_dataset_path, main
-from jaxknn.dataset import DatasetError, Swarm, read_swarm
+from jaxknn.io.dataset import DatasetError, Swarm, read_swarm
+from jaxknn.io.model_file import read_model, write_model
 from jaxknn.kinematics import random_targets
 from jaxknn.layout import MOONS, hex_lattice
 from jaxknn.learned import (
@@ -29,7 +30,6 @@ from jaxknn.learned import (
 )
 from jaxknn.learned.features import point_segment_distance, segment_distance, slot_neighbours
 from jaxknn.learned.model import ModelSpec
-from jaxknn.model_file import read_model, write_model
 
 L1, L2, PITCH = MOONS.alpha_arm_mm, MOONS.beta_arm_mm, MOONS.pitch_mm
 QUICK = TrainConfig(epochs=3, patience=3)
@@ -230,7 +230,7 @@ def _balanced_accuracy(prediction: np.ndarray, truth: np.ndarray) -> float:
 
 
 def test_planted_neighbour_geometry_is_learned_where_the_knn_fails():
-    from jaxknn.cv import predict_plan
+    from jaxknn.experiments.cv import predict_plan
     from jaxknn.layout import neighbourhoods
     from jaxknn.predict import Setting
     from jaxknn.search import history_from_arrays, neighbour_arrays
@@ -247,7 +247,7 @@ def test_planted_neighbour_geometry_is_learned_where_the_knn_fails():
 
 def _small_files(tmp_path, n_history: int = 60, n_plan: int = 8):
     source = read_swarm(default_dataset_path())
-    from jaxknn.dataset import write_swarm
+    from jaxknn.io.dataset import write_swarm
 
     history, plan = tmp_path / "history.h5", tmp_path / "plan.h5"
     write_swarm(history, source.rows(slice(0, n_history)))

@@ -292,7 +292,7 @@ def test_the_cache_is_created_private_and_reused_without_a_compiler(monkeypatch,
 def test_sweep_grid_counts_equal_the_xla_grid(dtype):
     """The kernel's Gamma, bins and counts of a sweep equal the XLA path's (robot_probability,
     threshold_bins, segment_sum) integer for integer, on random counts with ties at every q."""
-    from jaxknn.sweep import _grid_bins, _histogram
+    from jaxknn.experiments.sweep import _grid_bins, _histogram
 
     if not native.available():
         pytest.skip("no C++ compiler")

@@ -6,9 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxknn import dataset
-from jaxknn import simulate as sim
+from jaxknn.io import dataset
 from jaxknn.layout import hex_lattice
+from jaxknn.simulator import controller as sim
 from jaxknn.simulator import sequential as seq
 
 REFERENCE = Path(__file__).parent / "data" / "reference"

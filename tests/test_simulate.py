@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from jaxknn import kinematics as kin
-from jaxknn import simulate as sim
 from jaxknn.layout import hex_lattice
+from jaxknn.simulator import controller as sim
 
 L1, L2, PITCH = 8.0, 17.0, 25.26
 

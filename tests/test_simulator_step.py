@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from jax import lax
 
-from jaxknn import simulate as sim
 from jaxknn.layout import hex_lattice
+from jaxknn.simulator import controller as sim
 
 L1, L2, PITCH = 8.0, 17.0, 25.26
 

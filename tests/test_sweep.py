@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from jaxknn.cli import main
-from jaxknn.sweep import parse_range
+from jaxknn.experiments.sweep import parse_range
 from tests.test_cli import write_foreign
 
 
@@ -236,7 +236,7 @@ def test_figures_are_written(tmp_path):
 def test_threshold_bins_count_exactly_the_q_below(q_text):
     import jax.numpy as jnp
 
-    from jaxknn.sweep import is_uniform, threshold_bins
+    from jaxknn.experiments.sweep import is_uniform, threshold_bins
 
     q = jnp.asarray(parse_range(q_text), jnp.float32)
     rng = np.random.default_rng(0)
@@ -301,11 +301,11 @@ def test_sweep_reports_baselines_on_the_same_splits(tmp_path):
 
 
 def test_best_records_without_grid_spread_arrays_are_the_same(tmp_path):
-    from jaxknn.cv import make_splits, split_keys
-    from jaxknn.dataset import read_swarm
+    from jaxknn.experiments.cv import make_splits, split_keys
+    from jaxknn.experiments.sweep import Grid, make_groups, sweep_counts, sweep_summary
+    from jaxknn.io.dataset import read_swarm
     from jaxknn.layout import neighbourhoods
     from jaxknn.search import history_from_arrays, neighbour_arrays
-    from jaxknn.sweep import Grid, make_groups, sweep_counts, sweep_summary
 
     data = tmp_path / "d.h5"
     write_foreign(data)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from jaxknn.cli import main
-from jaxknn.cv import counts_for_jobs, gamma_for_jobs, make_splits, split_keys
+from jaxknn.experiments.cv import counts_for_jobs, gamma_for_jobs, make_splits, split_keys
 from jaxknn.layout import neighbourhoods
 from jaxknn.predict import Setting, training_weights
 from jaxknn.search import history_from_arrays, neighbour_arrays

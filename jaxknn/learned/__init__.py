@@ -5,7 +5,7 @@
     train(graph, configurations, seed, config) -> Trained
     predict(trained, graph, configurations) -> (Gamma, y)
 
-``fit`` and ``predict_swarm`` are the predictor seam over a :class:`jaxknn.dataset.Swarm`:
+``fit`` and ``predict_swarm`` are the predictor seam over a :class:`jaxknn.io.dataset.Swarm`:
 (fit on training rows) -> (Gamma for test configurations), as the k-NN's weights + search.
 """
 

@@ -9,7 +9,8 @@ moves each neighbour ``t / 60`` slots on within its ring, and leaves
 every scalar feature unchanged, apart from the start pose terms, which stay fixed to the axes.
 
 Robots interact with every robot whose centre is closer than ``2 (l1 + l2) + Z`` (the
-simulator's own radius, ``jaxknn.simulate.neighbour_radius``): up to 18 on a lattice (three
+simulator's own radius, ``jaxknn.simulator.controller.neighbour_radius``): up to 18 on a lattice
+(three
 rings), so chains of robots two rings away enter directly, and a second message-passing round
 reaches further.
 
@@ -143,7 +144,7 @@ def swarm_graph(
 ) -> SwarmGraph:
     """The graph of a layout: the neighbours in the first ``slots`` lattice slots (6: the
     first ring) of those within the simulator's interaction radius."""
-    from jaxknn.simulate import neighbour_arrays, neighbour_radius
+    from jaxknn.simulator.controller import neighbour_arrays, neighbour_radius
 
     radius = neighbour_radius(l1, l2)
     neighbour, mask = slot_neighbours(centers, pitch_mm, radius)

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from jaxknn.cv import holdout_rows, run_in_chunks
+from jaxknn.experiments.cv import holdout_rows, run_in_chunks
 from jaxknn.learned.features import EDGE_FEATURES, NODE_FEATURES, SwarmGraph, features
 from jaxknn.learned.model import ModelSpec, apply, init, with_scaling
 from jaxknn.metrics import confusion_counts, rates

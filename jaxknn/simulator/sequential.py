@@ -22,7 +22,7 @@ A step (``step``) is ``layer_pass`` then ``advance``:
    shaping, integration (all robots at once; rates never feed back into the layer within a
    step, so this is exact).
 
-Readings of this mode (numbers continue ``jaxknn.simulate``'s):
+Readings of this mode (numbers continue ``jaxknn.simulator.controller``'s):
 
 16. Joint angles are integrated without clamping, as the original.
 17. The release of robots that yielded to a robot that stops yielding (the original's depth-
@@ -57,9 +57,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array, lax
 
-from .. import kinematics as kin
-from .. import simulate as sim
-from ..compat import enable_x64
+from jaxknn import kinematics as kin
+from jaxknn.compat import enable_x64
+from jaxknn.simulator import controller as sim
 
 CHAIN_DEPTH_SEQ = 8
 NEAR_FACTOR = 1.25  # a neighbour closer than this many lattice pitches is "near"

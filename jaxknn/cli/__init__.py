@@ -20,7 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from jaxknn import __version__, guard, limits
+from jaxknn import __version__, limits
+from jaxknn.io import guard
 
 EXIT_USAGE = 2
 DEFAULT_DATASET = "moons116.h5"
@@ -101,7 +102,7 @@ def provenance(args: argparse.Namespace, datasets: dict[str, Path]) -> dict[str,
     """Versions, backend, arguments, seed and the SHA-256 of every input dataset."""
     import jax
 
-    from jaxknn.dataset import file_sha256
+    from jaxknn.io.dataset import file_sha256
 
     arguments = {
         key: json_ready(value)
@@ -195,7 +196,7 @@ FIBRE_CLEARANCE_MM = 4.0  # MOONS MINDIST: fibres no closer than this (simulator
 def _clearance(path: Path) -> dict | None:
     """From a jaxknn-simulated file: how often the closest approach of two robots' collision
     points fell below the physical clearance (a diagnostic of the controller)."""
-    from jaxknn.dataset import read_meta
+    from jaxknn.io.dataset import read_meta
 
     closest = read_meta(path, "meta/min_distance", (None,))
     if closest is None:
@@ -212,9 +213,9 @@ def _clearance(path: Path) -> dict | None:
 
 
 def cmd_info(args: argparse.Namespace) -> dict:
-    from jaxknn.dataset import read_swarm
+    from jaxknn.cli.report import print_info
+    from jaxknn.io.dataset import read_swarm
     from jaxknn.layout import neighbourhoods
-    from jaxknn.report import print_info
 
     path = _dataset_arg(args)
     swarm = read_swarm(path)
@@ -252,15 +253,15 @@ def cmd_info(args: argparse.Namespace) -> dict:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> dict:
-    from jaxknn.cv import cross_validate
-    from jaxknn.dataset import read_swarm
+    from jaxknn.cli.report import print_evaluation, progress
+    from jaxknn.experiments.cv import cross_validate
+    from jaxknn.io.dataset import read_swarm
     from jaxknn.metrics import metric_block, observation_summary
     from jaxknn.predict import Setting
-    from jaxknn.report import print_evaluation, progress
 
     path = _dataset_arg(args)
     if args.predictor == "knn" and args.plots is None:  # targets and labels are all it needs
-        from jaxknn.history_cache import read_history, to_swarm
+        from jaxknn.io.history_cache import read_history, to_swarm
 
         swarm = to_swarm(read_history(path))
     else:
@@ -322,14 +323,14 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
         "seconds": elapsed,
     }
     if args.plots is not None:
-        from jaxknn.report import write_evaluation_plots
+        from jaxknn.cli.report import write_evaluation_plots
 
         payload["plots"] = [
             str(p)
             for p in write_evaluation_plots(args.plots, swarm, result, payload, nb.neighbour_count)
         ]
     if args.predictor == "learned":
-        from jaxknn.learned_cli import calibration_plot, evaluate_learned
+        from jaxknn.cli.learned import calibration_plot, evaluate_learned
 
         payload["learned"] = evaluate_learned(args, swarm, result.test_rows, nb.neighbour_count)
         if args.plots is not None:
@@ -339,15 +340,15 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
 
 
 def cmd_predict(args: argparse.Namespace) -> dict:
-    from jaxknn.dataset import read_swarm
+    from jaxknn.cli.report import print_prediction
+    from jaxknn.io.dataset import read_swarm
     from jaxknn.layout import neighbourhoods
     from jaxknn.metrics import metric_block, rate_summary
-    from jaxknn.report import print_prediction
 
     plan_path = Path(args.plan)
     plan = read_swarm(plan_path)
     if args.model is not None:
-        from jaxknn.learned_cli import model_prediction
+        from jaxknn.cli.learned import model_prediction
 
         gamma, prediction, setting = model_prediction(args, plan, plan_path)
         datasets = {"model": Path(args.model), "plan": plan_path}
@@ -374,7 +375,7 @@ def cmd_predict(args: argparse.Namespace) -> dict:
             prediction[None], plan.converged[None], plan.assigned[None], neighbour_count
         )
     if args.plot is not None:
-        from jaxknn import figures
+        from jaxknn.cli import figures
 
         single = plan.n_configs == 1
         figures.save(
@@ -409,14 +410,14 @@ def check_same_layout(plan, plan_path: Path, centers, geometry: dict, whose: str
 
 def _knn_prediction(args: argparse.Namespace, plan, plan_path: Path):
     """(Gamma, y, setting) of a plan by the k-NN against a history (read through
-    :mod:`jaxknn.history_cache`: a large history read before is not decompressed again)."""
+    :mod:`jaxknn.io.history_cache`: a large history read before is not decompressed again)."""
     import jax.numpy as jnp
 
-    from jaxknn.cv import predict_plan
-    from jaxknn.history_cache import read_history
+    from jaxknn.cli.report import progress
+    from jaxknn.experiments.cv import predict_plan
+    from jaxknn.io.history_cache import read_history
     from jaxknn.layout import neighbourhoods
     from jaxknn.predict import Setting
-    from jaxknn.report import progress
     from jaxknn.search import History, neighbour_arrays
 
     history_path = Path(args.history)
@@ -449,7 +450,7 @@ def _knn_prediction(args: argparse.Namespace, plan, plan_path: Path):
 
 
 def _grid_from_args(args: argparse.Namespace):
-    from jaxknn.sweep import Grid, parse_range
+    from jaxknn.experiments.sweep import Grid, parse_range
 
     def axis(flag: str, text: str, integer: bool = False) -> list:
         try:
@@ -493,11 +494,11 @@ def compute_baselines(
     ``--global-distance``); ``none`` gives ``{}``."""
     if level == "none":
         return {}
-    from jaxknn.baselines import best_training_rate_threshold, training_rate_prediction
-    from jaxknn.cv import cross_validate
+    from jaxknn.cli.report import progress
+    from jaxknn.experiments.baselines import best_training_rate_threshold, training_rate_prediction
+    from jaxknn.experiments.cv import cross_validate
+    from jaxknn.experiments.sweep import parse_range
     from jaxknn.metrics import metric_block
-    from jaxknn.report import progress
-    from jaxknn.sweep import parse_range
 
     test_rows = np.asarray(test_rows)
     truth, counted = swarm.converged[test_rows], swarm.assigned[test_rows]
@@ -528,11 +529,11 @@ def compute_baselines(
 
 
 def cmd_sweep(args: argparse.Namespace) -> dict:
-    from jaxknn.cv import make_splits, split_keys
-    from jaxknn.dataset import read_swarm
+    from jaxknn.cli.report import print_sweep, progress, write_sweep
+    from jaxknn.experiments.cv import make_splits, split_keys
+    from jaxknn.experiments.sweep import make_groups, sweep_counts, sweep_summary
+    from jaxknn.io.dataset import read_swarm
     from jaxknn.predict import Setting
-    from jaxknn.report import print_sweep, progress, write_sweep
-    from jaxknn.sweep import make_groups, sweep_counts, sweep_summary
 
     grid = _grid_from_args(args)
     points = int(np.prod(grid.shape))
@@ -592,7 +593,7 @@ def cmd_sweep(args: argparse.Namespace) -> dict:
         write_sweep(args.out, summary)
     plots = []
     if args.plots is not None:
-        from jaxknn.report import write_sweep_plots
+        from jaxknn.cli.report import write_sweep_plots
 
         plots = [str(p) for p in write_sweep_plots(args.plots, summary, grid)]
     payload = {
@@ -629,10 +630,10 @@ def _swarm_centers(spec: str, geometry) -> tuple[np.ndarray, str]:
 
 
 def cmd_simulate(args: argparse.Namespace) -> dict:
-    from jaxknn.dataset import read_swarm
+    from jaxknn.cli.report import console, progress
+    from jaxknn.io.dataset import read_swarm
     from jaxknn.layout import GEOMETRIES
-    from jaxknn.report import console, progress
-    from jaxknn.simulate import PartialFileMismatchError, simulate_to_file
+    from jaxknn.simulator.controller import PartialFileMismatchError, simulate_to_file
 
     output = Path(args.output)
     if args.precision == "float64" and (args.order != "sequential" or args.no_priority_layer):
@@ -726,8 +727,8 @@ def _figure_format(output: Path) -> str:
 
 
 def cmd_show(args: argparse.Namespace) -> dict:
-    from jaxknn.dataset import read_meta, read_swarm
-    from jaxknn.figures import focal_plane_figure
+    from jaxknn.cli.figures import focal_plane_figure
+    from jaxknn.io.dataset import read_meta, read_swarm
 
     kind = _figure_format(Path(args.output))
     path = _dataset_arg(args)
@@ -774,12 +775,18 @@ def cmd_tune(args: argparse.Namespace) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from jaxknn.cv import counts_for_jobs, holdout_rows, make_splits, predict_plan, split_keys
-    from jaxknn.dataset import read_swarm
+    from jaxknn.cli.report import print_tune, progress
+    from jaxknn.experiments.cv import (
+        counts_for_jobs,
+        holdout_rows,
+        make_splits,
+        predict_plan,
+        split_keys,
+    )
+    from jaxknn.experiments.sweep import Grid, make_groups, parse_range, sweep_counts, sweep_summary
+    from jaxknn.io.dataset import read_swarm
     from jaxknn.metrics import metric_block
     from jaxknn.predict import Setting, training_weights
-    from jaxknn.report import print_tune, progress
-    from jaxknn.sweep import Grid, make_groups, parse_range, sweep_counts, sweep_summary
     from jaxknn.tune import TuningCounts, TuningDiverged, describe, robot_corrector, tune
 
     path = _dataset_arg(args)
@@ -902,8 +909,8 @@ def cmd_tune(args: argparse.Namespace) -> dict:
 
 
 def cmd_merge(args: argparse.Namespace) -> dict:
-    from jaxknn.dataset import merge_swarms, read_swarm, write_swarm
-    from jaxknn.report import console
+    from jaxknn.cli.report import console
+    from jaxknn.io.dataset import merge_swarms, read_swarm, write_swarm
 
     paths = [Path(p) for p in args.inputs]
     swarms = [read_swarm(p) for p in paths]
@@ -970,7 +977,7 @@ def _add_baselines(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from jaxknn.learned_cli import PREDICTORS, add_epochs, add_train_parser
+    from jaxknn.cli.learned import PREDICTORS, add_epochs, add_train_parser
 
     parser = OneLineParser(prog="jaxknn", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"jaxknn {__version__}")
@@ -1187,8 +1194,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _main(args: argparse.Namespace) -> int:
     """Run a parsed command: refusals and failures are one line on stderr and exit code 2."""
-    from jaxknn.dataset import DatasetError
-    from jaxknn.sweep import GridTooLarge
+    from jaxknn.experiments.sweep import GridTooLarge
+    from jaxknn.io.dataset import DatasetError
 
     limits.set_limit(getattr(args, "memory_limit", None))
     if args.command in PARALLEL_COMMANDS:

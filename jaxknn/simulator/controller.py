@@ -133,7 +133,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array, lax
 
-from . import kinematics as kin
+from jaxknn import kinematics as kin
 
 __all__ = [
     "SimulationResult",
@@ -901,7 +901,7 @@ def simulate_batch(
     if order == "sequential" and priority_layer:
         if anti_stall != "original":
             raise ValueError("order='sequential' runs the original's anti-stall rule only")
-        from .simulator.sequential import simulate_sequential
+        from jaxknn.simulator.sequential import simulate_sequential
 
         return simulate_sequential(
             targets, centers, l1, l2, priority, parity, assigned,

@@ -1,7 +1,7 @@
 """A validated history kept robot-major on disk, so that repeated ``jaxknn predict`` commands
 skip decompressing and validating the same HDF5 file.
 
-The first read of a history goes through :func:`jaxknn.dataset.read_swarm` (every check of the
+The first read of a history goes through :func:`jaxknn.io.dataset.read_swarm` (every check of the
 format) and stores the arrays the k-NN needs, robot-major ``(n, N)`` in the file's own dtype, as
 plain ``.npy`` files (no pickle) under a key of the file's identity:
 
@@ -59,7 +59,7 @@ class RobotMajor(NamedTuple):
 
 
 def from_swarm(swarm) -> RobotMajor:
-    """The robot-major arrays of a :class:`jaxknn.dataset.Swarm` with labels."""
+    """The robot-major arrays of a :class:`jaxknn.io.dataset.Swarm` with labels."""
     return RobotMajor(
         centers=np.asarray(swarm.centers),
         pitch_mm=float(swarm.pitch_mm),
@@ -73,11 +73,11 @@ def from_swarm(swarm) -> RobotMajor:
 
 
 def to_swarm(history: RobotMajor):
-    """A labelled :class:`jaxknn.dataset.Swarm` of the same targets and labels (configuration-
+    """A labelled :class:`jaxknn.io.dataset.Swarm` of the same targets and labels (configuration-
     major again), for the k-NN's cross-validation. Parity and priority are not kept in the
-    cache: they take their format defaults here, so use :func:`jaxknn.dataset.read_swarm`
+    cache: they take their format defaults here, so use :func:`jaxknn.io.dataset.read_swarm`
     where they matter (the learned predictor, figures)."""
-    from jaxknn.dataset import Swarm
+    from jaxknn.io.dataset import Swarm
 
     return Swarm(
         targets=np.stack([history.x.T, history.y.T], axis=-1),
@@ -87,7 +87,7 @@ def to_swarm(history: RobotMajor):
         beta_arm_mm=history.beta_arm_mm,
         converged=np.ascontiguousarray(history.converged.T),
         assigned=np.ascontiguousarray(history.assigned.T),
-        generator="(read through jaxknn.history_cache)",
+        generator="(read through jaxknn.io.history_cache)",
     )
 
 
@@ -153,8 +153,8 @@ def _existing(folder: Path) -> Path:
 
 def read_history(path: str | Path) -> RobotMajor:
     """A labelled history, robot-major: from the cache when this very file was read before,
-    else read and validated by :func:`jaxknn.dataset.read_swarm` (and stored when large)."""
-    from jaxknn.dataset import read_swarm
+    else read and validated by :func:`jaxknn.io.dataset.read_swarm` (and stored when large)."""
+    from jaxknn.io.dataset import read_swarm
     from jaxknn.native import untrusted_folder
 
     file = Path(path)

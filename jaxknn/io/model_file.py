@@ -30,7 +30,7 @@ from typing import Any, NamedTuple
 import h5py
 import numpy as np
 
-from jaxknn.dataset import (
+from jaxknn.io.dataset import (
     DatasetError,
     _attribute_number,
     _attribute_text,

@@ -25,7 +25,7 @@ import numpy as np
 
 from jaxknn import native
 from jaxknn.compat import enable_x64
-from jaxknn.cv import Splits
+from jaxknn.experiments.cv import Splits
 from jaxknn.metrics import (
     COUNT_NAMES,
     as_json_number,

@@ -40,8 +40,8 @@ def add_epochs(parser: argparse.ArgumentParser, positive_int) -> None:
 def _train(swarm, seed: int, epochs: int, quiet: bool, label: str):
     """Train with a progress bar over epochs; one class only is a one-line refusal."""
     from jaxknn.cli import UsageError
+    from jaxknn.cli.report import progress
     from jaxknn.learned import TrainConfig, fit
-    from jaxknn.report import progress
 
     if swarm.n_configs < 2:
         raise UsageError(f"{label}: training needs at least 2 configurations")
@@ -56,9 +56,9 @@ def cmd_train(args: argparse.Namespace) -> dict:
     import jax
 
     from jaxknn.cli import _dataset_arg
-    from jaxknn.dataset import file_sha256, read_swarm
-    from jaxknn.model_file import write_model
-    from jaxknn.report import _fmt, console
+    from jaxknn.cli.report import _fmt, console
+    from jaxknn.io.dataset import file_sha256, read_swarm
+    from jaxknn.io.model_file import write_model
 
     path = _dataset_arg(args)
     swarm = read_swarm(path, require_labels=True)
@@ -96,8 +96,8 @@ def model_prediction(args: argparse.Namespace, plan, plan_path: Path):
     """(Gamma, y, description) of a plan by a model file; another layout or geometry is
     refused in one line."""
     from jaxknn.cli import check_same_layout
+    from jaxknn.io.model_file import read_model
     from jaxknn.learned import predict_swarm
-    from jaxknn.model_file import read_model
 
     model = read_model(args.model)
     check_same_layout(plan, plan_path, model.centers, model.geometry, f"model's ({args.model})")
@@ -141,7 +141,7 @@ def evaluate_learned(args: argparse.Namespace, swarm, test_rows: np.ndarray, nei
 
 def calibration_plot(directory: Path, payload: dict) -> Path:
     """``calibration_learned_vs_knn.png``: both predictors' calibration curves and ECE."""
-    from jaxknn import figures
+    from jaxknn.cli import figures
 
     curves = {}
     knn = f"k-NN, k={payload['setting']['k']}"

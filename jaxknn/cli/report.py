@@ -328,7 +328,7 @@ def write_evaluation_plots(directory: Path, swarm, result, payload: dict, neighb
     """The evaluate figures as PNG files in ``directory``; returns their paths."""
     import numpy as np
 
-    from jaxknn import figures
+    from jaxknn.cli import figures
     from jaxknn.metrics import confusion_counts, rate_arrays
 
     directory.mkdir(parents=True, exist_ok=True)
@@ -399,7 +399,7 @@ def write_sweep_plots(directory: Path, summary: dict, grid) -> list:
     ROC curves traced by alpha = beta and by q, with AUC."""
     import numpy as np
 
-    from jaxknn import figures
+    from jaxknn.cli import figures
 
     directory.mkdir(parents=True, exist_ok=True)
     best = summary["best"]["balanced_accuracy"]
