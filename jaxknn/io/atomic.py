@@ -1,0 +1,40 @@
+"""Atomic writes: a file appears whole under its name or not at all.
+
+Every writer writes ``NAME.partial`` next to ``NAME`` and renames it over ``NAME`` once the
+content is complete (``os.replace``, atomic on one file system); on an error the partial file is
+removed and ``NAME`` is untouched. ``guard`` checks these ``.partial`` names before any work.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+PARTIAL = ".partial"
+
+
+def partial_path(path: str | os.PathLike) -> Path:
+    """``NAME.partial``, the file a writer of ``NAME`` writes first."""
+    path = Path(path)
+    return path.with_name(path.name + PARTIAL)
+
+
+@contextmanager
+def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield ``NAME.partial`` to write; rename it to ``NAME`` on success, remove it on error."""
+    target = Path(path)
+    partial = partial_path(target)
+    try:
+        yield partial
+        os.replace(partial, target)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to ``path`` atomically."""
+    with atomic_output(path) as partial:
+        partial.write_text(text)
