@@ -1,4 +1,6 @@
-"""The fused CPU search kernel (``native/nearest.cc``), built on first use, called through XLA FFI.
+"""The native kernels, built on first use: the fused CPU search kernel (``native/nearest.cc``,
+called through XLA FFI) and the sequential controller (``native/sequential.cc``, called through
+ctypes by :mod:`jaxknn.simulator.native`).
 
 On a CPU, XLA runs the search as separate passes over (n, N) arrays (distances, one gather per
 neighbourhood member, the mask) and a single-threaded TopK; the kernel does distances,
@@ -6,13 +8,15 @@ neighbourhood sums and a per-neighbourhood heap of the k best rows in one pass o
 tiles of the training axis, with the same result (ties to the lower row; tested against the
 XLA path and the reference). Accelerators keep the XLA path.
 
-The kernel is compiled once per machine with the C++ compiler found (``$CXX``, else ``c++``) for
-this CPU (``-march=native``) into :func:`build_dir`, named by a hash of the source, the flags,
-the FFI headers and the CPU's features, and of the compiler. A build in the cache is used even
-where no compiler is on PATH. A library is loaded only from a folder that this user owns and no
-one else can write (the cache is created 0700), and only if it is this user's and writable by no
-one else; otherwise the kernel is built in a fresh private folder (a warning says why).
-``JAXKNN_NATIVE=off`` (or no working compiler: a warning says why) keeps the XLA path.
+Each kernel is compiled once per machine with the C++ compiler found (``$CXX``, else ``c++``)
+for this CPU (``-march=native``) into :func:`build_dir`, named after its source file and by a
+hash of the source, the flags, the FFI headers and the CPU's features, and of the compiler. A
+build in the cache is used even where no compiler is on PATH. A library is loaded only from a
+folder that this user owns and no one else can write (the cache is created 0700), and only if it
+is this user's and writable by no one else; otherwise the kernel is built in a fresh private
+folder (a warning says why).
+``JAXKNN_NATIVE=off`` (or no working compiler: a warning says why) keeps the XLA path (and the
+JAX simulator).
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ import jax
 import numpy as np
 
 SOURCE = Path(__file__).with_name("native") / "nearest.cc"
+SEQUENTIAL_SOURCE = SOURCE.with_name("sequential.cc")
 FLAGS = ("-O3", "-march=native", "-fno-math-errno", "-ffp-contract=off", "-std=c++17")
 TARGETS = {np.dtype(np.float32): "jaxknn_nearest_f32", np.dtype(np.float64): "jaxknn_nearest_f64"}
 _SYMBOLS = {
@@ -77,11 +82,11 @@ def _headers() -> bytes:
     return b"".join(path.read_bytes() for path in sorted(folder.glob("*.h")))
 
 
-def source_key() -> str:
+def source_key(source: Path = SOURCE) -> str:
     """What the library is built from and for: the source, the FFI headers, the flags and this
     CPU's features (``-march=native``: a cache shared with another CPU is never mixed up)."""
     key = hashlib.sha256()
-    for part in (SOURCE.read_bytes(), _headers(), " ".join(FLAGS).encode()):
+    for part in (source.read_bytes(), _headers(), " ".join(FLAGS).encode()):
         key.update(part)
     key.update(_cpu_signature().encode())
     return key.hexdigest()[:16]
@@ -156,26 +161,27 @@ def _existing_ancestor(folder: Path) -> Path:
     return folder
 
 
-def cached_library(key: str | None = None) -> Path | None:
-    """A trusted library built earlier from this source for this CPU (by any compiler), so no
+def cached_library(key: str | None = None, source: Path = SOURCE) -> Path | None:
+    """A trusted library built earlier from ``source`` for this CPU (by any compiler), so no
     compiler is needed to use it; None where there is none."""
     folder = build_dir()
     if untrusted_folder(folder) is not None:
         return None
     built = sorted(
-        folder.glob(f"nearest-{key or source_key()}-*.so"), key=lambda p: p.stat().st_mtime
+        folder.glob(f"{source.stem}-{key or source_key(source)}-*.so"),
+        key=lambda p: p.stat().st_mtime,
     )
     trusted = [path for path in built if untrusted_library(path) is None]
     return trusted[-1] if trusted else None
 
 
-def build(compiler: str | None = None) -> Path:
-    """The shared library: an identical trusted build from the cache, else compiled now (into
-    the cache, or a fresh private folder where the cache cannot be trusted)."""
+def build(compiler: str | None = None, source: Path = SOURCE) -> Path:
+    """The shared library of ``source``: an identical trusted build from the cache, else compiled
+    now (into the cache, or a fresh private folder where the cache cannot be trusted)."""
     cxx = shlex.split(compiler or os.environ.get("CXX") or "c++")  # "ccache g++" works too
-    key = source_key()
+    key = source_key(source)
     if not cxx or shutil.which(cxx[0]) is None:
-        cached = cached_library(key)
+        cached = cached_library(key, source)
         if cached is not None:
             return cached
         raise NativeBuildError(f"no C++ compiler {' '.join(cxx)!r} on PATH")
@@ -184,7 +190,7 @@ def build(compiler: str | None = None) -> Path:
     except (OSError, subprocess.CalledProcessError) as error:
         raise NativeBuildError(f"{' '.join(cxx)} --version failed: {error}") from None
     compiler_key = hashlib.sha256(version.stdout.encode()).hexdigest()[:8]
-    name = f"nearest-{key}-{compiler_key}.so"
+    name = f"{source.stem}-{key}-{compiler_key}.so"
     folder = _cache_folder()
     library = folder / name
     if library.exists():
@@ -192,20 +198,35 @@ def build(compiler: str | None = None) -> Path:
         if problem is None:
             return library
         library = _private_folder(problem) / name
-    return _compile(cxx, library)
+    return _compile(cxx, library, source)
 
 
-def _compile(cxx: list[str], library: Path) -> Path:
+def _compile(cxx: list[str], library: Path, source: Path) -> Path:
     with tempfile.TemporaryDirectory(dir=library.parent) as scratch:
         partial = Path(scratch) / library.name
         command = [*cxx, *FLAGS, "-shared", "-fPIC", f"-I{jax.ffi.include_dir()}"]
-        command += [str(SOURCE), "-o", str(partial)]
+        command += [str(source), "-o", str(partial)]
         done = subprocess.run(command, capture_output=True, text=True)
         if done.returncode != 0:
             raise NativeBuildError(f"{' '.join(command)} failed:\n{done.stderr[-2000:]}")
         os.chmod(partial, 0o755)  # whatever the umask: writable by this user only
         os.replace(partial, library)  # atomic: concurrent builds leave one complete file
     return library
+
+
+def load(source: Path = SOURCE) -> ctypes.CDLL:
+    """Build (see :func:`build`) and load the library of ``source``, checking it is trusted
+    right before loading; :class:`NativeBuildError` where that fails or ``JAXKNN_NATIVE=off``."""
+    if not enabled():
+        raise NativeBuildError("the native kernels are off (JAXKNN_NATIVE)")
+    path = build(source=source)
+    problem = untrusted_library(path)
+    if problem is not None:
+        raise NativeBuildError(f"refusing to load {path}: {problem}")
+    try:
+        return ctypes.cdll.LoadLibrary(str(path))
+    except OSError as error:
+        raise NativeBuildError(f"cannot load {path}: {error}") from None
 
 
 @cache
@@ -227,11 +248,7 @@ def available() -> bool:
     if not enabled() or jax.default_backend() != "cpu":
         return False
     try:
-        path = build()
-        problem = untrusted_library(path)
-        if problem is not None:  # checked again right before loading
-            raise NativeBuildError(f"refusing to load {path}: {problem}")
-        library = ctypes.cdll.LoadLibrary(str(path))
+        library = load(SOURCE)
         for target, symbol in _SYMBOLS.items():
             handler = jax.ffi.pycapsule(getattr(library, symbol))
             jax.ffi.register_ffi_target(target, handler, platform="cpu")
