@@ -97,9 +97,15 @@ struct Motion {
   int32_t conv_since;
 };
 
+// The arrival test of a robot's turn: |b - b*| below ARRIVE_IN, above ARRIVE_OUT (assigned).
+struct Arrival {
+  bool in, out;
+};
+
 // What a configuration holds fixed (the controller context of one configuration).
 struct Robot {
-  double cx, cy, tx, ty, at, bt, ops, coef;  // coef: (ops + 6.2)^2 - 9, its repulsion weight
+  double cx, cy, at, bt, ops, coef;  // coef: (ops + 6.2)^2 - 9, its repulsion weight
+  Xy target;
   bool assigned;
 };
 
@@ -145,11 +151,9 @@ bool opposite(Xy q, Xy p, Xy oe, Xy ot) {
 // can be reached, the deadlock test where a rule reads it.
 class SlotGeometry {
  public:
-  SlotGeometry(const Layout& lay, const Pose& me, const Pose& you, Xy my_target, Xy your_target)
-      : lay_(lay), me_(me), you_(you), mt_(my_target), yt_(your_target) {
-    const double dx = me.p[MID].x - you.p[MID].x, dy = me.p[MID].y - you.p[MID].y;
-    mid2_ = dx * dx + dy * dy;
-  }
+  SlotGeometry(const Layout& lay, const Pose& me, const Pose& you, const Xy& my_target,
+               const Xy& your_target, double mid2)
+      : lay_(lay), me_(me), you_(you), mt_(my_target), yt_(your_target), mid2_(mid2) {}
 
   // Whether any two points can be closer than the zone whose bound is far2.
   bool near(double far2) const { return mid2_ < far2; }
@@ -227,8 +231,8 @@ class SlotGeometry {
 
   const Layout& lay_;
   const Pose &me_, &you_;
-  Xy mt_, yt_;
-  double mid2_;
+  const Xy &mt_, &yt_;
+  const double mid2_;
   bool have_ = false;
   int dead_state_ = -1;
   double dx_[3][3], dy_[3][3], d2_[3][3];
@@ -237,9 +241,9 @@ class SlotGeometry {
 // ---------------------------------------------------------------------------- one configuration
 class Run {
  public:
-  Run(const Layout& lay) : lay_(lay), robot_(lay.n), pose_(lay.n), flags_(lay.n), motion_(lay.n),
-        turn_(lay.n), to_target_(lay.n), slow_old_(lay.n), slow_new_(lay.n), fresh_b_(lay.n),
-        zone_off_(lay.K) {}
+  Run(const Layout& lay) : lay_(lay), robot_(lay.n), pose_(lay.n), mid_(lay.n), flags_(lay.n),
+        motion_(lay.n), turn_(lay.n), to_target_(lay.n), slow_old_(lay.n), slow_new_(lay.n),
+        fresh_b_(lay.n) {}
 
   // The context of one configuration: targets (folded tip where unassigned) and their angles
   // (kinematics.inverse), dataset priorities.
@@ -251,9 +255,9 @@ class Run {
       r.cx = lay_.centers[2 * i];
       r.cy = lay_.centers[2 * i + 1];
       r.assigned = assigned[i] != 0;
-      r.tx = r.assigned ? targets[2 * i] : r.cx + (l1 - l2);
-      r.ty = r.assigned ? targets[2 * i + 1] : r.cy + 0.0;
-      const double dx = r.tx - r.cx, dy = r.ty - r.cy;
+      r.target.x = r.assigned ? targets[2 * i] : r.cx + (l1 - l2);
+      r.target.y = r.assigned ? targets[2 * i + 1] : r.cy + 0.0;
+      const double dx = r.target.x - r.cx, dy = r.target.y - r.cy;
       const double r2 = dx * dx + dy * dy;
       const double cb = std::clamp((l1 * l1 + l2 * l2 - r2) / (2.0 * l1 * l2), -1.0, 1.0);
       const double b = (parity[i] >= 0 ? -1.0 : 1.0) * std::acos(cb);
@@ -325,7 +329,15 @@ class Run {
       q.p[ELBOW] = {jx, jy};
       q.p[MID] = {jx + 0.5 * l2 * q.cs, jy + 0.5 * l2 * q.ss};
       q.p[TIP] = {jx + l2 * q.cs, jy + l2 * q.ss};
+      mid_[i] = q.p[MID];
     }
+  }
+
+  // Robot i against its neighbour j, the mid-arm distance computed now.
+  SlotGeometry slot(int i, int j) const {
+    const double dx = mid_[i].x - mid_[j].x, dy = mid_[i].y - mid_[j].y;
+    return SlotGeometry(lay_, pose_[i], pose_[j], robot_[i].target, robot_[j].target,
+                        dx * dx + dy * dy);
   }
 
   // Stage 1 of a step (sequential.layer_pass): every robot's turn in layout order. A
@@ -335,7 +347,8 @@ class Run {
     points();
     for (int i = 0; i < lay_.n; ++i) {
       const Motion& m = motion_[i];
-      const double ux = pose_[i].p[TIP].x - robot_[i].tx, uy = pose_[i].p[TIP].y - robot_[i].ty;
+      const double ux = pose_[i].p[TIP].x - robot_[i].target.x;
+      const double uy = pose_[i].p[TIP].y - robot_[i].target.y;
       to_target_[i] = std::sqrt(ux * ux + uy * uy);
       fresh_b_[i] = t >= MEAN_WINDOW + 1 ? sum_buffer(m.buf_b, head_) / MEAN_WINDOW : m.mean_b;
       slow_old_[i] = std::abs(m.mean_b) < STALL_SPEED;
@@ -344,21 +357,24 @@ class Run {
     for (int i = 0; i < lay_.n; ++i) turn(i, t);
   }
 
-  // Robot i's turn: the visit of every neighbour slot in order, the release of its yielders,
-  // and the repulsion with the zones its visits chose.
+  // Robot i's turn: the visit of every neighbour slot in order, each followed by its
+  // repulsion with the zone the visit chose (nothing later in the turn changes it), and the
+  // release of i's yielders.
   void turn(int i, int t) {
     const int32_t* nbr = lay_.nbr + static_cast<int64_t>(i) * lay_.K;
-    const int count = lay_.count[i];
+    const Robot& ri = robot_[i];
+    const double berr = std::abs(motion_[i].b - ri.bt);
+    const Arrival arrival{ri.assigned && berr < ARRIVE_IN, ri.assigned && berr > ARRIVE_OUT};
     Flags& me = flags_[i];
     bool status = true, released = false;
     Turn& out = turn_[i];
     double sx[3] = {0, 0, 0}, sy[3] = {0, 0, 0};
-    for (int k = 0; k < count; ++k) {
+    for (int k = 0; k < lay_.count[i]; ++k) {
       const int j = nbr[k];
-      SlotGeometry g(lay_, pose_[i], pose_[j], {robot_[i].tx, robot_[i].ty},
-                     {robot_[j].tx, robot_[j].ty});
-      released |= visit(i, k, t, g, status);
-      repulsion(i, k, g, sx, sy);
+      SlotGeometry g = slot(i, j);
+      released |= visit(i, j, t, g, arrival, status);
+      if (g.near(far_min2_)) closest_of(g);
+      if (g.near(lay_.far_touch2)) repulsion(j, g, sx, sy);  // its zone is at most Z_ON
     }
     // advance reads i's flags as they are here, before the release reaches any robot
     out.attracted = me.attracted;
@@ -371,20 +387,19 @@ class Run {
     if (released) release_yielders(i);
   }
 
-  // Robot i's visit of its k-th neighbour, in the order of the original loop's body; returns
-  // whether it stopped yielding to that neighbour (sequential._visit).
-  bool visit(int i, int k, int t, SlotGeometry& g, bool& status) {
-    const int j = lay_.nbr[static_cast<int64_t>(i) * lay_.K + k];
-    Flags &me = flags_[i], &you = flags_[j];
-    const bool inter = robot_[i].assigned && robot_[j].assigned;
-    if (inter) {
+  // Robot i's visit of its neighbour j, in the order of the original loop's body; returns
+  // whether i stopped yielding to j (sequential._visit). The rules between two robots act
+  // only where both are assigned; each tests i's own flags first, so that a visit that can
+  // change nothing reads nothing of j.
+  bool visit(int i, int j, int t, SlotGeometry& g, const Arrival& arrival, bool& status) {
+    Flags& me = flags_[i];
+    if (robot_[i].assigned) {
       new_deadlock(i, j, t, g);
       end_deadlock(i, j, g);
       const bool winner = me.pseudo > robot_[i].ops;
       if (status_change(i, j, g, status)) release_partner(i, winner);
     }
-    zone_off_[k] = !you.moving && you.attracted;
-    arrived(i);
+    arrived(me, arrival);
     const bool free = status && me.yield_to == j;
     if (free) freed(me);
     return free;
@@ -395,20 +410,20 @@ class Run {
   // touching; and the geometric test says deadlock. The one farther from its target (ties: i)
   // wins: pseudo-priority + 1, and the loser's repulsive target is the winner's target.
   void new_deadlock(int i, int j, int t, SlotGeometry& g) {
-    Flags &me = flags_[i], &you = flags_[j];
+    Flags& me = flags_[i];
+    if (!(t > DEADLOCK_FROM_STEP && me.moving && me.attracted && me.pair == 0)) return;
+    Flags& you = flags_[j];
     const Robot &ri = robot_[i], &rj = robot_[j];
-    if (!(t > DEADLOCK_FROM_STEP && me.moving && me.attracted && you.attracted &&
-          ri.ops == rj.ops && me.pair == 0 && you.pair == 0))
-      return;
+    if (!(rj.assigned && you.attracted && ri.ops == rj.ops && you.pair == 0)) return;
     const bool slow = slow_old_[i] && (j < i ? slow_new_[j] : slow_old_[j]);
     if (!((slow || g.touching()) && g.dead())) return;
     me.pair = you.pair = i + 1;
     if (!(to_target_[i] < to_target_[j])) {
       me.pseudo = ri.ops + 1.0;
-      you.rt_x = ri.tx, you.rt_y = ri.ty;
+      you.rt_x = ri.target.x, you.rt_y = ri.target.y;
     } else {
       you.pseudo = rj.ops + 1.0;
-      me.rt_x = rj.tx, me.rt_y = rj.ty;
+      me.rt_x = rj.target.x, me.rt_y = rj.target.y;
     }
   }
 
@@ -416,8 +431,10 @@ class Run {
   // (sequential._end_deadlock): the pair ends when the test no longer says deadlock, both
   // arrived, or they are apart; a j that yielded to i is attracted again, memory kept.
   void end_deadlock(int i, int j, SlotGeometry& g) {
-    Flags &me = flags_[i], &you = flags_[j];
-    if (!(me.pair == you.pair && me.pseudo > robot_[i].ops)) return;
+    Flags& me = flags_[i];
+    if (!(me.pseudo > robot_[i].ops)) return;
+    Flags& you = flags_[j];
+    if (!(robot_[j].assigned && me.pair == you.pair)) return;
     if (!((!me.moving && !you.moving) || g.apart() || !g.dead())) return;
     me.pair = 0, me.pseudo = robot_[i].ops, me.rt_x = 0.0, me.rt_y = 0.0;
     if (you.yield_to == i && !you.attracted) you.attracted = true;
@@ -432,7 +449,7 @@ class Run {
   bool status_change(int i, int j, SlotGeometry& g, bool& status) {
     Flags &me = flags_[i], &you = flags_[j];
     const double zone = me.attracted ? STATUS_ZONE : STATUS_ZONE + STATUS_MARGIN;
-    if (!(g.zone2() < zone * zone)) return false;
+    if (!(robot_[j].assigned && g.zone2() < zone * zone)) return false;
     const double ops = robot_[i].ops, ops_n = robot_[j].ops;
     const bool gate = you.moving || !you.attracted;
     const bool both = me.pair > 0 && you.pair > 0, mine_only = me.pair > 0 && you.pair == 0;
@@ -468,14 +485,11 @@ class Run {
   }
 
   // Arrived, re-evaluated at every visit: below ARRIVE_IN, out again above ARRIVE_OUT while
-  // attracted (the original's hysteresis).
-  void arrived(int i) {
-    if (!robot_[i].assigned) return;
-    const double berr = std::abs(motion_[i].b - robot_[i].bt);
-    Flags& me = flags_[i];
-    if (berr < ARRIVE_IN)
+  // attracted (the original's hysteresis); an unassigned robot never arrives.
+  static void arrived(Flags& me, const Arrival& arrival) {
+    if (arrival.in)
       me.moving = false;
-    else if (berr > ARRIVE_OUT && me.attracted)
+    else if (arrival.out && me.attracted)
       me.moving = true;
   }
 
@@ -505,16 +519,14 @@ class Run {
     }
   }
 
-  // The repulsion on robot i from slot k (sequential._repulsion): w = coef / (d^2 - 1)^2 on
-  // the pairs (tip, tip), (tip, mid), (mid, mid) closer than the zone the visit chose (3.5 mm
-  // from an arrived, attracted neighbour, else 7.5 mm), the guard's clamps, the closest
-  // approach of tips and mid-arms.
-  void repulsion(int i, int k, SlotGeometry& g, double* sx, double* sy) {
+  // The repulsion on robot i from its neighbour j (sequential._repulsion): w = coef / (d^2 -
+  // 1)^2 on the pairs (tip, tip), (tip, mid), (mid, mid) closer than the zone the visit chose
+  // (3.5 mm from an arrived, attracted neighbour, else 7.5 mm), and the guard's clamps; summed
+  // per pair into sx, sy.
+  void repulsion(int j, SlotGeometry& g, double* sx, double* sy) {
     static constexpr int kPairs[3][2] = {{TIP, TIP}, {TIP, MID}, {MID, MID}};
-    const int j = lay_.nbr[static_cast<int64_t>(i) * lay_.K + k];
-    if (g.near(far_min2_)) closest_of(g);
-    if (!g.near(lay_.far_touch2)) return;  // the repulsion zone is at most Z_ON
-    const double zone2 = zone_off_[k] ? Z_OFF * Z_OFF : Z_ON * Z_ON;
+    const bool zone_off = !flags_[j].moving && flags_[j].attracted;
+    const double zone2 = zone_off ? Z_OFF * Z_OFF : Z_ON * Z_ON;
     for (int r = 0; r < 3; ++r) {
       const int p = kPairs[r][0], q = kPairs[r][1];
       const double dd = g.d2(p, q);
@@ -542,7 +554,7 @@ class Run {
   void closest_approach(int i) {
     const int32_t* nbr = lay_.nbr + static_cast<int64_t>(i) * lay_.K;
     for (int k = 0; k < lay_.count[i]; ++k) {
-      SlotGeometry g(lay_, pose_[i], pose_[nbr[k]], {0, 0}, {0, 0});
+      SlotGeometry g = slot(i, nbr[k]);
       if (g.near(far_min2_)) closest_of(g);
     }
   }
@@ -635,13 +647,13 @@ class Run {
   const Layout& lay_;
   std::vector<Robot> robot_;
   std::vector<Pose> pose_;
+  std::vector<Xy> mid_;  // the mid-arm points again, packed for the slots' first test
   std::vector<Flags> flags_;
   std::vector<Motion> motion_;
   std::vector<Turn> turn_;
   std::vector<double> to_target_;
   std::vector<char> slow_old_, slow_new_;
   std::vector<double> fresh_b_;
-  std::vector<char> zone_off_;
   int head_ = 0;
   double min_d2_ = 0, far_min2_ = 0;  // running closest approach, and its mid-arm bound
   int32_t hits_ = 0;
