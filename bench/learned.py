@@ -38,7 +38,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jaxknn.experiments.cv import make_splits, predict_plan, split_keys
+from jaxknn.experiments.cv import make_splits, split_keys
+from jaxknn.experiments.knn import predict_plan
 from jaxknn.experiments.sweep import Grid, make_groups, parse_range, sweep_counts, sweep_summary
 from jaxknn.io.dataset import Swarm, file_sha256, read_swarm
 from jaxknn.layout import neighbourhoods

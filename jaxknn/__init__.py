@@ -8,22 +8,28 @@ user's ``jit``, ``vmap`` and ``grad``. Names are imported lazily, so ``import ja
 The three functions named like their modules are reached through them: ``jaxknn.search.search``,
 ``jaxknn.predict.predict`` and ``jaxknn.tune.tune``.
 
-    layout:   Geometry, MOONS, SDSS, hex_lattice, read_centers_csv, neighbourhoods
-    data:     Swarm, read_swarm, write_swarm, merge_swarms, DatasetError
-    search:   History, NeighbourArrays, SearchResult, history_from_arrays, neighbour_arrays,
-              (search.search)
-    predict:  Setting, training_weights, corrected_weights, primary_probability, localise,
-              decide, probability, (predict.predict)
-    cv:       Splits, split_keys, make_splits, cross_validate, predict_plan
-    metrics:  confusion_counts, rates, metric_block
-    sweep:    Grid, parse_range, make_groups, sweep_counts, grid_confusion
-    tune:     TuningCounts, gamma_from_counts, soft_objective, (tune.tune)
-    scale:    training_mesh, shard_history, sharded_search
-    learned:  TrainConfig, Trained, (learned.fit, learned.predict_swarm, learned.features,
-              learned.init, learned.apply, learned.train, learned.predict)
-    simulate: simulate_batch, SimulationResult, controller_context, initial_state,
-              controller_step (one pure time step), controller_result, random_targets,
-              forward, inverse
+    jaxknn.layout:            Geometry, MOONS, SDSS, hex_lattice, read_centers_csv, neighbourhoods
+    jaxknn.io.dataset:        Swarm, read_swarm, write_swarm, merge_swarms, DatasetError
+    jaxknn.search:            History, NeighbourArrays, SearchResult, history_from_arrays,
+                              neighbour_arrays, (search.search)
+    jaxknn.predict:           Setting, Predictor, Prediction (the predictor protocol),
+                              training_weights, corrected_weights, primary_probability,
+                              localise, decide, probability, (predict.predict)
+    jaxknn.experiments.cv:    Splits, Labelled, split_keys, make_splits, cross_validate
+    jaxknn.experiments.knn:   knn_predictor, predict_plan, SearchOptions, Fitted
+    jaxknn.experiments.sweep: Grid, parse_range, make_groups, sweep_counts, grid_confusion,
+                              run_sweep
+    jaxknn.experiments.evaluate, .tune: evaluate, heldout_tuning
+    jaxknn.metrics:           confusion_counts, rates, metric_block
+    jaxknn.tune:              TuningCounts, gamma_from_counts, soft_objective, (tune.tune)
+    jaxknn.distributed:       training_mesh, shard_history, sharded_search
+    jaxknn.learned:           TrainConfig, Trained, learned_predictor, (learned.fit,
+                              learned.predict_swarm, learned.features, learned.init,
+                              learned.apply, learned.train, learned.predict)
+    jaxknn.simulator.controller: simulate_batch, SimulationResult, ControllerContext,
+                              ControllerState, controller_context, initial_state,
+                              controller_step (one pure time step), controller_result
+    jaxknn.kinematics:        random_targets, forward, inverse
 """
 
 from __future__ import annotations
@@ -42,16 +48,19 @@ _EXPORTS = {
         "neighbour_arrays",
     ),
     "jaxknn.predict": (
-        "Setting", "training_weights", "corrected_weights", "primary_probability", "localise",
-        "decide", "probability",
+        "Setting", "Predictor", "Prediction", "training_weights", "corrected_weights",
+        "primary_probability", "localise", "decide", "probability",
     ),
     "jaxknn.experiments.cv": (
-        "Splits", "split_keys", "make_splits", "cross_validate", "predict_plan",
+        "Splits", "Labelled", "split_keys", "make_splits", "cross_validate",
     ),
+    "jaxknn.experiments.knn": ("knn_predictor", "predict_plan", "SearchOptions", "Fitted"),
     "jaxknn.metrics": ("confusion_counts", "rates", "metric_block"),
     "jaxknn.experiments.sweep": (
-        "Grid", "parse_range", "make_groups", "sweep_counts", "grid_confusion",
+        "Grid", "parse_range", "make_groups", "sweep_counts", "grid_confusion", "run_sweep",
     ),
+    "jaxknn.experiments.evaluate": ("evaluate",),
+    "jaxknn.experiments.tune": ("heldout_tuning",),
     "jaxknn.tune": ("TuningCounts", "gamma_from_counts", "soft_objective"),
     "jaxknn.distributed": ("training_mesh", "shard_history", "sharded_search"),
     "jaxknn.simulator.controller": (
@@ -59,7 +68,7 @@ _EXPORTS = {
         "controller_context", "initial_state", "controller_step", "controller_result",
     ),
     "jaxknn.kinematics": ("random_targets", "forward", "inverse"),
-    "jaxknn.learned": ("TrainConfig", "Trained"),
+    "jaxknn.learned": ("TrainConfig", "Trained", "learned_predictor"),
 }  # fmt: skip
 _WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
 __all__ = sorted(_WHERE)

@@ -40,23 +40,34 @@ def confusion_counts(
     }
 
 
+def rate_formulas(tp, fp, tn, fn, ratio, average=lambda a, b: (a + b) / 2) -> dict:
+    """The seven rates, defined once: TPR = TP/(TP+FN), FPR = FP/(FP+TN), TNR, FNR, balanced
+    accuracy (TPR+TNR)/2, precision TP/(TP+FP), F1 = 2TP/(2TP+FP+FN). ``ratio(numerator,
+    denominator)`` says what a quotient is (None, NaN or a clamped one where the denominator is
+    0) and ``average`` how two rates are averaged."""
+    tpr, tnr = ratio(tp, tp + fn), ratio(tn, tn + fp)
+    return {
+        "tpr": tpr,
+        "fpr": ratio(fp, fp + tn),
+        "tnr": tnr,
+        "fnr": ratio(fn, fn + tp),
+        "balanced_accuracy": average(tpr, tnr),
+        "precision": ratio(tp, tp + fp),
+        "f1": ratio(2 * tp, 2 * tp + fp + fn),
+    }
+
+
 def _ratio(numerator: float, denominator: float) -> float | None:
     return None if denominator == 0 else numerator / denominator
 
 
+def _average(a: float | None, b: float | None) -> float | None:
+    return None if a is None or b is None else (a + b) / 2
+
+
 def rates(tp: float, fp: float, tn: float, fn: float) -> dict[str, float | None]:
-    """TPR = TP/(TP+FN), FPR = FP/(FP+TN), TNR, FNR, balanced accuracy (TPR+TNR)/2,
-    precision TP/(TP+FP), F1 = 2TP/(2TP+FP+FN); None where a denominator is 0."""
-    tpr, tnr = _ratio(tp, tp + fn), _ratio(tn, tn + fp)
-    return {
-        "tpr": tpr,
-        "fpr": _ratio(fp, fp + tn),
-        "tnr": tnr,
-        "fnr": _ratio(fn, fn + tp),
-        "balanced_accuracy": None if tpr is None or tnr is None else (tpr + tnr) / 2,
-        "precision": _ratio(tp, tp + fp),
-        "f1": _ratio(2 * tp, 2 * tp + fp + fn),
-    }
+    """The rates of :func:`rate_formulas` as numbers; None where a denominator is 0."""
+    return rate_formulas(tp, fp, tn, fn, _ratio, _average)
 
 
 def counts_and_rates(counts: dict[str, np.ndarray]) -> dict[str, float | int | None]:
@@ -187,8 +198,9 @@ def calibration_error(gamma: np.ndarray, truth: np.ndarray, bins: int = CALIBRAT
 
 
 def rate_arrays(tp, fp, tn, fn, xp=np) -> dict:
-    """The seven rates elementwise over count arrays; NaN where undefined (denominator 0).
-    ``xp`` is the array module (NumPy, or ``jax.numpy`` inside a jitted program)."""
+    """The rates of :func:`rate_formulas` elementwise over count arrays; NaN where undefined
+    (denominator 0). ``xp`` is the array module (NumPy, or ``jax.numpy`` inside a jitted
+    program)."""
     tp, fp, tn, fn = (xp.asarray(a, dtype=xp.float64) for a in (tp, fp, tn, fn))
 
     def ratio(numerator, denominator):
@@ -196,16 +208,17 @@ def rate_arrays(tp, fp, tn, fn, xp=np) -> dict:
             denominator > 0, numerator / xp.where(denominator > 0, denominator, 1), xp.nan
         )
 
-    tpr, tnr = ratio(tp, tp + fn), ratio(tn, tn + fp)
-    return {
-        "tpr": tpr,
-        "fpr": ratio(fp, fp + tn),
-        "tnr": tnr,
-        "fnr": ratio(fn, fn + tp),
-        "balanced_accuracy": (tpr + tnr) / 2,
-        "precision": ratio(tp, tp + fp),
-        "f1": ratio(2 * tp, 2 * tp + fp + fn),
-    }
+    return rate_formulas(tp, fp, tn, fn, ratio)
+
+
+def roc_auc(fpr, tpr) -> float:
+    """The area under an ROC curve traced by points (fpr, tpr): the trapezoid rule over the
+    points in order of fpr (stable) plus the (0, 0) and (1, 1) corners."""
+    fpr, tpr = np.asarray(fpr, float), np.asarray(tpr, float)
+    order = np.argsort(fpr, kind="stable")
+    xs = np.concatenate([[0.0], fpr[order], [1.0]])
+    ys = np.concatenate([[0.0], tpr[order], [1.0]])
+    return float(np.sum(np.diff(xs) * (ys[1:] + ys[:-1]) / 2))
 
 
 def grid_metrics_traced(per_iteration: dict, spread: bool = True) -> dict:
@@ -240,3 +253,21 @@ def as_json_number(value) -> float | int | None:
     if isinstance(value, float) and math.isnan(value):
         return None
     return value
+
+
+def roc_by_threshold(gamma, truth, counted, thresholds) -> tuple[list, list]:
+    """(FPR, TPR) of the decision 1[Gamma > q] at each threshold q, pooled over the counted
+    entries (NaN where a class is absent)."""
+    counted = np.asarray(counted, bool)
+    gamma, truth = np.asarray(gamma)[counted], np.asarray(truth, bool)[counted]
+    tpr = [np.mean(gamma[truth] > q) if truth.any() else np.nan for q in thresholds]
+    fpr = [np.mean(gamma[~truth] > q) if (~truth).any() else np.nan for q in thresholds]
+    return fpr, tpr
+
+
+def per_robot_rates(prediction, truth, counted) -> dict:
+    """The rates of each robot (the last axis), pooled over every other axis; NaN where
+    undefined."""
+    axes = tuple(range(np.ndim(prediction) - 1))
+    per_robot = confusion_counts(prediction, truth, counted, axis=axes)
+    return rate_arrays(*(per_robot[name] for name in COUNT_NAMES))

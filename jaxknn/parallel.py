@@ -39,18 +39,22 @@ def replicate(tree, mesh: Mesh | None):
     return jax.device_put(tree, NamedSharding(mesh, PartitionSpec()))
 
 
-def over_jobs(
-    function: Callable, mesh: Mesh | None, n_shared: int, n_per_job: int, summed: bool = False
-) -> Callable:
-    """``function(*shared, *per_job)`` with the per-job arguments' leading axis split over the
-    mesh; outputs are split the same way, or summed over devices with ``summed``."""
+def round_to_devices(chunk: int, mesh: Mesh | None) -> int:
+    """``chunk`` rounded up to a multiple of the mesh's devices (each gets the same share)."""
+    return -(-chunk // device_count(mesh)) * device_count(mesh)
+
+
+def over_jobs(function: Callable, mesh: Mesh | None, summed: bool = False) -> Callable:
+    """``function(shared, per_job)`` with two pytrees: ``shared`` replicated on every device,
+    the leading (job) axis of every leaf of ``per_job`` split over the mesh; outputs are split
+    the same way, or summed over devices with ``summed``."""
     if mesh is None:
         return function
-    specs = (PartitionSpec(),) * n_shared + (PartitionSpec(JOBS),) * n_per_job
 
-    def local(*args):
-        out = function(*args)
+    def local(shared, per_job):
+        out = function(shared, per_job)
         return jax.lax.psum(out, JOBS) if summed else out
 
     out_spec = PartitionSpec() if summed else PartitionSpec(JOBS)
+    specs = (PartitionSpec(), PartitionSpec(JOBS))  # a prefix of each pytree: all its leaves
     return shard_map(local, mesh=mesh, in_specs=specs, out_specs=out_spec)

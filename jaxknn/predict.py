@@ -12,16 +12,43 @@ For neighbourhood p and member j over its k nearest rows, with c1 converged and 
     Gamma_hat_p[j] = c1 / (c1 + w'[j] c0)     (0 where the denominator is 0),
     Gamma[j]       = sum_{p : j in nu(p)} Gamma_hat_p[j] / eta[j],
     y[j]           = 1 if Gamma[j] > q else 0.
+
+Every predictor (this k-NN, the learned one of :mod:`jaxknn.learned`) is reached through one
+small protocol, :class:`Predictor`, as optax reaches every transformation through
+``GradientTransformation(init, update)``.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from jaxknn.search import History, NeighbourArrays, SearchResult
+
+
+class Prediction(NamedTuple):
+    """What a predictor says of T test configurations: Gamma (T, n) and y (T, n) bool."""
+
+    gamma: Any
+    decision: Any
+
+
+class Predictor(NamedTuple):
+    """(fit on training rows) -> (Gamma for test configurations): one small protocol, many
+    instances (the k-NN: :func:`jaxknn.experiments.knn.knn_predictor`; the learned model:
+    :func:`jaxknn.learned.learned_predictor`).
+
+    ``fit(train_mask)``: a fitted pytree from the rows of the predictor's history selected by
+    ``train_mask`` (N,) bool. ``predict(fitted, tests)``: the :class:`Prediction` of the test
+    configurations ``tests`` (a :class:`jaxknn.io.dataset.Swarm` of the same layout).
+    Cross-validation, prediction and the reports never ask which instance they hold.
+    """
+
+    fit: Callable[[Any], Any]
+    predict: Callable[[Any, Any], Prediction]
 
 
 class Setting(NamedTuple):

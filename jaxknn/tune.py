@@ -11,7 +11,8 @@ The decision 1[Gamma > q] is replaced by sigmoid((Gamma - q) / T), T annealed ge
 parametrisations:
 
 - ``abq``: c[j] = alpha for robots in total neighbourhoods, beta otherwise; and q.
-- ``per-neighbour-count``: one corrector per neighbour count (counts of 6 or more share one); q.
+- ``per-neighbour-count``: one corrector per neighbour count (counts of
+  ``TOTAL_NEIGHBOUR_COUNT`` = 6 or more share one); q.
 - ``per-robot``: one corrector per robot, L2-regularised toward 1 (``REGULARISATION`` times the
   mean of (log c)^2); q.
 
@@ -27,11 +28,14 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from jaxknn.layout import TOTAL_NEIGHBOUR_COUNT
+from jaxknn.metrics import rate_formulas
+from jaxknn.options import Objective, Parametrisation, choices
 from jaxknn.predict import localise, primary_probability
 from jaxknn.search import NeighbourArrays
 
-PARAMETRISATIONS = ("abq", "per-neighbour-count", "per-robot")
-OBJECTIVES = ("balanced_accuracy", "f1", "balanced_accuracy_at_tpr")
+PARAMETRISATIONS = choices(Parametrisation)
+OBJECTIVES = choices(Objective)
 T_START, T_END = 0.05, 0.005
 REGULARISATION = 0.01
 TPR_PENALTY = 10.0
@@ -64,20 +68,30 @@ def gamma_from_counts(
     return localise(gamma_hat, neighbours)
 
 
-def initial_params(kind: str, n_groups: int, n_robots: int) -> dict:
+def neighbour_group(neighbour_count: np.ndarray) -> np.ndarray:
+    """Each robot's corrector group of ``per-neighbour-count``: its neighbour count, those of
+    ``TOTAL_NEIGHBOUR_COUNT`` or more in one group."""
+    return np.minimum(neighbour_count, TOTAL_NEIGHBOUR_COUNT)
+
+
+_CORRECTORS = {  # parametrisation -> how many log correctors, from (groups, robots)
+    "abq": lambda n_groups, n_robots: 2,
+    "per-neighbour-count": lambda n_groups, n_robots: n_groups,
+    "per-robot": lambda n_groups, n_robots: n_robots,
+}
+
+
+def initial_params(kind: Parametrisation, n_groups: int, n_robots: int) -> dict:
     """Start from the paper's setting: every corrector 1, q = 0.5."""
-    if kind == "abq":
-        correctors = jnp.zeros(2)
-    elif kind == "per-neighbour-count":
-        correctors = jnp.zeros(n_groups)
-    elif kind == "per-robot":
-        correctors = jnp.zeros(n_robots)
-    else:
+    if kind not in _CORRECTORS:
         raise ValueError(f"unknown parametrisation {kind!r}; expected one of {PARAMETRISATIONS}")
-    return {"log_corrector": correctors, "logit_q": jnp.zeros(())}
+    return {"log_corrector": jnp.zeros(_CORRECTORS[kind](n_groups, n_robots)),
+            "logit_q": jnp.zeros(())}  # fmt: skip
 
 
-def robot_corrector(kind: str, params: dict, total: jax.Array, group: jax.Array) -> jax.Array:
+def robot_corrector(
+    kind: Parametrisation, params: dict, total: jax.Array, group: jax.Array
+) -> jax.Array:
     """The per-robot corrector c (n,) of a parametrisation."""
     values = jnp.exp(params["log_corrector"])
     if kind == "abq":
@@ -87,54 +101,72 @@ def robot_corrector(kind: str, params: dict, total: jax.Array, group: jax.Array)
     return values
 
 
+def _soft_ratio(numerator: jax.Array, denominator: jax.Array) -> jax.Array:
+    return numerator / jnp.maximum(denominator, 1.0)
+
+
+_OBJECTIVES = {  # objective -> its value from the soft rates and the TPR floor
+    "balanced_accuracy": lambda rates, floor: rates["balanced_accuracy"],
+    "f1": lambda rates, floor: rates["f1"],
+    "balanced_accuracy_at_tpr": lambda rates, floor: (
+        rates["balanced_accuracy"] - TPR_PENALTY * jax.nn.relu(floor - rates["tpr"])
+    ),
+}
+
+
 def soft_objective(
     gamma: jax.Array,
     q: jax.Array,
     counts: TuningCounts,
-    objective: str,
+    objective: Objective,
     temperature: jax.Array,
     tpr_floor: float,
 ) -> jax.Array:
-    """The smooth objective from soft decisions sigmoid((Gamma - q) / T)."""
+    """The smooth objective from soft decisions sigmoid((Gamma - q) / T): the rates of
+    :func:`jaxknn.metrics.rate_formulas` on soft counts, denominators clamped to >= 1."""
     decided = jax.nn.sigmoid((gamma - q) / temperature)
     positive = (counts.truth & counts.counted).astype(gamma.dtype)
     negative = (~counts.truth & counts.counted).astype(gamma.dtype)
     tp, fn = jnp.sum(decided * positive), jnp.sum((1 - decided) * positive)
     fp, tn = jnp.sum(decided * negative), jnp.sum((1 - decided) * negative)
-    tpr = tp / jnp.maximum(tp + fn, 1.0)
-    tnr = tn / jnp.maximum(tn + fp, 1.0)
-    balanced = (tpr + tnr) / 2
-    if objective == "balanced_accuracy":
-        return balanced
-    if objective == "f1":
-        return 2 * tp / jnp.maximum(2 * tp + fp + fn, 1.0)
-    return balanced - TPR_PENALTY * jax.nn.relu(tpr_floor - tpr)
+    return _OBJECTIVES[objective](rate_formulas(tp, fp, tn, fn, _soft_ratio), tpr_floor)
+
+
+class TuneConfig(NamedTuple):
+    """What to tune and how: the parametrisation, the objective (and its TPR floor), Adam's
+    steps and learning rate."""
+
+    kind: Parametrisation = "abq"
+    objective: Objective = "balanced_accuracy"
+    tpr_floor: float = 0.8
+    steps: int = 300
+    learning_rate: float = 0.05
+
+
+DEFAULT_TUNING = TuneConfig()
 
 
 def tune(
     counts: TuningCounts,
     neighbours: NeighbourArrays,
     neighbour_count: np.ndarray,
-    kind: str,
-    objective: str,
-    tpr_floor: float = 0.8,
-    steps: int = 300,
-    learning_rate: float = 0.05,
+    config: TuneConfig = DEFAULT_TUNING,
 ) -> tuple[dict, list[float]]:
     """Adam on the annealed surrogate; returns the final params and the objective history."""
-    if objective not in OBJECTIVES:
-        raise ValueError(f"unknown objective {objective!r}; expected one of {OBJECTIVES}")
-    group = jnp.asarray(np.minimum(neighbour_count, 6), jnp.int32)
-    params = initial_params(kind, 7, len(neighbour_count))
-    optimiser = optax.adam(learning_rate)
+    if config.objective not in OBJECTIVES:
+        raise ValueError(f"unknown objective {config.objective!r}; expected one of {OBJECTIVES}")
+    kind = config.kind
+    group = jnp.asarray(neighbour_group(neighbour_count), jnp.int32)
+    params = initial_params(kind, TOTAL_NEIGHBOUR_COUNT + 1, len(neighbour_count))
+    optimiser = optax.adam(config.learning_rate)
     state = optimiser.init(params)
-    temperatures = jnp.geomspace(T_START, T_END, steps)
+    temperatures = jnp.geomspace(T_START, T_END, config.steps)
 
     def loss(params: dict, temperature: jax.Array) -> jax.Array:
         corrector = robot_corrector(kind, params, neighbours.total, group)
         gamma = gamma_from_counts(counts, corrector, neighbours)
         q = jax.nn.sigmoid(params["logit_q"])
-        value = soft_objective(gamma, q, counts, objective, temperature, tpr_floor)
+        value = soft_objective(gamma, q, counts, config.objective, temperature, config.tpr_floor)
         penalty = 0.0
         if kind == "per-robot":
             penalty = REGULARISATION * jnp.mean(params["log_corrector"] ** 2)
@@ -148,7 +180,7 @@ def tune(
         return (optax.apply_updates(params, updates), state), -value
 
     (params, _), history = jax.lax.scan(step, (params, state), temperatures)
-    _check_finite(params, np.asarray(history), steps)
+    _check_finite(params, np.asarray(history), config.steps)
     return params, np.asarray(history).tolist()
 
 
@@ -167,14 +199,14 @@ def _check_finite(params: dict, history: np.ndarray, steps: int) -> None:
         raise TuningDiverged("the optimisation diverged: the correctors over- or underflow")
 
 
-def describe(kind: str, params: dict, neighbour_count: np.ndarray) -> dict:
+def describe(kind: Parametrisation, params: dict, neighbour_count: np.ndarray) -> dict:
     """Tuned values in plain numbers: alpha / beta, per-group or per-robot correctors, q."""
     values = np.exp(np.asarray(params["log_corrector"], float))
     q = float(jax.nn.sigmoid(params["logit_q"]))
     if kind == "abq":
         return {"alpha": float(values[0]), "beta": float(values[1]), "q": q}
     if kind == "per-neighbour-count":
-        present = sorted({int(min(c, 6)) for c in neighbour_count})
+        present = sorted({int(c) for c in neighbour_group(neighbour_count)})
         return {"corrector_by_neighbour_count": {str(c): float(values[c]) for c in present},
                 "q": q}  # fmt: skip
     return {

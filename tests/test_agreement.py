@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from jaxknn import reference
-from jaxknn.experiments.cv import cross_validate, make_splits, predict_plan, split_keys
+from jaxknn.experiments.cv import Labelled, cross_validate, make_splits, split_keys
+from jaxknn.experiments.knn import SearchOptions, knn_predictor, predict_plan
 from jaxknn.layout import neighbourhoods
 from jaxknn.predict import Setting
 from jaxknn.search import history_from_arrays, neighbour_arrays
@@ -43,7 +44,7 @@ def test_predict_agrees_with_reference(
     nb = neighbour_arrays(neighbourhoods(centers, PITCH))
     hist = history_from_arrays(targets, converged, assigned, dtype=jnp.float64)
     setting = Setting(k, alpha, beta, q)
-    gamma, y = predict_plan(hist, nb, plan, setting, localised=localised, chunk=4)
+    gamma, y = predict_plan(hist, nb, plan, setting, SearchOptions(localised, chunk=4))
     gamma_ref, y_ref = reference.predict(
         targets,
         converged,
@@ -75,9 +76,9 @@ def test_cross_validation_agrees_with_reference(kind, n, n_configs, test_size, i
     nb = neighbour_arrays(neighbourhoods(centers, PITCH))
     hist = history_from_arrays(targets, converged, assigned, dtype=jnp.float64)
     setting = Setting(k, 0.9, 1.1, 0.45)
-    result = cross_validate(
-        targets, converged, assigned, hist, nb, setting, iterations, test_size, seed=3, chunk=5
-    )
+    predictor = knn_predictor(hist, nb, setting, SearchOptions(chunk=5))
+    splits = make_splits(split_keys(3, iterations), n_configs, test_size)
+    result = cross_validate(predictor, Labelled(targets, converged, assigned), splits)
     gamma_ref, y_ref = reference.cross_validate(
         targets, converged, assigned, centers, PITCH, list(result.test_rows), k, 0.9, 1.1, 0.45
     )

@@ -52,7 +52,8 @@ SCRIPT = textwrap.dedent(
     print("SHARDED-EQUALS-SINGLE")
 
     # test configurations split over the 4 devices (jaxknn.parallel) give the same numbers
-    from jaxknn.experiments.cv import cross_validate
+    from jaxknn.experiments.cv import Labelled, cross_validate
+    from jaxknn.experiments.knn import SearchOptions, knn_predictor
     from jaxknn.layout import neighbourhoods as layout_neighbourhoods
     from jaxknn.predict import Setting
     from jaxknn.experiments.sweep import Grid, make_groups, sweep_counts
@@ -62,15 +63,18 @@ SCRIPT = textwrap.dedent(
     hist = history_from_arrays(targets, converged, assigned)
     nbh = layout_neighbourhoods(centers, PITCH)
     nb = neighbour_arrays(nbh)
-    runs = [cross_validate(targets, converged, assigned, hist, nb, Setting(7, 0.9, 1.1, 0.5), 3,
-                           10, seed=2, chunk=6, devices=d) for d in (1, None)]
+    data = Labelled(targets, converged, assigned)
+    cv_splits = make_splits(split_keys(2, 3), 70, 10)
+    runs = [cross_validate(knn_predictor(hist, nb, Setting(7, 0.9, 1.1, 0.5),
+                                         SearchOptions(chunk=6, devices=d)), data, cv_splits)
+            for d in (1, None)]
     np.testing.assert_array_equal(runs[0].gamma, runs[1].gamma)
     grid = Grid(np.arange(1, 9), np.array([0.8, 1.0, 1.2]), np.array([0.9, 1.1]),
                 np.array([0.4, 0.5, 0.6]))
     splits = make_splits(split_keys(2, 3), 70, 10)
     groups = make_groups(nbh.neighbour_count, nbh.total)
-    counts = [sweep_counts(hist, nb, groups, targets, converged, assigned, splits, grid, chunk=6,
-                           devices=d) for d in (1, None)]
+    counts = [sweep_counts(hist, nb, groups, data, splits, grid, SearchOptions(chunk=6, devices=d))
+              for d in (1, None)]
     for a, b in zip(*counts):
         np.testing.assert_array_equal(a, b)
     print("PARALLEL-JOBS-EQUAL")

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxknn.experiments.cv import predict_plan
+from jaxknn.experiments.knn import SearchOptions, predict_plan
 from jaxknn.layout import neighbourhoods
 from jaxknn.predict import Setting, training_weights
 from jaxknn.search import history_from_arrays, neighbour_arrays
@@ -24,7 +24,7 @@ def line_gamma(k, alpha, beta, q, localised=True):
     history = history_from_arrays(targets, G, np.ones(G.shape, bool), dtype=jnp.float64)
     neighbours = neighbour_arrays(neighbourhoods(LINE, 1.0))
     return predict_plan(history, neighbours, LINE[None], Setting(k, alpha, beta, q),
-                        localised=localised)  # fmt: skip
+                        SearchOptions(localised))  # fmt: skip
 
 
 def test_weights_by_hand():

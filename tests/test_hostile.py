@@ -17,7 +17,8 @@ import h5py
 import numpy as np
 import pytest
 
-from jaxknn.cli import default_dataset_path, main
+from jaxknn.cli import main
+from jaxknn.io.dataset import default_dataset_path
 
 N_GOOD = 60  # configurations in good.h5: small, so every case is fast
 FAST = ["--iterations", "2", "--test-size", "8", "--quiet", "--no-baselines"]

@@ -11,8 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxknn.cli import default_dataset_path, main
-from jaxknn.io.dataset import DatasetError, Swarm, read_swarm
+from jaxknn.cli import main
+from jaxknn.io.dataset import DatasetError, Swarm, default_dataset_path, read_swarm
 from jaxknn.io.model_file import read_model, write_model
 from jaxknn.kinematics import random_targets
 from jaxknn.layout import MOONS, hex_lattice
@@ -230,7 +230,7 @@ def _balanced_accuracy(prediction: np.ndarray, truth: np.ndarray) -> float:
 
 
 def test_planted_neighbour_geometry_is_learned_where_the_knn_fails():
-    from jaxknn.experiments.cv import predict_plan
+    from jaxknn.experiments.knn import predict_plan
     from jaxknn.layout import neighbourhoods
     from jaxknn.predict import Setting
     from jaxknn.search import history_from_arrays, neighbour_arrays

@@ -315,13 +315,13 @@ def test_best_records_without_grid_spread_arrays_are_the_same(tmp_path):
     grid = Grid(np.arange(1, 8), np.array([0.8, 1.0, 1.2]), np.array([0.9, 1.1]),
                 np.array([0.4, 0.5, 0.6]))  # fmt: skip
     groups = make_groups(nb.neighbour_count, nb.total)
-    counts = sweep_counts(history, neighbour_arrays(nb), groups, swarm.targets, swarm.converged,
-                          swarm.assigned, make_splits(split_keys(0, 4), 80, 9), grid)  # fmt: skip
+    counts = sweep_counts(history, neighbour_arrays(nb), groups, swarm,
+                          make_splits(split_keys(0, 4), 80, 9), grid)  # fmt: skip
     full = sweep_summary(counts, grid, groups, 0.8, records=False, spread=True)
     lean = sweep_summary(counts, grid, groups, 0.8, records=False, spread=False)
-    assert "mean" not in lean["arrays"]
-    for key, record in full["best"].items():
-        other = lean["best"][key]
+    assert "mean" not in lean.arrays
+    for key, record in full.best.items():
+        other = lean.best[key]
         assert other["metrics"]["pooled"] == record["metrics"]["pooled"]
         for part in ("mean", "std"):
             for name, value in record["metrics"][part].items():

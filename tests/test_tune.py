@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from jaxknn.cli import main
-from jaxknn.experiments.cv import counts_for_jobs, gamma_for_jobs, make_splits, split_keys
+from jaxknn.experiments.cv import Labelled, cross_validate, make_splits, split_keys
+from jaxknn.experiments.knn import Jobs, counts_for_jobs, knn_predictor
 from jaxknn.layout import neighbourhoods
 from jaxknn.predict import Setting, training_weights
 from jaxknn.search import history_from_arrays, neighbour_arrays
@@ -28,7 +29,9 @@ def test_gamma_from_counts_equals_predict_and_has_gradients():
     splits = make_splits(split_keys(1, 3), 90, 10)
     rows = np.asarray(splits.test_rows).reshape(-1)
     job_split = np.repeat(np.arange(3), 10)
-    hits, valid = counts_for_jobs(hist, neighbours, targets[rows], job_split, splits.train_mask, 9)
+    hits, valid = counts_for_jobs(
+        hist, neighbours, Jobs(targets[rows], job_split, splits.train_mask), 9
+    )
     weights = jax.vmap(lambda m: training_weights(hist, m, jnp.float64))(splits.train_mask)
     counts = TuningCounts(
         jnp.asarray(hits, jnp.float64), jnp.asarray(valid, jnp.float64),
@@ -37,9 +40,9 @@ def test_gamma_from_counts_equals_predict_and_has_gradients():
     params = {"log_corrector": jnp.log(jnp.array([1.1, 0.85])), "logit_q": jnp.zeros(())}
     corrector = robot_corrector("abq", params, neighbours.total, None)
     gamma = gamma_from_counts(counts, corrector, neighbours)
-    expected = gamma_for_jobs(
-        hist, neighbours, targets[rows], job_split, splits.train_mask, Setting(9, 1.1, 0.85, 0.5)
-    )
+    predictor = knn_predictor(hist, neighbours, Setting(9, 1.1, 0.85, 0.5))
+    expected = cross_validate(predictor, Labelled(targets, converged, assigned), splits).gamma
+    expected = expected.reshape(-1, expected.shape[-1])
     np.testing.assert_allclose(gamma, expected, rtol=0, atol=1e-12)
 
     def objective(log_corrector):

@@ -8,7 +8,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import NamedTuple
+
 import numpy as np
+
+from jaxknn.experiments.checks import check_choice
+from jaxknn.options import BaselineLevel
+from jaxknn.predict import Predictor, Setting
 
 
 def training_rates(
@@ -52,3 +59,68 @@ def training_rate_prediction(
     """y (I, S, n) of the training-rate baseline at threshold q."""
     rates = training_rates(converged, assigned, test_rows)
     return np.broadcast_to((rates > q)[:, None, :], (*test_rows.shape, converged.shape[1]))
+
+
+class Baselines(NamedTuple):
+    """The baselines' metric blocks on the method's splits (``global_distance`` None unless
+    asked for); :meth:`as_json` gives the layout of the commands' JSON."""
+
+    always_converges: dict
+    training_rate: dict
+    training_rate_q: float
+    global_distance: dict | None = None
+    global_setting: Setting | None = None
+
+    def as_json(self) -> dict:
+        result = {
+            "always_converges": {"metrics": self.always_converges},
+            "training_rate": {"q": self.training_rate_q, "metrics": self.training_rate},
+        }
+        if self.global_distance is not None:
+            result["global_distance"] = {
+                "setting": self.global_setting._asdict(),
+                "metrics": self.global_distance,
+            }
+        return result
+
+
+THRESHOLDS = "0:1:0.01"  # the training-rate baseline's thresholds (a range of parse_range)
+
+
+def compute_baselines(
+    data,
+    neighbour_count: np.ndarray,
+    splits,
+    level: BaselineLevel = "cheap",
+    unlocalised: tuple[Predictor, Setting] | None = None,
+    on_split: Callable[[int, int], None] | None = None,
+) -> Baselines | None:
+    """The baselines on the method's own ``splits`` of the labelled swarm ``data``.
+
+    ``cheap`` (arithmetic on the labels): always converges; each robot's training convergence
+    rate against its own best threshold in 0:1:0.01 (chosen by pooled balanced accuracy on
+    these same folds, which can only flatter it). ``all`` adds ``unlocalised``, the paper's
+    global distance (a k-NN predictor and its setting: a second full search) where given;
+    ``none`` gives None."""
+    from jaxknn.experiments.cv import cross_validate
+    from jaxknn.experiments.sweep import parse_range
+    from jaxknn.metrics import metric_block
+
+    check_choice("level", level, BaselineLevel)
+    if level == "none":
+        return None
+    test_rows = np.asarray(splits.test_rows)
+    truth, counted = data.converged[test_rows], data.assigned[test_rows]
+
+    def block(prediction):
+        return metric_block(prediction, truth, counted, neighbour_count)
+
+    thresholds = np.array(parse_range(THRESHOLDS))
+    best_q = best_training_rate_threshold(data.converged, data.assigned, test_rows, thresholds)
+    rate_prediction = training_rate_prediction(data.converged, data.assigned, test_rows, best_q)
+    result = Baselines(block(np.ones_like(truth)), block(rate_prediction), best_q)
+    if level == "all" and unlocalised is not None:
+        predictor, setting = unlocalised
+        found = cross_validate(predictor, data, splits, on_split)
+        result = result._replace(global_distance=block(found.prediction), global_setting=setting)
+    return result

@@ -7,9 +7,10 @@ sort, ties to the lower row index), in that order; every other row is its traini
 included. Iterations are independent of each other and of ``iterations``: asking for 30
 iterations gives the 15 of a 15-iteration run followed by 15 more.
 
-The work is a list of (test configuration, training mask) jobs, run in fixed-size chunks by one
-jitted program (the last chunk padded), so memory does not grow with the number of test
-configurations and the progress bar ticks once per chunk.
+Any predictor is cross-validated through the one protocol of :class:`jaxknn.predict.Predictor`:
+per split, ``fit`` on its training rows, then ``predict`` its test rows. A predictor runs its
+test configurations in fixed-size chunks (:func:`run_in_chunks`), so memory does not grow with
+their number.
 """
 
 from __future__ import annotations
@@ -22,9 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxknn.parallel import device_count, job_mesh, over_jobs, replicate
-from jaxknn.predict import Setting, probability, training_weights
-from jaxknn.search import History, NeighbourArrays, over_configurations, search
+from jaxknn.experiments.checks import ExperimentError, check_positive_int
+from jaxknn.predict import Predictor
 
 DEFAULT_CHUNK = 8
 
@@ -34,6 +34,23 @@ class Splits(NamedTuple):
 
     test_rows: jax.Array
     train_mask: jax.Array
+
+
+class Labelled(NamedTuple):
+    """Labelled configurations as plain arrays, configuration-major: targets (N, n, 2),
+    converged and assigned (N, n) bool; what the experiments read of a
+    :class:`jaxknn.io.dataset.Swarm`, for data that is not in a file."""
+
+    targets: np.ndarray
+    converged: np.ndarray
+    assigned: np.ndarray
+
+    @property
+    def n_configs(self) -> int:
+        return len(self.targets)
+
+    def rows(self, index) -> Labelled:
+        return Labelled(*(np.asarray(a)[index] for a in self))
 
 
 HOLDOUT_STREAM = 2**31 - 1  # fold_in index of the held-out split (tuning); CV uses 0, 1, ...
@@ -67,34 +84,6 @@ def make_splits(keys: jax.Array, n_configs: int, test_size: int) -> Splits:
     return Splits(test_rows, mask)
 
 
-@partial(jax.jit, static_argnames=("k_max", "localised", "mesh"))
-def _gamma_chunk(
-    history: History,
-    neighbours: NeighbourArrays,
-    train_masks: jax.Array,
-    weights: jax.Array,
-    setting: Setting,
-    test_targets: jax.Array,
-    job_split: jax.Array,
-    k_max: int,
-    localised: bool,
-    mesh=None,
-) -> jax.Array:
-    """Gamma (C, n) for C jobs; job c tests ``test_targets[c]`` on split ``job_split[c]``."""
-
-    def jobs(history, neighbours, train_masks, weights, setting, test_targets, job_split):
-        def one(targets: jax.Array, split: jax.Array) -> jax.Array:
-            result = search(targets, train_masks[split], history, neighbours, k_max, localised)
-            return probability(
-                result, weights[split], neighbours, setting.k, setting.alpha, setting.beta
-            )
-
-        return over_configurations(one, test_targets, job_split)
-
-    run = over_jobs(jobs, mesh, n_shared=5, n_per_job=2)
-    return run(history, neighbours, train_masks, weights, setting, test_targets, job_split)
-
-
 def run_in_chunks(
     chunk_fn: Callable[..., Any],
     per_job: tuple[np.ndarray, ...],
@@ -116,88 +105,6 @@ def run_in_chunks(
     return jax.tree_util.tree_map(lambda *parts: np.concatenate(parts), *outputs)
 
 
-def _device_setting(setting: Setting, dtype) -> Setting:
-    return Setting(
-        jnp.asarray(setting.k, jnp.int32),
-        *(jnp.asarray(v, dtype) for v in (setting.alpha, setting.beta, setting.q)),
-    )
-
-
-def gamma_for_jobs(
-    history: History,
-    neighbours: NeighbourArrays,
-    test_targets: np.ndarray,
-    job_split: np.ndarray,
-    train_masks: jax.Array,
-    setting: Setting,
-    k_max: int | None = None,
-    localised: bool = True,
-    chunk: int = DEFAULT_CHUNK,
-    on_chunk: Callable[[int, int], None] | None = None,
-    devices: int | None = None,
-) -> np.ndarray:
-    """Final probabilities Gamma (J, n) for J jobs, in fixed chunks of ``chunk`` jobs, each chunk
-    split over ``devices`` local devices (default all; see :mod:`jaxknn.parallel`).
-
-    ``test_targets`` (J, n, 2); ``job_split`` (J,) picks the row of ``train_masks`` (I, N) that
-    is the job's training set; weights come from that same training set. ``setting.alpha`` and
-    ``setting.beta`` may be per-robot arrays (n,) (a corrector per robot).
-    """
-    k_max = int(np.max(setting.k)) if k_max is None else k_max
-    dtype = history.x.dtype
-    mesh = job_mesh(devices)
-    weights = jax.vmap(lambda mask: training_weights(history, mask, dtype))(train_masks)
-    shared = replicate(
-        (history, neighbours, train_masks, weights, _device_setting(setting, dtype)), mesh
-    )
-
-    def chunk_fn(targets: np.ndarray, split: np.ndarray) -> jax.Array:
-        per_job = (jnp.asarray(targets, dtype), jnp.asarray(split, jnp.int32))
-        return _gamma_chunk(*shared, *per_job, k_max=k_max, localised=localised, mesh=mesh)
-
-    chunk = min(chunk, len(job_split))  # one plan configuration: no padding jobs to compute
-    chunk = -(-chunk // device_count(mesh)) * device_count(mesh)
-    return run_in_chunks(chunk_fn, (test_targets, job_split), chunk, on_chunk)
-
-
-@partial(jax.jit, static_argnames=("k", "localised"))
-def _counts_chunk(history, neighbours, test_targets, job_split, train_masks, k, localised):
-    def one(targets: jax.Array, split: jax.Array) -> tuple[jax.Array, jax.Array]:
-        result = search(targets, train_masks[split], history, neighbours, k, localised)
-        return result.hits[..., k - 1], result.valid[..., k - 1]
-
-    return over_configurations(one, test_targets, job_split)
-
-
-def counts_for_jobs(
-    history: History,
-    neighbours: NeighbourArrays,
-    test_targets: np.ndarray,
-    job_split: np.ndarray,
-    train_masks: jax.Array,
-    k: int,
-    localised: bool = True,
-    chunk: int = DEFAULT_CHUNK,
-    on_chunk: Callable[[int, int], None] | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The label counts (c1, c1 + c0) at one k, each (J, n, M), for J jobs: everything the
-    closed-form predict needs, so tuning can differentiate through it without searching again."""
-    dtype = history.x.dtype
-
-    def chunk_fn(targets: np.ndarray, split: np.ndarray):
-        return _counts_chunk(
-            history,
-            neighbours,
-            jnp.asarray(targets, dtype),
-            jnp.asarray(split, jnp.int32),
-            train_masks,
-            k,
-            localised,
-        )
-
-    return run_in_chunks(chunk_fn, (test_targets, job_split), chunk, on_chunk)
-
-
 class CrossValidation(NamedTuple):
     """Per iteration r and test slot s: the row tested, Gamma, y, truth and whether counted."""
 
@@ -208,94 +115,40 @@ class CrossValidation(NamedTuple):
     counted: np.ndarray  # (I, S, n) bool: assigned robots only
 
 
+def monte_carlo_splits(seed: int, n_configs: int, iterations: int, test_size: int) -> Splits:
+    """The paper's splits: ``iterations`` test sets of ``test_size`` rows (see the module's
+    docstring for how a seed becomes them); checked on entry."""
+    check_positive_int("iterations", iterations)
+    check_positive_int("test_size", test_size)
+    if test_size >= n_configs:
+        raise ExperimentError(f"test_size={test_size} leaves no training rows of {n_configs}")
+    return make_splits(split_keys(seed, iterations), n_configs, test_size)
+
+
 def cross_validate(
-    targets: np.ndarray,
-    converged: np.ndarray,
-    assigned: np.ndarray,
-    history: History,
-    neighbours: NeighbourArrays,
-    setting: Setting,
-    iterations: int,
-    test_size: int,
-    seed: int,
-    localised: bool = True,
-    chunk: int = DEFAULT_CHUNK,
-    on_chunk: Callable[[int, int], None] | None = None,
-    devices: int | None = None,
+    predictor: Predictor,
+    data,
+    splits: Splits,
+    on_split: Callable[[int, int], None] | None = None,
 ) -> CrossValidation:
-    """The paper's experiment: ``iterations`` random splits, each predicting its test rows."""
-    n_configs = targets.shape[0]
-    splits = make_splits(split_keys(seed, iterations), n_configs, test_size)
+    """Any predictor on the splits of a labelled swarm ``data``: per split r, ``fit`` on its
+    training mask and ``predict`` its test rows. ``on_split(done, total)`` counts configurations."""
     test_rows = np.asarray(splits.test_rows)
-    flat_rows = test_rows.reshape(-1)
-    job_split = np.repeat(np.arange(iterations), test_size)
-    gamma = gamma_for_jobs(
-        history,
-        neighbours,
-        targets[flat_rows],
-        job_split,
-        splits.train_mask,
-        setting,
-        localised=localised,
-        chunk=chunk,
-        on_chunk=on_chunk,
-        devices=devices,
-    )
-    shape = (iterations, test_size, targets.shape[1])
-    gamma = gamma.reshape(shape)
+    expected = (len(test_rows), data.n_configs)
+    if test_rows.ndim != 2 or np.asarray(splits.train_mask).shape != expected:
+        raise ExperimentError(f"splits of shape {test_rows.shape} do not fit {data.n_configs} rows")
+    gammas, decisions = [], []
+    for r, rows in enumerate(test_rows):
+        fitted = predictor.fit(splits.train_mask[r])
+        prediction = predictor.predict(fitted, data.rows(rows))
+        gammas.append(np.asarray(prediction.gamma))
+        decisions.append(np.asarray(prediction.decision, bool))
+        if on_split is not None:
+            on_split((r + 1) * test_rows.shape[1], test_rows.size)
     return CrossValidation(
         test_rows=test_rows,
-        gamma=gamma,
-        prediction=gamma > np.asarray(setting.q, gamma.dtype),
-        truth=converged[flat_rows].reshape(shape),
-        counted=assigned[flat_rows].reshape(shape),
+        gamma=np.stack(gammas),
+        prediction=np.stack(decisions),
+        truth=data.converged[test_rows],
+        counted=data.assigned[test_rows],
     )
-
-
-@partial(jax.jit, static_argnames=("k_max", "localised", "mesh"))
-def _plan_chunk(history, neighbours, setting, test_targets, k_max, localised, mesh=None):
-    """Gamma (C, n) of C plan configurations against every row of the history: the weights,
-    the search and the closed form in one program (one compilation, one cache entry)."""
-
-    def jobs(history, neighbours, setting, test_targets):
-        train_mask = jnp.ones(history.x.shape[1], bool)
-        weights = training_weights(history, train_mask, history.x.dtype)
-
-        def one(targets: jax.Array) -> jax.Array:
-            result = search(targets, train_mask, history, neighbours, k_max, localised)
-            return probability(result, weights, neighbours, setting.k, setting.alpha, setting.beta)
-
-        return over_configurations(one, test_targets)
-
-    run = over_jobs(jobs, mesh, n_shared=3, n_per_job=1)
-    return run(history, neighbours, setting, test_targets)
-
-
-def predict_plan(
-    history: History,
-    neighbours: NeighbourArrays,
-    plan_targets: np.ndarray,
-    setting: Setting,
-    localised: bool = True,
-    chunk: int = DEFAULT_CHUNK,
-    on_chunk: Callable[[int, int], None] | None = None,
-    devices: int | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """(Gamma, y), each (T, n), for a plan's configurations against the whole history, in
-    chunks of ``chunk`` configurations split over ``devices`` (one device for a single one).
-    ``setting.alpha`` and ``setting.beta`` may be per-robot arrays (n,)."""
-    dtype = np.dtype(history.x.dtype)
-    k_max = int(np.max(setting.k))
-    mesh = job_mesh(1 if len(plan_targets) == 1 else devices)
-    corrections = (np.asarray(v, dtype) for v in (setting.alpha, setting.beta, setting.q))
-    values = Setting(np.asarray(setting.k, np.int32), *corrections)
-    shared = replicate((history, neighbours, values), mesh)
-
-    def chunk_fn(targets: np.ndarray) -> jax.Array:
-        return _plan_chunk(*shared, np.asarray(targets, dtype), k_max=k_max,
-                           localised=localised, mesh=mesh)  # fmt: skip
-
-    chunk = min(chunk, len(plan_targets))
-    chunk = -(-chunk // device_count(mesh)) * device_count(mesh)
-    gamma = run_in_chunks(chunk_fn, (plan_targets,), chunk, on_chunk)
-    return gamma, gamma > np.asarray(setting.q, gamma.dtype)

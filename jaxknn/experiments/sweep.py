@@ -14,10 +14,11 @@ negatives, which do not depend on the setting.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from decimal import Decimal, InvalidOperation
 from functools import partial
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -25,7 +26,10 @@ import numpy as np
 
 from jaxknn import native
 from jaxknn.compat import enable_x64
+from jaxknn.experiments.baselines import compute_baselines
+from jaxknn.experiments.checks import ExperimentError, check_choice, check_unit_interval
 from jaxknn.experiments.cv import Splits
+from jaxknn.experiments.knn import DEFAULT_SEARCH, Prepared, SearchOptions, knn_predictor
 from jaxknn.metrics import (
     COUNT_NAMES,
     as_json_number,
@@ -33,9 +37,11 @@ from jaxknn.metrics import (
     grid_metrics_traced,
     mean_std,
     rate_arrays,
+    roc_auc,
 )
-from jaxknn.parallel import device_count, job_mesh, over_jobs, replicate
-from jaxknn.predict import robot_probability, robot_view, training_weights
+from jaxknn.options import BaselineLevel
+from jaxknn.parallel import job_mesh, over_jobs, replicate, round_to_devices
+from jaxknn.predict import Setting, robot_probability, robot_view, training_weights
 from jaxknn.search import History, NeighbourArrays, over_configurations, search
 
 
@@ -184,97 +190,113 @@ def _histogram(bins, code, real, n_correctors, n_groups, n_q):
     return counts[:cells].reshape(shape)
 
 
-@partial(
-    jax.jit,
-    static_argnames=("k_max", "localised", "uniform", "group_counts", "mesh"),
-    donate_argnames=("accumulator",),
-)
-def _sweep_chunk(
-    accumulator: tuple,
-    history: History,
-    neighbours: NeighbourArrays,
-    train_masks: jax.Array,
-    weights: jax.Array,
-    grid_k: jax.Array,
-    grid_alpha: jax.Array,
-    grid_beta: jax.Array,
-    grid_q: jax.Array,
-    robots: tuple,
-    split: jax.Array,
-    test_targets: jax.Array,
-    codes: tuple,
-    real: jax.Array,
-    k_max: int,
-    localised: bool,
-    uniform: bool,
-    group_counts: tuple,
-    mesh=None,
-) -> tuple:
+class SweepShared(NamedTuple):
+    """What every job of a chunk reads: the history and neighbourhoods, every split's training
+    mask (I, N) and weights (I, n), the grid on the device, the robots of the two parts (total,
+    partial neighbourhoods) and the split of the chunk."""
+
+    history: History
+    neighbours: NeighbourArrays
+    train_masks: jax.Array
+    weights: jax.Array
+    grid: Grid
+    robots: tuple
+    split: jax.Array
+
+
+class SweepJobs(NamedTuple):
+    """A chunk of C jobs of one split: targets (C, n, 2), the class codes of the two parts
+    (each (C, m), see :func:`_class_codes`) and ``real`` (C,), false for padding jobs."""
+
+    targets: jax.Array
+    codes: tuple
+    real: jax.Array
+
+
+class SweepStatic(NamedTuple):
+    """The compile-time sizes and switches of the sweep's program."""
+
+    k_max: int
+    localised: bool
+    uniform: bool
+    group_counts: tuple
+    mesh: Any = None
+
+
+@partial(jax.jit, static_argnames=("static",), donate_argnames=("accumulator",))
+def _sweep_chunk(accumulator: tuple, shared: SweepShared, jobs: SweepJobs, static: SweepStatic):
     """Add the histograms of a chunk of one split's jobs to ``accumulator[.][split]`` (only
-    that split's slice is touched); the chunk's jobs are split over ``mesh``."""
-
-    def jobs(history, neighbours, train_masks, weights, grid_k, grid_alpha, grid_beta, grid_q,
-             robots, split, test_targets, codes, real):  # fmt: skip
-        def one(targets):
-            result = search(targets, train_masks[split], history, neighbours, k_max, localised)
-            return robot_view(result, neighbours)  # each (n, M, k_max)
-
-        hits, valid = over_configurations(one, test_targets)
-        parts = zip(robots, (grid_alpha, grid_beta), codes, group_counts, strict=True)
-        if native.available() and native.only_cpus():
-            w = jnp.broadcast_to(weights[split], (len(test_targets), weights.shape[1]))
-            return tuple(
-                native.sweep_grid(hits, valid, w, correctors, grid_q, grid_k, part_robots,
-                                  neighbours.eta, neighbours.mask, code, real, groups * 2)
-                .reshape(len(grid_k), len(correctors), groups, 2, len(grid_q) + 1)
-                for part_robots, correctors, code, groups in parts
-            )  # fmt: skip
-        return tuple(
-            _histogram(
-                _grid_bins(
-                    hits,
-                    valid,
-                    weights[split],
-                    part_robots,
-                    correctors,
-                    grid_k,
-                    grid_q,
-                    neighbours,
-                    uniform,
-                ),
-                code,
-                real,
-                len(correctors),
-                groups,
-                len(grid_q),
-            )  # fmt: skip
-            for part_robots, correctors, code, groups in parts
-        )
-
-    run = over_jobs(jobs, mesh, n_shared=10, n_per_job=3, summed=True)
-    histograms = run(history, neighbours, train_masks, weights, grid_k, grid_alpha, grid_beta,
-                     grid_q, robots, split, test_targets, codes, real)  # fmt: skip
+    that split's slice is touched); the chunk's jobs are split over ``static.mesh``."""
+    run = over_jobs(partial(_chunk_histograms, static=static), static.mesh, summed=True)
+    histograms = run(shared, jobs)
+    split = shared.split
     return tuple(acc.at[split].add(h) for acc, h in zip(accumulator, histograms, strict=True))
 
 
-def _grid_bins(hits, valid, weights, robots, correctors, grid_k, grid_q, neighbours, uniform):
-    """q bins (C, K, A, m) of one part of the robots at every (k, corrector), from the robot-view
-    counts ``hits``, ``valid`` (C, n, M, k_max) of a chunk of jobs (XLA: any platform)."""
-    w, mask, eta = weights[robots], neighbours.mask[robots], neighbours.eta[robots]
+def _chunk_histograms(shared: SweepShared, jobs: SweepJobs, static: SweepStatic) -> tuple:
+    """Per part (total, partial): the (k, corrector, group, class, bin) histogram of a chunk."""
+    history, neighbours, grid = shared.history, shared.neighbours, shared.grid
+
+    def one(targets):
+        found = search(targets, shared.train_masks[shared.split], history, neighbours,
+                       static.k_max, static.localised)  # fmt: skip
+        return robot_view(found, neighbours)  # each (n, M, k_max)
+
+    hits, valid = over_configurations(one, jobs.targets)
+    weights = shared.weights[shared.split]
+    parts = zip(shared.robots, (grid.alpha, grid.beta), jobs.codes, static.group_counts,
+                strict=True)  # fmt: skip
+    if native.available() and native.only_cpus():
+        w = jnp.broadcast_to(weights, (len(jobs.targets), weights.shape[0]))
+        return tuple(
+            native.sweep_grid(hits, valid, w, correctors, grid.q, grid.k, robots,
+                              neighbours.eta, neighbours.mask, code, jobs.real, groups * 2)
+            .reshape(len(grid.k), len(correctors), groups, 2, len(grid.q) + 1)
+            for robots, correctors, code, groups in parts
+        )  # fmt: skip
+    counts = RobotCounts(hits, valid, weights, neighbours)
+    return tuple(
+        _histogram(
+            _grid_bins(counts, robots, correctors, grid, static.uniform),
+            code,
+            jobs.real,
+            len(correctors),
+            groups,
+            len(grid.q),
+        )  # fmt: skip
+        for robots, correctors, code, groups in parts
+    )
+
+
+class RobotCounts(NamedTuple):
+    """Robot-view cumulative counts of a chunk, (C, n, M, k_max) each, with what turns them
+    into Gamma: the split's weights (n,) and the neighbourhoods."""
+
+    hits: jax.Array
+    valid: jax.Array
+    weights: jax.Array
+    neighbours: NeighbourArrays
+
+
+def _grid_bins(counts: RobotCounts, robots, correctors, grid: Grid, uniform: bool) -> jax.Array:
+    """q bins (C, K, A, m) of one part of the robots at every (k, corrector) (XLA: any
+    platform)."""
+    neighbours = counts.neighbours
+    w, mask, eta = counts.weights[robots], neighbours.mask[robots], neighbours.eta[robots]
 
     def per_job(hits, valid):
         h, v = (
-            jnp.moveaxis(jnp.take(c[robots], grid_k - 1, axis=-1), -1, 0).astype(w.dtype)
+            jnp.moveaxis(jnp.take(c[robots], grid.k - 1, axis=-1), -1, 0).astype(w.dtype)
             for c in (hits, valid)
         )  # (K, robots, M), converted once
 
         def bins_at(corrector):  # one corrector at a time: (K, robots, M) stays in cache
-            return threshold_bins(robot_probability(h, v, w * corrector, mask, eta), grid_q,
-                                  uniform)  # fmt: skip
+            gamma = robot_probability(h, v, w * corrector, mask, eta)
+            return threshold_bins(gamma, grid.q, uniform)
 
         return jnp.moveaxis(jax.lax.map(bins_at, correctors), 0, 1)  # (K, A, robots)
 
-    return jax.vmap(per_job)(hits, valid)
+    return jax.vmap(per_job)(counts.hits, counts.valid)
 
 
 def _class_codes(truth, counted, robots, group_of_robot):
@@ -283,21 +305,35 @@ def _class_codes(truth, counted, robots, group_of_robot):
     return np.where(counted[:, robots], code, -1).astype(np.int32)
 
 
+def _accumulator(grid: Grid, groups: Groups, iterations: int) -> tuple:
+    """Zero histograms (I, K, C, G, 2, Q+1) of the two parts; refused where their segment
+    indices would overflow 32 bits."""
+    g_total, g_partial = groups.total_onehot.shape[1], groups.partial_onehot.shape[1]
+    n_k, n_q = len(grid.k), len(grid.q)
+    cells = iterations * n_k * max(len(grid.alpha), len(grid.beta)) * 2 * (n_q + 1)
+    if cells * max(g_total, g_partial) >= 2**31:
+        raise GridTooLarge(
+            f"the grid is too large for one pass ({cells} histogram cells per group, over 2^31): "
+            "split it, e.g. into ranges of q"
+        )
+    return (
+        jnp.zeros((iterations, n_k, len(grid.alpha), g_total, 2, n_q + 1), jnp.int32),
+        jnp.zeros((iterations, n_k, len(grid.beta), g_partial, 2, n_q + 1), jnp.int32),
+    )
+
+
 def sweep_counts(
     history: History,
     neighbours: NeighbourArrays,
     groups: Groups,
-    targets: np.ndarray,
-    converged: np.ndarray,
-    assigned: np.ndarray,
+    data,
     splits: Splits,
     grid: Grid,
-    localised: bool = True,
-    chunk: int = 8,
+    options: SearchOptions = DEFAULT_SEARCH,
     on_chunk: Callable[[int, int], None] | None = None,
-    devices: int | None = None,
 ) -> SweepCounts:
-    """Confusion counts of every grid point and iteration, one search per test configuration.
+    """Confusion counts of every grid point and iteration of the labelled configurations
+    ``data`` (``targets``, ``converged``, ``assigned``), one search per test configuration.
 
     Per job, every robot's Gamma at every (k, corrector) is placed in its q bin
     (:func:`threshold_bins`) and histogrammed by (iteration, k, corrector, group, class, bin);
@@ -307,70 +343,48 @@ def sweep_counts(
     test_rows = np.asarray(splits.test_rows)
     iterations, test_size = test_rows.shape
     flat_rows = test_rows.reshape(-1)
+    accumulator = _accumulator(grid, groups, iterations)
+    truth, counted = data.converged[flat_rows], data.assigned[flat_rows]
+    codes = tuple(_class_codes(truth, counted, robots, onehot.argmax(axis=1))
+                  for robots, onehot in _parts(groups))  # fmt: skip
+    mesh = job_mesh(options.devices)
     weights = jax.vmap(lambda mask: training_weights(history, mask, dtype))(splits.train_mask)
-    k_values, alphas = np.asarray(grid.k), np.asarray(grid.alpha)
-    betas, qs = np.asarray(grid.beta), np.asarray(grid.q)
-    g_total, g_partial = groups.total_onehot.shape[1], groups.partial_onehot.shape[1]
-    n_q = len(qs)
-    cells = iterations * len(k_values) * max(len(alphas), len(betas)) * 2 * (n_q + 1)
-    if cells * max(g_total, g_partial) >= 2**31:
-        raise GridTooLarge(
-            f"the grid is too large for one pass ({cells} histogram cells per group, over 2^31): "
-            "split it, e.g. into ranges of q"
-        )
-    accumulator = (
-        jnp.zeros((iterations, len(k_values), len(alphas), g_total, 2, n_q + 1), jnp.int32),
-        jnp.zeros((iterations, len(k_values), len(betas), g_partial, 2, n_q + 1), jnp.int32),
-    )
-    truth, counted = converged[flat_rows], assigned[flat_rows]
-    codes = (
-        _class_codes(truth, counted, groups.total_robots, groups.total_onehot.argmax(axis=1)),
-        _class_codes(truth, counted, groups.partial_robots, groups.partial_onehot.argmax(axis=1)),
-    )
-    device_q = jnp.asarray(qs, dtype)
-    mesh = job_mesh(devices)
+    device_grid = Grid(jnp.asarray(grid.k, jnp.int32),
+                       *(jnp.asarray(values, dtype) for values in grid[1:4]))  # fmt: skip
+    robots = tuple(jnp.asarray(robots, jnp.int32) for robots, _ in _parts(groups))
     shared = replicate(
-        (
-            history,
-            neighbours,
-            splits.train_mask,
-            weights,
-            jnp.asarray(k_values, jnp.int32),
-            jnp.asarray(alphas, dtype),
-            jnp.asarray(betas, dtype),
-            device_q,
-            (
-                jnp.asarray(groups.total_robots, jnp.int32),
-                jnp.asarray(groups.partial_robots, jnp.int32),
-            ),
-        ),
-        mesh,
+        SweepShared(history, neighbours, splits.train_mask, weights, device_grid, robots, 0), mesh
     )
-    fixed = dict(
-        k_max=int(k_values.max()),
-        localised=localised,
-        uniform=is_uniform(np.asarray(device_q)),
-        group_counts=(g_total, g_partial),
-        mesh=mesh,
-    )
-    chunk = -(-min(chunk, test_size) // device_count(mesh)) * device_count(mesh)
-    n_jobs, done = len(flat_rows), 0
+    static = SweepStatic(int(np.max(grid.k)), options.localised,
+                         is_uniform(np.asarray(device_grid.q)),
+                         tuple(onehot.shape[1] for _, onehot in _parts(groups)), mesh)  # fmt: skip
+    chunk = round_to_devices(min(options.chunk, test_size), mesh)
+    done = 0
     for split in range(iterations):  # chunks never straddle two splits
+        at_split = shared._replace(split=replicate(jnp.asarray(split, jnp.int32), mesh))
         for start in range(0, test_size, chunk):
             slot = np.arange(start, start + chunk)
             take = split * test_size + np.minimum(slot, test_size - 1)
-            accumulator = _sweep_chunk(
-                accumulator,
-                *shared,
-                replicate(jnp.asarray(split, jnp.int32), mesh),
-                jnp.asarray(targets[flat_rows[take]], dtype),
-                tuple(jnp.asarray(c[take]) for c in codes),
-                jnp.asarray(slot < test_size),
-                **fixed,
-            )
+            jobs = SweepJobs(jnp.asarray(data.targets[flat_rows[take]], dtype),
+                             tuple(jnp.asarray(c[take]) for c in codes),
+                             jnp.asarray(slot < test_size))  # fmt: skip
+            accumulator = _sweep_chunk(accumulator, at_split, jobs, static)
             done += min(chunk, test_size - start)
             if on_chunk is not None:
-                on_chunk(done, n_jobs)
+                on_chunk(done, len(flat_rows))
+    return _counts_from_histograms(accumulator, groups, data, test_rows)
+
+
+def _parts(groups: Groups) -> tuple:
+    """(robots, one-hot of their groups) of the total part, then of the partial part."""
+    return (
+        (groups.total_robots, groups.total_onehot),
+        (groups.partial_robots, groups.partial_onehot),
+    )
+
+
+def _counts_from_histograms(accumulator: tuple, groups: Groups, data, test_rows) -> SweepCounts:
+    """TP and FP as suffix sums of the histograms; each group's positives and negatives."""
 
     def above(histogram: np.ndarray, cls: int) -> np.ndarray:
         """(I, K, C, G, 2, Q+1) → (I, K, C, Q, G): counts with bin > i, for each q_i."""
@@ -379,21 +393,22 @@ def sweep_counts(
         return np.moveaxis(suffix[..., 1:], -1, -2)
 
     hist_total, hist_partial = (np.asarray(a) for a in accumulator)
-    test_truth = converged[test_rows] & assigned[test_rows]  # (I, S, n)
-    negative = ~converged[test_rows] & assigned[test_rows]
+    test_truth = data.converged[test_rows] & data.assigned[test_rows]  # (I, S, n)
+    negative = ~data.converged[test_rows] & data.assigned[test_rows]
 
     def per_group(mask: np.ndarray, robots: np.ndarray, onehot: np.ndarray) -> np.ndarray:
         return (mask[:, :, robots].sum(axis=1) @ onehot).astype(np.int64)
 
+    (total, total_onehot), (partial_, partial_onehot) = _parts(groups)
     return SweepCounts(
         tp_total=above(hist_total, 0),
         fp_total=above(hist_total, 1),
         tp_partial=above(hist_partial, 0),
         fp_partial=above(hist_partial, 1),
-        positives_total=per_group(test_truth, groups.total_robots, groups.total_onehot),
-        negatives_total=per_group(negative, groups.total_robots, groups.total_onehot),
-        positives_partial=per_group(test_truth, groups.partial_robots, groups.partial_onehot),
-        negatives_partial=per_group(negative, groups.partial_robots, groups.partial_onehot),
+        positives_total=per_group(test_truth, total, total_onehot),
+        negatives_total=per_group(negative, total, total_onehot),
+        positives_partial=per_group(test_truth, partial_, partial_onehot),
+        negatives_partial=per_group(negative, partial_, partial_onehot),
     )
 
 
@@ -536,6 +551,83 @@ def point_iteration_counts(counts: SweepCounts, grid: Grid, index: tuple) -> dic
     return {"tp": tp, "fp": fp, "tn": negatives - fp, "fn": positives - tp}
 
 
+class SweepSummary(NamedTuple):
+    """A sweep's metrics: the swept values by axis, the metric arrays over the grid (``pooled``,
+    and ``mean`` / ``std`` with spread), each neighbour-count group's arrays and size, the best
+    records (by balanced accuracy, by it with TPR >= the floor, by F1; None where undefined)
+    and, if asked for, one record per grid point."""
+
+    axes: dict
+    arrays: dict
+    by_neighbour_count: dict
+    group_sizes: dict
+    best: dict
+    records: list | None = None
+
+
+def _group_sizes(groups: Groups) -> dict:
+    return {
+        str(c): int(onehot[:, g].sum())
+        for counts_of, onehot in (
+            (groups.total_counts, groups.total_onehot),
+            (groups.partial_counts, groups.partial_onehot),
+        )
+        for g, c in enumerate(counts_of)
+    }
+
+
+def _axes(grid: Grid) -> dict:
+    axes = dict(zip(grid.axes, (grid.k, grid.alpha, grid.q) if grid.paired else grid, strict=False))
+    return {name: np.asarray(values).tolist() for name, values in axes.items()}
+
+
+class _Records(NamedTuple):
+    """What a record of one grid point is made of."""
+
+    counts: SweepCounts
+    grid: Grid
+    axes: dict
+    arrays: dict
+    by_group: dict
+    group_sizes: dict
+    spread: bool
+
+    def setting_at(self, flat: int) -> dict:
+        index = np.unravel_index(flat, self.grid.shape)
+        values = {name: self.axes[name][i] for name, i in zip(self.grid.axes, index, strict=True)}
+        if self.grid.paired:
+            values["alpha"] = values["beta"] = values.pop("alpha_beta")
+        return values
+
+    def record_at(self, flat: int) -> dict:
+        index = np.unravel_index(flat, self.grid.shape)
+        block = {
+            part: {name: as_json_number(a[index]) for name, a in self.arrays[part].items()}
+            for part in self.arrays
+        }
+        if not self.spread:
+            per_iteration = point_iteration_counts(self.counts, self.grid, index)
+            block["mean"], block["std"] = mean_std(
+                [
+                    counts_and_rates({name: per_iteration[name][r] for name in COUNT_NAMES})
+                    for r in range(len(per_iteration["tp"]))
+                ]
+            )
+        block["by_neighbour_count"] = {
+            count: {
+                **{name: as_json_number(a[index]) for name, a in group.items()},
+                "robots": self.group_sizes[count],
+            }
+            for count, group in self.by_group.items()
+        }
+        return {**self.setting_at(flat), "metrics": block}
+
+    def best(self, score: np.ndarray) -> dict | None:
+        if np.all(np.isnan(score)):
+            return None
+        return self.record_at(int(np.nanargmax(score)))
+
+
 def sweep_summary(
     counts: SweepCounts,
     grid: Grid,
@@ -543,7 +635,7 @@ def sweep_summary(
     tpr_floor: float,
     records: bool,
     spread: bool | None = None,
-) -> dict:
+) -> SweepSummary:
     """Metric arrays over the grid, the best settings, and (optionally) one record per point.
 
     Mean / std arrays over the whole grid are made with ``spread`` (default: with ``records``);
@@ -554,65 +646,146 @@ def sweep_summary(
         count: {**group, **rate_arrays(group["tp"], group["fp"], group["tn"], group["fn"])}
         for count, group in group_confusion(counts, grid, groups).items()
     }
-    group_sizes = {
-        str(c): int(onehot[:, g].sum())
-        for counts_of, onehot in (
-            (groups.total_counts, groups.total_onehot),
-            (groups.partial_counts, groups.partial_onehot),
-        )
-        for g, c in enumerate(counts_of)
-    }
-    axes = dict(zip(grid.axes, (grid.k, grid.alpha, grid.q) if grid.paired else grid, strict=False))
-    axes = {name: np.asarray(values).tolist() for name, values in axes.items()}
-
-    def setting_at(flat: int) -> dict:
-        index = np.unravel_index(flat, grid.shape)
-        values = {name: axes[name][i] for name, i in zip(grid.axes, index, strict=True)}
-        if grid.paired:
-            values["alpha"] = values["beta"] = values.pop("alpha_beta")
-        return values
-
-    def record_at(flat: int) -> dict:
-        index = np.unravel_index(flat, grid.shape)
-        block = {
-            part: {name: as_json_number(a[index]) for name, a in arrays[part].items()}
-            for part in arrays
-        }
-        if not spread:
-            per_iteration = point_iteration_counts(counts, grid, index)
-            block["mean"], block["std"] = mean_std(
-                [
-                    counts_and_rates({name: per_iteration[name][r] for name in COUNT_NAMES})
-                    for r in range(len(per_iteration["tp"]))
-                ]
-            )
-        block["by_neighbour_count"] = {
-            count: {
-                **{name: as_json_number(a[index]) for name, a in group.items()},
-                "robots": group_sizes[count],
-            }
-            for count, group in by_group.items()
-        }
-        return {**setting_at(flat), "metrics": block}
-
-    def best(score: np.ndarray) -> dict | None:
-        if np.all(np.isnan(score)):
-            return None
-        return record_at(int(np.nanargmax(score)))
-
+    made = _Records(counts, grid, _axes(grid), arrays, by_group, _group_sizes(groups), spread)
     pooled = arrays["pooled"]
     floor_ok = np.where(pooled["tpr"] >= tpr_floor, pooled["balanced_accuracy"], np.nan)
-    summary = {
-        "axes": axes,
-        "arrays": arrays,
-        "by_neighbour_count": by_group,
-        "group_sizes": group_sizes,
-        "best": {
-            "balanced_accuracy": best(pooled["balanced_accuracy"]),
-            "balanced_accuracy_at_tpr_floor": best(floor_ok),
-            "f1": best(pooled["f1"]),
-        },
+    best = {
+        "balanced_accuracy": made.best(pooled["balanced_accuracy"]),
+        "balanced_accuracy_at_tpr_floor": made.best(floor_ok),
+        "f1": made.best(pooled["f1"]),
     }
-    if records:
-        summary["records"] = [record_at(i) for i in range(int(np.prod(grid.shape)))]
-    return summary
+    every = [made.record_at(i) for i in range(int(np.prod(grid.shape)))] if records else None
+    return SweepSummary(made.axes, arrays, by_group, made.group_sizes, best, every)
+
+
+class Curve(NamedTuple):
+    """A metric traced along one swept parameter: its values and the metric there."""
+
+    values: list
+    metric: np.ndarray
+
+
+def best_index(summary: SweepSummary, grid: Grid) -> dict | None:
+    """Each axis's index of the best balanced-accuracy setting (None without one)."""
+    best = summary.best["balanced_accuracy"]
+    if best is None:
+        return None
+    axes = summary.axes
+    index = {name: axes[name].index(best[name]) for name in axes if name != "alpha_beta"}
+    if grid.paired:
+        index["alpha_beta"] = axes["alpha_beta"].index(best["alpha"])
+    return index
+
+
+def along(summary: SweepSummary, grid: Grid, axis: str, metric: str, fixed: dict) -> Curve:
+    """The pooled ``metric`` along ``axis``, every other axis at ``fixed``."""
+    selector = tuple(slice(None) if a == axis else fixed[a] for a in grid.axes)
+    return Curve(summary.axes[axis], summary.arrays["pooled"][metric][selector])
+
+
+def diagonal(summary: SweepSummary, grid: Grid, metric: str, fixed: dict) -> Curve | None:
+    """The pooled ``metric`` along alpha = beta (the paired axis, or the values common to
+    both axes; None with fewer than two)."""
+    if grid.paired:
+        return along(summary, grid, "alpha_beta", metric, fixed)
+    axes, pooled = summary.axes, summary.arrays["pooled"][metric]
+    common = [v for v in axes["alpha"] if v in axes["beta"]]
+    if len(common) < 2:
+        return None
+    values = [
+        pooled[fixed["k"], axes["alpha"].index(v), axes["beta"].index(v), fixed["q"]]
+        for v in common
+    ]
+    return Curve(common, np.array(values))
+
+
+def roc_curves(summary: SweepSummary, grid: Grid) -> dict[str, tuple]:
+    """ROC curves through the best balanced-accuracy setting: ``label -> (fpr, tpr, values)``
+    traced by alpha = beta and by q, where those vary."""
+    index = best_index(summary, grid)
+    if index is None:
+        return {}
+    roc = {}
+    tpr = diagonal(summary, grid, "tpr", index)
+    if tpr is not None:
+        roc["varying alpha = beta"] = (diagonal(summary, grid, "fpr", index).metric, tpr.metric,
+                                       tpr.values)  # fmt: skip
+    if len(summary.axes["q"]) > 1:
+        fpr, tpr = (along(summary, grid, "q", m, index).metric for m in ("fpr", "tpr"))
+        roc["varying q"] = (fpr, tpr, summary.axes["q"])
+    return roc
+
+
+class SweepResult(NamedTuple):
+    """A sweep: its summary, the ROC curves through the best setting with their AUC, the
+    baselines on the same splits (None with level ``none``) and the seconds of the counts."""
+
+    summary: SweepSummary
+    roc: dict
+    auc: dict
+    baselines: Any
+    seconds: float
+
+
+class SweepDetail(NamedTuple):
+    """What a sweep keeps beyond the best records: one record per grid point (``records``),
+    mean / std arrays over the whole grid (``spread``)."""
+
+    records: bool = False
+    spread: bool = False
+
+
+NO_DETAIL = SweepDetail()
+
+
+def run_sweep(
+    prepared: Prepared,
+    grid: Grid,
+    splits: Splits,
+    *,
+    tpr_floor: float = 0.8,
+    detail: SweepDetail = NO_DETAIL,
+    options: SearchOptions = DEFAULT_SEARCH,
+    baselines: BaselineLevel = "cheap",
+    on_chunk: Callable[[int, int], None] | None = None,
+    on_baseline: Callable[[int, int], None] | None = None,
+) -> SweepResult:
+    """The sweep experiment: every grid point on ``splits`` from one search per test
+    configuration, the best settings, ROC and AUC, and the baselines (the global distance at
+    the best balanced-accuracy setting)."""
+    check_grid(grid, len(prepared.swarm.targets) - np.asarray(splits.test_rows).shape[1])
+    check_unit_interval("tpr_floor", tpr_floor)
+    check_choice("baselines", baselines, BaselineLevel)
+    nb = prepared.neighbourhoods
+    groups = make_groups(nb.neighbour_count, nb.total)
+    started = time.perf_counter()
+    counts = sweep_counts(prepared.history, prepared.neighbours, groups, prepared.swarm, splits,
+                          grid, options, on_chunk)  # fmt: skip
+    seconds = time.perf_counter() - started
+    summary = sweep_summary(counts, grid, groups, tpr_floor, detail.records, detail.spread)
+    roc = roc_curves(summary, grid)
+    best = summary.best["balanced_accuracy"]
+    unlocalised = None
+    if best is not None and options.localised:
+        setting = Setting(best["k"], best["alpha"], best["beta"], best["q"])
+        global_options = options._replace(localised=False)
+        unlocalised = (knn_predictor(prepared.history, prepared.neighbours, setting,
+                                     global_options), setting)  # fmt: skip
+    found = compute_baselines(prepared.swarm, nb.neighbour_count, splits, baselines, unlocalised,
+                              on_baseline)  # fmt: skip
+    auc = {label: roc_auc(fpr, tpr) for label, (fpr, tpr, _) in roc.items()}
+    return SweepResult(summary, roc, auc, found, seconds)
+
+
+def check_grid(grid: Grid, n_train: int) -> None:
+    """Every k in 1 .. the training rows, correctors finite and > 0, q in [0, 1]."""
+    k = np.asarray(grid.k)
+    if k.size == 0 or k.min() < 1 or k.max() > n_train:
+        raise ExperimentError(f"grid.k: every k must lie in 1..{n_train} (the training rows)")
+    for name in ("alpha", "beta"):
+        values = np.asarray(getattr(grid, name), float)
+        if values.size == 0 or not np.all(np.isfinite(values) & (values > 0)):
+            raise ExperimentError(f"grid.{name}: every value must be a finite number > 0")
+    q = np.asarray(grid.q, float)
+    if q.size == 0 or not np.all((q >= 0) & (q <= 1)):
+        raise ExperimentError("grid.q: every value must lie in [0, 1]")

@@ -95,6 +95,13 @@ class Swarm:
         )
 
 
+def default_dataset_path() -> Path:
+    """The dataset shipped inside the package (116 robots, MOONS geometry)."""
+    from importlib import resources
+
+    return Path(str(resources.files("jaxknn") / "data" / "moons116.h5"))
+
+
 def file_sha256(path: str | Path) -> str:
     """SHA-256 of a file's bytes, for provenance."""
     digest = hashlib.sha256()

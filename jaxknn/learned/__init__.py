@@ -5,8 +5,9 @@
     train(graph, configurations, seed, config) -> Trained
     predict(trained, graph, configurations) -> (Gamma, y)
 
-``fit`` and ``predict_swarm`` are the predictor seam over a :class:`jaxknn.io.dataset.Swarm`:
-(fit on training rows) -> (Gamma for test configurations), as the k-NN's weights + search.
+``fit`` and ``predict_swarm`` work on a :class:`jaxknn.io.dataset.Swarm`;
+:func:`learned_predictor` is the model as a :class:`jaxknn.predict.Predictor` (fit on training
+rows, Gamma for test configurations), the seam the k-NN plugs into too.
 """
 
 from __future__ import annotations
@@ -24,11 +25,12 @@ from jaxknn.learned.features import (
 from jaxknn.learned.model import ModelSpec, apply, init
 from jaxknn.learned.train import Calibration, Configurations, TrainConfig, Trained, train
 from jaxknn.learned.train import gamma as predict
+from jaxknn.predict import Prediction, Predictor
 
 __all__ = [
     "EDGE_FEATURES", "NODE_FEATURES", "Calibration", "Configurations", "Features", "ModelSpec",
     "SwarmGraph", "TrainConfig", "Trained", "apply", "features", "fit", "graph_of", "init",
-    "predict", "predict_swarm", "swarm_graph", "train",
+    "learned_predictor", "predict", "predict_swarm", "swarm_graph", "train",
 ]  # fmt: skip
 
 
@@ -52,3 +54,18 @@ def fit(swarm, seed: int = 0, config: TrainConfig | None = None, on_check=None) 
 def predict_swarm(trained: Trained, swarm) -> tuple[np.ndarray, np.ndarray]:
     """(Gamma, y), each (N, n), for every configuration of ``swarm``."""
     return predict(trained, graph_of(swarm, trained.spec.slots), configurations(swarm))
+
+
+def learned_predictor(
+    swarm, seed: int = 0, config: TrainConfig | None = None, on_check=None
+) -> Predictor:
+    """The learned model over the labelled ``swarm`` as a :class:`Predictor`: ``fit`` trains on
+    the rows of a mask (N,), ``predict`` gives (Gamma, y) of test configurations (a Swarm)."""
+
+    def fit_rows(train_mask) -> Trained:
+        return fit(swarm.rows(np.flatnonzero(np.asarray(train_mask))), seed, config, on_check)
+
+    def predict_rows(trained: Trained, tests) -> Prediction:
+        return Prediction(*predict_swarm(trained, tests))
+
+    return Predictor(fit=fit_rows, predict=predict_rows)

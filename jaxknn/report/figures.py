@@ -1,4 +1,6 @@
-"""Focal-plane figure of one simulated configuration (matplotlib, the optional ``plot`` extra)."""
+"""The figures of the commands (matplotlib, the optional ``plot`` extra): one configuration's focal
+plane, confusion matrices, sweep curves, ROC, neighbour-count groups, per-robot values,
+observation level and calibration."""
 
 from __future__ import annotations
 
@@ -7,6 +9,7 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "calibration_comparison_figure",
     "calibration_figure",
     "confusion_figure",
     "focal_plane_figure",
@@ -182,18 +185,13 @@ def sweep_curve_figure(x, curves: dict, xlabel: str, title: str):
     return fig
 
 
-def roc_figure(curves: dict, title: str):
-    """ROC curves: ``curves[label] = (fpr, tpr, parameter values)``, with AUC (trapezoid over
-    the traced points plus the (0, 0) and (1, 1) corners)."""
+def roc_figure(curves: dict, aucs: dict, title: str):
+    """ROC curves: ``curves[label] = (fpr, tpr, parameter values)``, labelled with ``aucs[label]``
+    (from :func:`jaxknn.metrics.roc_auc`)."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.0, 5.0))
-    aucs = {}
     for label, (fpr, tpr, values) in curves.items():
         fpr, tpr = np.asarray(fpr, float), np.asarray(tpr, float)
-        order = np.argsort(fpr, kind="stable")
-        xs = np.concatenate([[0.0], fpr[order], [1.0]])
-        ys = np.concatenate([[0.0], tpr[order], [1.0]])
-        aucs[label] = float(np.sum(np.diff(xs) * (ys[1:] + ys[:-1]) / 2))
         ax.plot(fpr, tpr, marker="o", ms=3, label=f"{label} (AUC {aucs[label]:.3f})")
         for i in (0, len(values) - 1):
             ax.annotate(
@@ -213,7 +211,7 @@ def roc_figure(curves: dict, title: str):
     ax.legend(loc="lower right", fontsize=8)
     ax.set_title(title)
     fig.tight_layout()
-    return fig, aucs
+    return fig
 
 
 def neighbour_count_figure(by_count: dict, title: str):
@@ -339,3 +337,32 @@ def save(fig, path) -> None:
     fig.savefig(partial, dpi=110, format="png")
     partial.replace(path)
     plt.close(fig)
+
+
+def show_figure(swarm, i: int, final_angles, name: str):
+    """``jaxknn show``: configuration ``i`` of a simulated swarm at its final angles."""
+    rate = swarm.converged[i][swarm.assigned[i]].mean()
+    return focal_plane_figure(
+        swarm.centers,
+        swarm.targets[i],
+        final_angles,
+        swarm.converged[i],
+        swarm.alpha_arm_mm,
+        swarm.beta_arm_mm,
+        assigned=swarm.assigned[i],
+        title=f"{name}, configuration {i}: {100 * rate:.1f} % converged",
+    )
+
+
+def save_as(fig, output, dpi: int, kind: str) -> None:
+    """Save a figure in format ``kind`` atomically (NAME.partial, then rename)."""
+    from pathlib import Path
+
+    output = Path(output)
+    partial = output.with_name(output.name + ".partial")
+    try:
+        fig.savefig(partial, dpi=dpi, format=kind)
+        partial.replace(output)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise

@@ -1,4 +1,4 @@
-"""Rich tables and progress bars for the CLI (no numerics here)."""
+"""Rich tables and progress bars of the commands (rendering only: every number comes computed)."""
 
 from __future__ import annotations
 
@@ -30,32 +30,56 @@ def console() -> Console:
     return _CONSOLE
 
 
+class _Bars:
+    """Progress bars shown one after another (rich allows one live display at a time): a
+    tick of another description closes the bar before it."""
+
+    def __init__(self, unit: str):
+        self.unit, self.bar, self.description = unit, None, None
+
+    def tick(self, description: str, done: int, total: int) -> None:
+        if description != self.description:
+            self.close()
+            columns = (
+                TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TextColumn("left"),
+                TimeRemainingColumn(),
+            )  # fmt: skip
+            self.bar = Progress(*columns, console=console(), transient=True)
+            self.bar.start()
+            self.task = self.bar.add_task(description, total=total, rate="")
+            self.description = description
+        elapsed = self.bar.tasks[0].elapsed or 0.0
+        rate = f"{done / elapsed:.1f} {self.unit}/s" if elapsed > 0 else ""
+        self.bar.update(self.task, completed=done, total=total, rate=rate)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+        self.bar, self.description = None, None
+
+
 @contextlib.contextmanager
 def progress(
     description: str, total: int, quiet: bool, unit: str = "configs"
 ) -> Iterator[Callable[[int, int], None]]:
-    """A progress bar (terminal only, not with ``--quiet``); yields ``tick(done, total)``."""
+    """A progress bar (terminal only, not with ``--quiet``); yields ``tick(done, total)``.
+    Bars of nested ``progress`` blocks are shown one after another, as their ticks come."""
+    global _BARS
     if quiet or not console().is_terminal:
         yield lambda done, total: None
         return
-    columns = (
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("{task.fields[rate]}"),
-        TimeElapsedColumn(),
-        TextColumn("left"),
-        TimeRemainingColumn(),
-    )
-    with Progress(*columns, console=console(), transient=True) as bar:
-        task = bar.add_task(description, total=total, rate="")
+    outer = _BARS is None
+    _BARS = _Bars(unit) if outer else _BARS
+    try:
+        yield lambda done, total: _BARS.tick(description, done, total)
+    finally:
+        if outer:
+            _BARS.close()
+            _BARS = None
 
-        def tick(done: int, total: int) -> None:
-            elapsed = bar.tasks[0].elapsed or 0.0
-            rate = f"{done / elapsed:.1f} {unit}/s" if elapsed > 0 else ""
-            bar.update(task, completed=done, total=total, rate=rate)
 
-        yield tick
+_BARS: _Bars | None = None
 
 
 def _fmt(value: Any, percent: bool = True) -> str:
@@ -246,40 +270,6 @@ def print_prediction(path: Path, payload: dict, min_rate: float | None, quiet: b
         console().print(confusion_table(payload["metrics"]["pooled"], "against the plan's labels"))
 
 
-def write_sweep(path: Path, summary: dict) -> None:
-    """Sweep metrics as HDF5 arrays over the grid's axes, atomically (NAME.partial, rename).
-
-    Layout: ``axes/<name>`` the swept values; ``pooled/<metric>``, ``mean/<metric>``,
-    ``std/<metric>`` and ``by_neighbour_count/<c>/<metric>`` arrays of the grid's shape, with
-    attribute ``axes`` naming the dimensions; undefined rates are NaN.
-    """
-    import h5py
-
-    partial = path.with_name(path.name + ".partial")
-    try:
-        with h5py.File(partial, "w") as handle:
-            handle.attrs["schema"] = "jaxknn.sweep/1"
-            axes = list(summary["axes"])
-            handle.attrs["axes"] = axes
-            for name, values in summary["axes"].items():
-                handle[f"axes/{name}"] = values
-            blocks = {part: summary["arrays"][part] for part in ("pooled", "mean", "std")}
-            for count, group in summary["by_neighbour_count"].items():
-                blocks[f"by_neighbour_count/{count}"] = group
-                handle.require_group(f"by_neighbour_count/{count}").attrs["robots"] = summary[
-                    "group_sizes"
-                ][count]
-            for prefix, arrays in blocks.items():
-                for metric, array in arrays.items():
-                    handle.create_dataset(
-                        f"{prefix}/{metric}", data=array, compression="gzip", shuffle=True
-                    )
-        partial.replace(path)
-    except BaseException:
-        partial.unlink(missing_ok=True)
-        raise
-
-
 def print_sweep(path: Path, payload: dict, tpr_floor: float, quiet: bool) -> None:
     if quiet:
         return
@@ -324,173 +314,6 @@ def print_sweep(path: Path, payload: dict, tpr_floor: float, quiet: bool) -> Non
     console().print(base)
 
 
-def write_evaluation_plots(directory: Path, swarm, result, payload: dict, neighbour_count) -> list:
-    """The evaluate figures as PNG files in ``directory``; returns their paths."""
-    import numpy as np
-
-    from jaxknn.cli import figures
-    from jaxknn.metrics import confusion_counts, rate_arrays
-
-    directory.mkdir(parents=True, exist_ok=True)
-    metrics, observation = payload["metrics"], payload["observation"]
-    setting = payload["setting"]
-    label = f"k={setting['k']}, alpha={setting['alpha']:g}, beta={setting['beta']:g}"
-    written = []
-
-    def save(fig, name):
-        figures.save(fig, directory / name)
-        written.append(directory / name)
-
-    save(
-        figures.confusion_figure(
-            metrics["pooled"], f"pooled confusion matrix, {label}, q={setting['q']:g}"
-        ),
-        "confusion.png",
-    )
-    save(
-        figures.neighbour_count_figure(
-            metrics["by_neighbour_count"], f"by neighbour count, {label}"
-        ),
-        "by_neighbour_count.png",
-    )
-    per_robot = confusion_counts(result.prediction, result.truth, result.counted, axis=(0, 1))
-    robot_ba = rate_arrays(*(per_robot[n] for n in ("tp", "fp", "tn", "fn")))["balanced_accuracy"]
-    save(
-        figures.focal_plane_values_figure(
-            swarm.centers, robot_ba, "balanced accuracy", f"per-robot balanced accuracy, {label}"
-        ),
-        "focal_plane_balanced_accuracy.png",
-    )
-    minimums = [float(r) for r in observation["min_rate_decision_accuracy"]]
-    save(
-        figures.observation_figure(
-            observation["predicted_rate"],
-            observation["true_rate"],
-            minimums,
-            list(observation["min_rate_decision_accuracy"].values()),
-            f"observation level, {label}",
-        ),
-        "observation.png",
-    )
-    calibration = observation["calibration"]
-    edges = np.array(calibration["bin_edges"])
-    observed = [np.nan if v is None else v for v in calibration["observed_rate"]]
-    save(
-        figures.calibration_figure(
-            (edges[1:] + edges[:-1]) / 2,
-            observed,
-            calibration["robots"],
-            f"calibration of Gamma, {label}",
-        ),
-        "calibration.png",
-    )
-    qs = np.linspace(0.0, 1.0, 21)
-    gamma = result.gamma[result.counted]
-    truth = result.truth[result.counted]
-    tpr = [np.mean(gamma[truth] > q) if truth.any() else np.nan for q in qs]
-    fpr = [np.mean(gamma[~truth] > q) if (~truth).any() else np.nan for q in qs]
-    fig, _ = figures.roc_figure({"varying q": (fpr, tpr, qs)}, f"ROC by q, {label}")
-    save(fig, "roc_q.png")
-    return written
-
-
-def write_sweep_plots(directory: Path, summary: dict, grid) -> list:
-    """Sweep figures: curves against k and alpha = beta at the best balanced-accuracy setting,
-    ROC curves traced by alpha = beta and by q, with AUC."""
-    import numpy as np
-
-    from jaxknn.cli import figures
-
-    directory.mkdir(parents=True, exist_ok=True)
-    best = summary["best"]["balanced_accuracy"]
-    if best is None:
-        return []
-    axes = summary["axes"]
-    pooled = summary["arrays"]["pooled"]
-    index = {name: axes[name].index(best[name]) for name in axes if name != "alpha_beta"}
-    if grid.paired:
-        index["alpha_beta"] = axes["alpha_beta"].index(best["alpha"])
-    written = []
-
-    def save(fig, name):
-        figures.save(fig, directory / name)
-        written.append(directory / name)
-
-    def along(axis: str, metric: str, fixed: dict) -> np.ndarray:
-        selector = tuple(slice(None) if a == axis else fixed[a] for a in grid.axes)
-        return pooled[metric][selector]
-
-    def diagonal(metric: str, fixed: dict) -> tuple[list, np.ndarray] | None:
-        if grid.paired:
-            return axes["alpha_beta"], along("alpha_beta", metric, fixed)
-        common = [v for v in axes["alpha"] if v in axes["beta"]]
-        if len(common) < 2:
-            return None
-        values = [
-            pooled[metric][fixed["k"], axes["alpha"].index(v), axes["beta"].index(v), fixed["q"]]
-            for v in common
-        ]
-        return common, np.array(values)
-
-    where = ", ".join(f"{n}={best[n]:g}" for n in ("alpha", "beta", "q"))
-    if len(axes["k"]) > 1:
-        save(
-            figures.sweep_curve_figure(
-                axes["k"],
-                {
-                    "TPR": along("k", "tpr", index),
-                    "TNR": along("k", "tnr", index),
-                    "balanced accuracy": along("k", "balanced_accuracy", index),
-                },
-                "k (neighbours)",
-                f"against k at {where}",
-            ),
-            "rates_vs_k.png",
-        )
-        save(
-            figures.sweep_curve_figure(
-                axes["k"],
-                {
-                    "precision": along("k", "precision", index),
-                    "recall (TPR)": along("k", "tpr", index),
-                    "F1": along("k", "f1", index),
-                },
-                "k (neighbours)",
-                f"against k at {where}",
-            ),
-            "precision_recall_f1_vs_k.png",
-        )
-    at_k = f"k={best['k']}, q={best['q']:g}"
-    curves = {
-        name: diagonal(key, index)
-        for name, key in (
-            ("TPR", "tpr"),
-            ("TNR", "tnr"),
-            ("balanced accuracy", "balanced_accuracy"),
-        )
-    }
-    roc = {}
-    if all(c is not None for c in curves.values()):
-        values = curves["TPR"][0]
-        save(
-            figures.sweep_curve_figure(
-                values,
-                {n: c[1] for n, c in curves.items()},
-                "alpha = beta",
-                f"against alpha = beta at {at_k}",
-            ),
-            "rates_vs_alpha_beta.png",
-        )
-        roc["varying alpha = beta"] = (diagonal("fpr", index)[1], curves["TPR"][1], values)
-    if len(axes["q"]) > 1:
-        roc["varying q"] = (along("q", "fpr", index), along("q", "tpr", index), axes["q"])
-    if roc:
-        fig, aucs = figures.roc_figure(roc, f"ROC at k={best['k']}")
-        save(fig, "roc.png")
-        summary["auc"] = aucs
-    return written
-
-
 def print_tune(path: Path, payload: dict, quiet: bool) -> None:
     if quiet:
         return
@@ -521,3 +344,49 @@ def print_tune(path: Path, payload: dict, quiet: bool) -> None:
             label, shown, *(_fmt(pooled[m]) for m in ("tpr", "tnr", "balanced_accuracy", "f1"))
         )
     console().print(table)
+
+
+def sweep_payload(result, points: int, iterations: int, test_size: int, plots: list) -> dict:
+    """The JSON of ``jaxknn sweep`` from a :class:`jaxknn.experiments.sweep.SweepResult`."""
+    summary = result.summary
+    payload = {
+        "grid": dict(summary.axes),
+        "points": points,
+        "iterations": iterations,
+        "test_size": test_size,
+        "seconds": result.seconds,
+        "best": summary.best,
+        "baselines": {} if result.baselines is None else result.baselines.as_json(),
+        "auc": result.auc or None,
+        "plots": plots,
+    }
+    if summary.records is not None:
+        payload["records"] = summary.records
+    return payload
+
+
+def plot_prediction(output: Path, plan, plan_path: Path, gamma, label: str) -> None:
+    """``predict --plot``: Gamma of the one configuration, or its mean over the plan."""
+    from jaxknn.report import figures
+
+    single = plan.n_configs == 1
+    figures.save(
+        figures.focal_plane_values_figure(
+            plan.centers,
+            gamma[0] if single else gamma.mean(axis=0),
+            "predicted probability Gamma" if single else "mean Gamma over the plan",
+            f"{plan_path.name}: predicted probability of convergence{label}",
+        ),
+        output,
+    )
+
+
+def print_training(args, swarm, record: dict, payload: dict, best: dict, quiet: bool) -> None:
+    if quiet:
+        return
+    console().print(
+        f"trained on {record['training_configurations']} configurations of "
+        f"{swarm.n_robots} robots in {payload['seconds']:.1f} s ({payload['steps_run']} steps, "
+        f"best at {payload['best_step']}): validation balanced accuracy "
+        f"{_fmt(best['validation_balanced_accuracy'])} → [bold]{args.output}[/]"
+    )

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxknn
-from jaxknn.cli import default_dataset_path
+from jaxknn.io.dataset import default_dataset_path
 
 K_MAX = 40
 swarm = jaxknn.read_swarm(default_dataset_path(), require_labels=True)

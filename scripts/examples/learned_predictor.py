@@ -7,8 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxknn.cli import default_dataset_path
-from jaxknn.io.dataset import read_swarm
+from jaxknn.io.dataset import default_dataset_path, read_swarm
 from jaxknn.learned import fit, predict_swarm
 
 

@@ -11,7 +11,7 @@ import jax
 import numpy as np
 
 import jaxknn
-from jaxknn.cli import default_dataset_path
+from jaxknn.io.dataset import default_dataset_path
 
 swarm = jaxknn.read_swarm(default_dataset_path(), require_labels=True)
 targets, converged, assigned = swarm.targets, swarm.converged, swarm.assigned  # your arrays

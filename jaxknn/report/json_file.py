@@ -1,0 +1,42 @@
+"""The commands' JSON: plain values (paths as text, NumPy scalars as numbers, undefined values
+as null), written atomically."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def json_ready(value: Any) -> Any:
+    """``value`` as plain JSON: paths as text, NumPy scalars as numbers, NaN and infinities
+    (undefined values) as null."""
+    if isinstance(value, dict):
+        return {
+            json_ready(key) if isinstance(key, (Path, np.generic)) else key: json_ready(item)
+            for key, item in value.items()
+        }
+    if isinstance(value, (list, tuple)):
+        return [json_ready(item) for item in value]
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def write_json(path: Path, payload: dict) -> None:
+    """Write JSON atomically (NAME.partial, then rename); an OSError leaves nothing behind."""
+    partial = path.with_name(path.name + ".partial")
+    text = json.dumps(json_ready(payload), indent=2, allow_nan=False, default=str) + "\n"
+    try:
+        partial.write_text(text)
+        partial.replace(path)
+    except OSError:
+        partial.unlink(missing_ok=True)
+        raise
