@@ -1,6 +1,6 @@
 """Agreement with the original MOONS simulator, robot by robot, and the chaos floor.
 
-    python bench/fidelity.py [--order sequential synchronous sequential-float64]
+    python bench/fidelity.py [--order sequential synchronous sequential-float64 native]
                              [--sets 114 487] [--no-chaos] [--json OUT]
 
 For each reference set of ``tests/data/reference/`` (targets and labels from the original's
@@ -8,7 +8,9 @@ For each reference set of ``tests/data/reference/`` (targets and labels from the
 label agrees, both convergence rates, the balanced accuracy of our labels as a predictor of
 the original's, and the agreement by neighbour count.  The chaos floor: our own labels when
 every target moves by 1 um and by 10 um in a random direction (seeded), the share that flips.
-Prints a markdown section for bench/RESULTS.md.
+With several orders, also how often each two of them agree.  ``native`` is the C++ sequential
+controller in float64 (``jaxknn.simulator.native``).  Prints a markdown section for
+bench/RESULTS.md.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import numpy as np
 from jaxknn.io import dataset
 from jaxknn.simulator import controller as sim
 from jaxknn.simulator import sequential as seq
+from jaxknn.simulator.native import simulate_native
 
 REFERENCE = Path(__file__).resolve().parents[1] / "tests" / "data" / "reference"
 SETS = {"114": "moons114_original_50.h5", "487": "moons487_original_36.h5"}
@@ -34,10 +37,12 @@ SETS = {"114": "moons114_original_50.h5", "487": "moons487_original_36.h5"}
 def run(swarm: dataset.Swarm, targets: np.ndarray, order: str) -> tuple[np.ndarray, float]:
     """Our labels ``(B, n)`` for ``targets`` and the seconds they took (compilation included).
 
-    ``order`` is ``sequential``, ``synchronous`` or ``sequential-float64``."""
+    ``order`` is ``sequential``, ``synchronous``, ``sequential-float64`` or ``native``."""
     t0 = time.perf_counter()
     geometry = (swarm.centers, swarm.alpha_arm_mm, swarm.beta_arm_mm)
-    if order == "sequential-float64":
+    if order == "native":
+        result = simulate_native(targets, *geometry)
+    elif order == "sequential-float64":
         result = seq.simulate_sequential(targets, *geometry, precision="float64")
     else:
         result = sim.simulate_batch(targets, *geometry, order=order)
@@ -78,6 +83,7 @@ def measure(name: str, order: str, chaos: bool) -> dict:
     row = {"set": name, "order": order, "configs": swarm.n_configs, "robots": swarm.n_robots}
     row |= agreement(ours, swarm.converged) | {"seconds": seconds}
     row["by_neighbours"] = by_neighbours(swarm, ours, swarm.converged)
+    row["labels"] = ours
     if chaos:
         for microns in (1.0, 10.0):
             moved, _ = run(swarm, perturbed(swarm.targets, microns, seed=int(microns)), order)
@@ -103,6 +109,12 @@ def markdown(rows: list[dict]) -> str:
             f"{r['balanced_accuracy']:.3f} | "
             + (f"{100 * f1:.1f} % | {100 * f10:.1f} % |" if f1 is not None else "- | - |")
         )
+    pairs = [(a, b) for a in rows for b in rows if a["set"] == b["set"] and a["order"] < b["order"]]
+    if pairs:
+        lines.append("\nAgreement between orders:\n")
+    for a, b in pairs:
+        share = 100 * float((a["labels"] == b["labels"]).mean())
+        lines.append(f"- {a['robots']} robots, {a['order']} vs {b['order']}: {share:.2f} %")
     lines.append("\nAgreement by first-ring neighbour count:\n")
     for r in rows:
         parts = ", ".join(f"{k}: {100 * v:.1f} %" for k, v in r["by_neighbours"].items())
@@ -116,7 +128,7 @@ def main() -> None:
         "--order",
         nargs="+",
         default=["sequential", "synchronous"],
-        choices=["sequential", "synchronous", "sequential-float64"],
+        choices=["sequential", "synchronous", "sequential-float64", "native"],
     )
     p.add_argument("--sets", nargs="+", default=list(SETS), choices=list(SETS))
     p.add_argument("--no-chaos", action="store_true", help="skip the perturbed runs")
@@ -125,7 +137,8 @@ def main() -> None:
     rows = [measure(s, o, not args.no_chaos) for s in args.sets for o in args.order]
     print(markdown(rows))
     if args.json:
-        args.json.write_text(json.dumps(rows, indent=1) + "\n")
+        saved = [{k: v for k, v in row.items() if k != "labels"} for row in rows]
+        args.json.write_text(json.dumps(saved, indent=1) + "\n")
 
 
 if __name__ == "__main__":
