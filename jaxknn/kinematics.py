@@ -19,6 +19,8 @@ Every function is a pure ``jnp`` function of broadcastable arrays; points are ``
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 from jax import Array
@@ -34,6 +36,8 @@ __all__ = [
     "reach_annulus",
     "in_reach",
     "tip_jacobian",
+    "tip_jacobian_columns",
+    "TipJacobian",
     "random_targets",
     "folded_tip",
     "wrap_angle",
@@ -112,8 +116,21 @@ def inverse(
     return wrap_angle(a), b
 
 
-def tip_jacobian(a: ArrayLike, b: ArrayLike, l1: float, l2: float) -> Array:
-    """Jacobian of the tip w.r.t. ``(a, b)``, shape ``(..., 2, 2)``; column k is d tip / d q_k.
+class TipJacobian(NamedTuple):
+    """The tip Jacobian by columns: ``d tip / d a = (ax, ay)``, ``d tip / d b = (bx, by)``."""
+
+    ax: Array
+    ay: Array
+    bx: Array
+    by: Array
+
+    def transpose_times(self, fx: ArrayLike, fy: ArrayLike) -> tuple[Array, Array]:
+        """``J^T F``: the joint rates ``(J_a . F, J_b . F)`` of a tip vector ``F = (fx, fy)``."""
+        return fx * self.ax + fy * self.ay, fx * self.bx + fy * self.by
+
+
+def tip_jacobian_columns(a: ArrayLike, b: ArrayLike, l1: float, l2: float) -> TipJacobian:
+    """The columns of ``tip_jacobian`` as separate arrays of the shape of ``a`` and ``b``.
 
     With ``s = a + b + pi``: ``J_a = (-l1 sin a - l2 sin s, l1 cos a + l2 cos s)``,
     ``J_b = (-l2 sin s, l2 cos s)``.
@@ -121,9 +138,15 @@ def tip_jacobian(a: ArrayLike, b: ArrayLike, l1: float, l2: float) -> Array:
     a = jnp.asarray(a)
     b = jnp.asarray(b)
     s = a + b + jnp.pi
-    ja = jnp.stack([-l1 * jnp.sin(a) - l2 * jnp.sin(s), l1 * jnp.cos(a) + l2 * jnp.cos(s)], -1)
-    jb = jnp.stack([-l2 * jnp.sin(s), l2 * jnp.cos(s)], -1)
-    return jnp.stack([ja, jb], axis=-1)
+    sa, ca, ss, cs = jnp.sin(a), jnp.cos(a), jnp.sin(s), jnp.cos(s)
+    return TipJacobian(-l1 * sa - l2 * ss, l1 * ca + l2 * cs, -l2 * ss, l2 * cs)
+
+
+def tip_jacobian(a: ArrayLike, b: ArrayLike, l1: float, l2: float) -> Array:
+    """Jacobian of the tip w.r.t. ``(a, b)``, shape ``(..., 2, 2)``; column k is d tip / d q_k
+    (``tip_jacobian_columns`` stacked)."""
+    j = tip_jacobian_columns(a, b, l1, l2)
+    return jnp.stack([jnp.stack([j.ax, j.ay], -1), jnp.stack([j.bx, j.by], -1)], axis=-1)
 
 
 def folded_tip(centers: ArrayLike, l1: float, l2: float) -> Array:

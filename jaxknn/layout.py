@@ -117,12 +117,16 @@ class Neighbourhoods(NamedTuple):
     total: np.ndarray
 
 
-def adjacency_lists(centers: np.ndarray, radius_mm: float) -> list[np.ndarray]:
+def adjacency_lists(
+    centers: np.ndarray, radius_mm: float, *, margin: float = 1e-9
+) -> list[np.ndarray]:
     """For each robot, the other robots whose centres are strictly closer than ``radius_mm``.
 
-    "Closer" has a relative margin of 1e-9, so a lattice distance equal to the radius (a factor
-    of 1, sqrt(3) or 2) is not adjacent despite rounding. Computed in row blocks so memory stays
-    ``O(block * n)`` for large swarms.
+    "Closer" compares squared distances with ``radius_mm^2 (1 - margin)``. The default relative
+    margin of 1e-9 makes a lattice distance equal to the radius (a factor of 1, sqrt(3) or 2)
+    not adjacent despite rounding (the neighbourhoods of algorithm.md); the simulator's
+    interaction lists use ``margin=0`` (its radius, ``2 (l1 + l2) + 7.5`` mm, is no lattice
+    distance). Computed in row blocks so memory stays ``O(block * n)`` for large swarms.
     """
     centers = np.asarray(centers, dtype=np.float64)
     n = len(centers)
@@ -131,7 +135,7 @@ def adjacency_lists(centers: np.ndarray, radius_mm: float) -> list[np.ndarray]:
     for start in range(0, n, block):
         rows = centers[start : start + block]
         distance2 = np.sum((rows[:, None, :] - centers[None, :, :]) ** 2, axis=-1)
-        close = distance2 < (radius_mm * radius_mm) * (1.0 - 1e-9)
+        close = distance2 < (radius_mm * radius_mm) * (1.0 - margin)
         for offset, row in enumerate(close):
             row[start + offset] = False
             lists.append(np.flatnonzero(row))

@@ -61,7 +61,7 @@ def _flags(**values):
 # one neighbour slot: the deadlock test says deadlock, not apart, not touching, in the zone
 GEOMETRY = seq.SlotGeometry(
     dead=jnp.ones((1, 1), bool), apart=jnp.zeros((1, 1), bool),
-    touching=jnp.zeros((1, 1), bool), zone2=jnp.ones((1, 1)), pairs=(),
+    touching=jnp.zeros((1, 1), bool), zone2=jnp.ones((1, 1)), d=None,
 )  # fmt: skip
 
 

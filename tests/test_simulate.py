@@ -18,13 +18,13 @@ def swarm7():
     return c, tg, sim.simulate_batch(tg, c, L1, L2)
 
 
-def test_neighbour_arrays_lattice_and_irregular():
+def test_interaction_slots_lattice_and_irregular():
     c = hex_lattice(37)
-    idx, mask = sim.neighbour_arrays(c, sim.neighbour_radius(L1, L2))
+    idx, mask = sim.interaction_slots(c, sim.neighbour_radius(L1, L2))
     assert sim.neighbour_radius(L1, L2) == pytest.approx(57.5)
     assert mask[0].sum() == 18 and idx.shape[1] == 18  # centre robot: 6 + 6 + 6
     lonely = np.array([[0.0, 0.0], [30.0, 5.0], [500.0, 500.0]])
-    idx, mask = sim.neighbour_arrays(lonely, 57.5)
+    idx, mask = sim.interaction_slots(lonely, 57.5)
     assert mask.shape == (3, 1) and mask[:2, 0].all() and not mask[2].any()
 
 

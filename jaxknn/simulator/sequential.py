@@ -59,7 +59,22 @@ from jax import Array, lax
 
 from jaxknn import kinematics as kin
 from jaxknn.compat import enable_x64
-from jaxknn.simulator import controller as sim
+from jaxknn.layout import adjacency_lists
+from jaxknn.simulator import constants as const
+from jaxknn.simulator import rules
+from jaxknn.simulator.constants import Precision, check_precision
+from jaxknn.simulator.context import (
+    ControllerContext,
+    Inputs,
+    PairDistances,
+    Points,
+    SimulationResult,
+    closest_approach,
+    context_arrays,
+    controller_result,
+    prepare_inputs,
+    robot_points,
+)
 
 CHAIN_DEPTH_SEQ = 8
 NEAR_FACTOR = 1.25  # a neighbour closer than this many lattice pitches is "near"
@@ -72,16 +87,15 @@ def original_neighbour_order(centers: np.ndarray, radius: float) -> tuple[np.nda
     after it, each in its offset table's order, which on the hexagonal grid is by row
     (increasing y), then by column (increasing x).  Near: centre distance below
     ``NEAR_FACTOR`` times the smallest one in the layout.  Returns ``idx (n, K)`` int32 and
-    ``mask (n, K)`` bool as ``simulate.neighbour_arrays``.
+    ``mask (n, K)`` bool as ``context.interaction_slots`` (the same robots, in another order).
     """
     c = np.asarray(centers, np.float64)
     n = c.shape[0]
     d = np.sqrt(((c[:, None, :] - c[None, :, :]) ** 2).sum(-1))
-    adj = (d < radius) & ~np.eye(n, dtype=bool)
-    pitch = float(d[adj].min()) if adj.any() else 1.0
+    lists = adjacency_lists(c, radius, margin=0.0)
+    pitch = min((float(d[i, js].min()) for i, js in enumerate(lists) if len(js)), default=1.0)
     orders = []
-    for i in range(n):
-        js = np.flatnonzero(adj[i])
+    for i, js in enumerate(lists):
         row = np.round((c[js, 1] - c[i, 1]) / (0.25 * pitch))
         far = d[i, js] >= NEAR_FACTOR * pitch
         orders.append(js[np.lexsort((c[js, 0] - c[i, 0], row, far))])
@@ -98,7 +112,7 @@ class SequentialContext(NamedTuple):
     """The fixed part of a run: ``base`` (neighbour slots in visiting order, self-padded) and
     the slots of the flag arrays, ``flag_nbr (n + 1, K)`` padded with the spare row ``n``."""
 
-    base: sim.ControllerContext
+    base: ControllerContext
     flag_nbr: Array
     flag_real: Array
 
@@ -139,17 +153,6 @@ class SequentialState(NamedTuple):
     flags: Flags
 
 
-class Points(NamedTuple):
-    """Every robot's collision points at step t, ``(n, B)`` each (mm)."""
-
-    jx: Array  # elbow
-    jy: Array
-    mx: Array  # middle of the second arm
-    my: Array
-    ex: Array  # tip
-    ey: Array
-
-
 class SlotGeometry(NamedTuple):
     """Robot i against each neighbour slot, ``(K, B)``, from the positions at step t."""
 
@@ -157,7 +160,7 @@ class SlotGeometry(NamedTuple):
     apart: Array  # bool: closest parts more than STOP_DEADLOCK apart
     touching: Array  # bool: j's elbow and mid-arm both within Z_ON of i's tip
     zone2: Array  # squared closest distance of i's points to j's tip or mid-arm
-    pairs: tuple  # (dx, dy, d^2) of (tip, tip), (tip, mid), (mid, mid), (mid, tip)
+    d: PairDistances  # i's points - j's points
 
 
 class Visit(NamedTuple):
@@ -197,67 +200,30 @@ class TurnResult(NamedTuple):
     min_d2: Array
 
 
-def _centres(ctx: sim.ControllerContext) -> Array:
-    """Robot centres broadcast to ``(n, B, 2)``, for ``kinematics``."""
-    return jnp.stack(
-        [jnp.broadcast_to(ctx.cx, ctx.tx.shape), jnp.broadcast_to(ctx.cy, ctx.ty.shape)], -1
-    )
-
-
-def points(ctx: sim.ControllerContext, motion: Motion) -> Points:
-    """Elbow ``c + l1 e(a)``, mid-arm and tip of every robot (``kinematics``)."""
-    c = _centres(ctx)
-    a, b, l1, l2 = motion.a, motion.b, ctx.l1, ctx.l2
-    pts = (kin.elbow(c, a, l1), kin.mid_arm(c, a, b, l1, l2), kin.forward(c, a, b, l1, l2))
-    return Points(*(p[..., axis] for p in pts for axis in (0, 1)))
-
-
 def slot_geometry(own: Points, nbr: Points, v: Visit) -> SlotGeometry:
     """Stage 1 of a turn: distances and the deadlock test of robot i (``own``, rows ``(B,)``)
     against its neighbour slots (``nbr``, ``(K, B)``)."""
-    mine = ((own.jx, own.jy), (own.mx, own.my), (own.ex, own.ey))
-    theirs = ((nbr.jx, nbr.jy), (nbr.mx, nbr.my), (nbr.ex, nbr.ey))
-    cache: dict[tuple[int, int], tuple[Array, Array, Array]] = {}
-
-    def pair(p: int, q: int) -> tuple[Array, Array, Array]:
-        if (p, q) not in cache:
-            dx, dy = mine[p][0] - theirs[q][0], mine[p][1] - theirs[q][1]
-            cache[p, q] = (dx, dy, dx * dx + dy * dy)
-        return cache[p, q]
-
-    def dist2(p: int, q: int) -> Array:
-        return pair(p, q)[2]
-
-    me = sim._Pts(*own, v.tx, v.ty)
-    them = sim._Pts(*nbr, v.tx_n, v.ty_n)
-    dead, _, close2 = sim._deadlock_geometry(me, them, dist2)
+    d = PairDistances(own, nbr)
+    me = rules.Pts(*own, v.tx, v.ty)
+    them = rules.Pts(*nbr, v.tx_n, v.ty_n)
+    dead, _, close2 = rules.deadlock_geometry(me, them, d.dist2)
     real = v.real[:, None]
-    z_on2 = sim.Z_ON * sim.Z_ON
-    touching = (dist2(2, 0) < z_on2) & (dist2(2, 1) < z_on2)
-    zone2 = jnp.min(jnp.stack([dist2(p, q) for p in (0, 1, 2) for q in (2, 1)]), axis=0)
-    pairs = tuple(pair(p, q) for p, q in ((2, 2), (2, 1), (1, 1), (1, 2)))
+    z_on2 = const.Z_ON * const.Z_ON
+    touching = (d.dist2(2, 0) < z_on2) & (d.dist2(2, 1) < z_on2)
+    zone2 = jnp.min(jnp.stack([d.dist2(p, q) for p in (0, 1, 2) for q in (2, 1)]), axis=0)
     return SlotGeometry(
-        dead & real, (close2 > sim.STOP_DEADLOCK**2) & real, touching & real, zone2, pairs
+        dead & real, (close2 > const.STOP_DEADLOCK**2) & real, touching & real, zone2, d
     )
 
 
 def _repulsion(g: SlotGeometry, v: Visit, zone_off: Array) -> tuple[Array, Array, Array, Array]:
-    """The repulsion on robot i: ``F = sum_j sum_pairs w (x_i - x_j)``, ``w = coef / (d^2 - 1)^2``
-    on the pairs (tip, tip), (tip, mid), (mid, mid) closer than the zone each visit chose
-    (3.5 mm from an arrived, attracted neighbour, else 7.5 mm); the guard's clamps; and the
-    closest approach of tips and mid-arms.  Returns ``(fx, fy, hits, min_d2)``, ``(B,)`` each."""
+    """The repulsion on robot i (``rules.repulsion``) with the zone each visit chose (3.5 mm
+    from an arrived, attracted neighbour, else 7.5 mm), and the closest approach of tips and
+    mid-arms.  Returns ``(fx, fy, hits, min_d2)``, ``(B,)`` each."""
     real = v.real[:, None]
-    zone2 = jnp.where(zone_off, sim.Z_OFF * sim.Z_OFF, sim.Z_ON * sim.Z_ON)
-    fx = fy = 0.0
-    hits = jnp.zeros(v.ops.shape, jnp.int32)
-    for dx, dy, dd in g.pairs[:3]:
-        act = real & (dd < zone2)
-        gap = dd - 1.0
-        hits = hits + jnp.sum(act & (gap < sim.GUARD_FLOOR), axis=0, dtype=jnp.int32)
-        w = jnp.where(act, v.coef_n / jnp.maximum(gap, sim.GUARD_FLOOR) ** 2, 0.0)
-        fx, fy = fx + jnp.sum(w * dx, axis=0), fy + jnp.sum(w * dy, axis=0)
-    min_d2 = jnp.min(jnp.stack([jnp.where(real, dd, jnp.inf) for _, _, dd in g.pairs]), axis=(0, 1))
-    return fx, fy, hits, min_d2
+    zone2 = jnp.where(zone_off, const.Z_OFF * const.Z_OFF, const.Z_ON * const.Z_ON)
+    fx, fy, hits = rules.repulsion(g.d, real, zone2, v.coef_n, axis=0)
+    return fx, fy, hits, closest_approach(jnp.inf, g.d, real, axis=0)
 
 
 def _new_deadlock(
@@ -269,7 +235,7 @@ def _new_deadlock(
     and the loser's repulsive target is the winner's target."""
     slow = v.slow & v.slow_n[k]
     form = (
-        v.inter[k] & (t > sim.DEADLOCK_FROM_STEP) & me.moving & me.attracted & you.attracted
+        v.inter[k] & (t > const.DEADLOCK_FROM_STEP) & me.moving & me.attracted & you.attracted
         & (v.ops == v.ops_n[k]) & (me.pair == 0) & (you.pair == 0)
         & (slow | g.touching[k]) & g.dead[k]
     )  # fmt: skip
@@ -328,7 +294,7 @@ def _status_change(
     Returns ``(me, flag, leave, called)``: ``flag`` is the original's ``flagC`` (False: j holds
     i), meaningful where ``called``.
     """
-    zone = jnp.where(me.attracted, sim.STATUS_ZONE, sim.STATUS_ZONE + sim.STATUS_MARGIN)
+    zone = jnp.where(me.attracted, const.STATUS_ZONE, const.STATUS_ZONE + const.STATUS_MARGIN)
     called = v.inter[k] & (g.zone2[k] < zone * zone)
     gate = called & (you.moving | ~you.attracted)
     both, mine_only = (me.pair > 0) & (you.pair > 0), (me.pair > 0) & (you.pair == 0)
@@ -399,10 +365,8 @@ def _visit(k: Array, carry: tuple, v: Visit, g: SlotGeometry, t: Array) -> tuple
     you = _row(block, k)
     zones = zones.at[k].set(~you.moving & you.attracted)
     status = jnp.where(called, flag, status)
-    mine = v.assigned & v.real[k]
-    arrive = mine & (v.berr < sim.ARRIVE_IN)
-    depart = mine & (v.berr > sim.ARRIVE_OUT) & me.attracted
-    me = me._replace(moving=jnp.where(arrive, False, jnp.where(depart, True, me.moving)))
+    arrived = rules.arrival(v.berr, ~me.moving, me.attracted)
+    me = me._replace(moving=jnp.where(v.assigned & v.real[k], ~arrived, me.moving))
     free = v.real[k] & status & (me.yield_to == v.nbr[k])
     return _freed(me, free), block, status, released | free, zones
 
@@ -483,13 +447,11 @@ def layer_pass(
     """
     ctx = sctx.base
     n = ctx.tx.shape[0]
-    pts = points(ctx, motion)
+    pts = robot_points(ctx, motion.a, motion.b)
     to_target = jnp.sqrt((pts.ex - ctx.tx) ** 2 + (pts.ey - ctx.ty) ** 2)
-    fresh = jnp.where(
-        t >= sim.MEAN_WINDOW + 1, jnp.sum(motion.buf_b, axis=0) / sim.MEAN_WINDOW, motion.mean_b
-    )
-    slow_old = jnp.abs(motion.mean_b) < sim.STALL_SPEED
-    slow_new = jnp.abs(fresh) < sim.STALL_SPEED
+    _, fresh = rules.speed_memory(motion.buf_b, motion.mean_b, motion.vb, t)
+    slow_old = jnp.abs(motion.mean_b) < const.STALL_SPEED
+    slow_new = jnp.abs(fresh) < const.STALL_SPEED
     before = (ctx.nbr < jnp.arange(n, dtype=jnp.int32)[:, None])[:, :, None]
     visits = Visit(
         i=jnp.arange(n, dtype=jnp.int32), nbr=sctx.flag_nbr[:n], real=sctx.flag_real[:n],
@@ -507,84 +469,35 @@ def layer_pass(
     return lax.scan(turn, flags, visits)
 
 
-def _attraction(
-    ctx: sim.ControllerContext, motion: Motion, turns: TurnResult
-) -> tuple[Array, Array, Array]:
-    """``-0.2 sign(q - q*) (p + 1.8) / 2`` per joint outside its tolerance, off while yielding
-    and for the loser of a pair (pair set, pseudo-priority = dataset priority)."""
-    loser = (turns.pair > 0) & (turns.pseudo == ctx.ops)
-    size = sim.K_ATTR * (turns.pseudo + sim.CONST_ATTRACTIVE) / 2
-    on = turns.attracted & ~loser & ctx.assigned
-    ea, eb = motion.a - ctx.at, motion.b - ctx.bt
-    va = jnp.where(on & (jnp.abs(ea) > sim.ATTR_TOL_A), -jnp.sign(ea) * size, 0.0)
-    vb = jnp.where(on & (jnp.abs(eb) > sim.ATTR_TOL_B), -jnp.sign(eb) * size, 0.0)
-    return va, vb, loser
-
-
-def _away_from_winner(
-    ctx: sim.ControllerContext, motion: Motion, turns: TurnResult, jac: Array
-) -> tuple[Array, Array]:
-    """The loser's push: ``-((v_max + v_min) / 2.4) J^T unit(r - tip)``, ``r`` its repulsive
-    target (the winner's target); ``jac`` the tip Jacobian ``(n, B, 2, 2)``."""
-    tip = kin.forward(_centres(ctx), motion.a, motion.b, ctx.l1, ctx.l2)
-    ux, uy = turns.rt_x - tip[..., 0], turns.rt_y - tip[..., 1]
-    norm = jnp.sqrt(ux * ux + uy * uy)
-    ux, uy = ux / norm, uy / norm
-    ka = (sim.VMAX_A + sim.VMIN_A) / sim.REPULSIVE_TARGET_FACTOR
-    kb = (sim.VMAX_B + sim.VMIN_B) / sim.REPULSIVE_TARGET_FACTOR
-    return -ka * (ux * jac[..., 0, 0] + uy * jac[..., 1, 0]), -kb * (
-        ux * jac[..., 0, 1] + uy * jac[..., 1, 1]
-    )
-
-
-def _anti_stall(
-    motion: Motion, va: Array, vb: Array, far: Array
-) -> tuple[Array, Array, Array, Array]:
-    """Reading 5: below 0.08 rad/s mean speed the remembered offset is added, above it the
-    offset is refreshed to ``mean + 0.08 sign(mean)``; only while the second joint is far."""
-    out = []
-    for v, mean, add in ((va, motion.mean_a, motion.add_a), (vb, motion.mean_b, motion.add_b)):
-        slow = jnp.abs(mean) < sim.STALL_SPEED
-        out.append(jnp.where(far & slow, v + add, v))
-        out.append(jnp.where(far & ~slow, mean + jnp.sign(mean) * sim.STALL_SPEED, add))
-    va, add_a, vb, add_b = out
-    return va, vb, add_a, add_b
-
-
 def advance(
-    ctx: sim.ControllerContext, motion: Motion, turns: TurnResult, t: Array,
+    ctx: ControllerContext, motion: Motion, turns: TurnResult, t: Array,
     symmetric_dead_band: bool = False,
 ) -> Motion:  # fmt: skip
-    """Stage 2: rates from the turns' flags, shaping, and the move to step t + 1."""
-    va, vb, loser = _attraction(ctx, motion, turns)
-    jac = kin.tip_jacobian(motion.a, motion.b, ctx.l1, ctx.l2)
-    va = va + sim.K_REP * (turns.fx * jac[..., 0, 0] + turns.fy * jac[..., 1, 0])
-    vb = vb + sim.K_REP * (turns.fx * jac[..., 0, 1] + turns.fy * jac[..., 1, 1])
-    away_a, away_b = _away_from_winner(ctx, motion, turns, jac)
+    """Stage 2: rates from the turns' flags (attraction, off while yielding and for the loser
+    of a pair, whose pseudo-priority is its dataset priority; repulsion ``0.2 J^T F``; the
+    loser's push from its repulsive target), anti-stall, shaping, and the move to step t + 1
+    (no joint limits, reading 16)."""
+    loser = (turns.pair > 0) & (turns.pseudo == ctx.ops)
+    on = turns.attracted & ~loser & ctx.assigned
+    va, vb = rules.attraction(motion.a - ctx.at, motion.b - ctx.bt, turns.pseudo, on)
+    jac = kin.tip_jacobian_columns(motion.a, motion.b, ctx.l1, ctx.l2)
+    ra, rb = jac.transpose_times(turns.fx, turns.fy)
+    va, vb = va + const.K_REP * ra, vb + const.K_REP * rb
+    tip = robot_points(ctx, motion.a, motion.b)
+    away_a, away_b = rules.away_from_winner(turns.rt_x - tip.ex, turns.rt_y - tip.ey, jac)
     va, vb = jnp.where(loser, va + away_a, va), jnp.where(loser, vb + away_b, vb)
-    va, vb, add_a, add_b = _anti_stall(motion, va, vb, jnp.abs(motion.b - ctx.bt) > sim.STALL_FAR)
-    va = jnp.where(
-        ctx.assigned,
-        sim.shape_rate(va, motion.va, sim.VMIN_A, sim.VMAX_A, t, symmetric_dead_band),
-        0.0,
-    )
-    vb = jnp.where(
-        ctx.assigned,
-        sim.shape_rate(vb, motion.vb, sim.VMIN_B, sim.VMAX_B, t, symmetric_dead_band),
-        0.0,
-    )
-    a, b = motion.a + sim.DT * va, motion.b + sim.DT * vb
-    late = t >= sim.MEAN_WINDOW + 1
-    crit = (jnp.abs(a - ctx.at) < sim.LABEL_TOL) & (jnp.abs(b - ctx.bt) < sim.LABEL_TOL)
+    far = jnp.abs(motion.b - ctx.bt) > const.STALL_FAR
+    va, add_a = rules.anti_stall(va, motion.mean_a, motion.add_a, far)
+    vb, add_b = rules.anti_stall(vb, motion.mean_b, motion.add_b, far)
+    va, vb = rules.shape_rates(va, vb, motion.va, motion.vb, ctx.assigned, t, symmetric_dead_band)
+    a, b = motion.a + const.DT * va, motion.b + const.DT * vb
+    buf_a, mean_a = rules.speed_memory(motion.buf_a, motion.mean_a, va, t)
+    buf_b, mean_b = rules.speed_memory(motion.buf_b, motion.mean_b, vb, t)
     return Motion(
-        a, b, va, vb,
-        jnp.concatenate([motion.buf_a[1:], va[None]]),
-        jnp.concatenate([motion.buf_b[1:], vb[None]]),
-        jnp.where(late, jnp.sum(motion.buf_a, axis=0) / sim.MEAN_WINDOW, motion.mean_a),
-        jnp.where(late, jnp.sum(motion.buf_b, axis=0) / sim.MEAN_WINDOW, motion.mean_b),
-        add_a, add_b,
-        jnp.where(crit, jnp.where(motion.conv_since < 0, t + 1, motion.conv_since), -1),
-        jnp.minimum(motion.min_d2, turns.min_d2), motion.hits + turns.hits,
+        a=a, b=b, va=va, vb=vb, buf_a=buf_a, buf_b=buf_b, mean_a=mean_a, mean_b=mean_b,
+        add_a=add_a, add_b=add_b,
+        conv_since=rules.converged_since(motion.conv_since, a, b, ctx.at, ctx.bt, t),
+        min_d2=jnp.minimum(motion.min_d2, turns.min_d2), hits=motion.hits + turns.hits,
     )  # fmt: skip
 
 
@@ -595,7 +508,7 @@ def initial_state(sctx: SequentialContext) -> SequentialState:
     n, batch = ctx.tx.shape
     dtype = ctx.tx.dtype
     z = jnp.zeros((n, batch), dtype)
-    buf = jnp.zeros((sim.MEAN_WINDOW + 1, n, batch), dtype)
+    buf = jnp.zeros((const.MEAN_WINDOW + 1, n, batch), dtype)
     motion = Motion(
         z, z, z, z, buf, buf, z, z, z, z, jnp.full((n, batch), -1, jnp.int32),
         jnp.full((n, batch), jnp.inf, dtype), jnp.zeros((n, batch), jnp.int32),
@@ -625,50 +538,46 @@ def flag_slots(nbr: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return idx, np.concatenate([mask, np.zeros((1, k), bool)])
 
 
-def _run(sctx: SequentialContext, n_steps: int, symmetric_dead_band: bool) -> sim.SimulationResult:
+def _run(sctx: SequentialContext, n_steps: int, symmetric_dead_band: bool) -> SimulationResult:
     def body(state: SequentialState, t: Array):
         return step(sctx, state, t, symmetric_dead_band), None
 
     state, _ = lax.scan(body, initial_state(sctx), jnp.arange(n_steps, dtype=jnp.int32))
-    return sim.controller_result(sctx.base, state.motion)
+    return controller_result(sctx.base, state.motion)
 
 
 @partial(jax.jit, static_argnames=("l1", "l2", "n_steps", "symmetric_dead_band"))
 def _simulate_jit(
-    nbr, nmask, flag_nbr, flag_real, centers, targets, priority, parity, assigned, **kw
-):
-    base = sim._context_arrays(
-        nbr, nmask, centers, targets, priority, parity, assigned, l1=kw["l1"], l2=kw["l2"]
-    )
-    return _run(
-        SequentialContext(base, flag_nbr, flag_real), kw["n_steps"], kw["symmetric_dead_band"]
-    )
+    nbr, nmask, flag_nbr, flag_real, inputs: Inputs, *, l1, l2, n_steps, symmetric_dead_band
+) -> SimulationResult:
+    base = context_arrays(nbr, nmask, inputs, l1=l1, l2=l2)
+    return _run(SequentialContext(base, flag_nbr, flag_real), n_steps, symmetric_dead_band)
 
 
 def simulate_sequential(
     targets, centers, l1: float, l2: float, priority=None, parity=None, assigned=None,
-    *, n_steps: int = sim.N_STEPS, symmetric_dead_band: bool = False, precision: str = "float32",
-) -> sim.SimulationResult:  # fmt: skip
+    *, n_steps: int = const.N_STEPS, symmetric_dead_band: bool = False,
+    precision: Precision = "float32",
+) -> SimulationResult:  # fmt: skip
     """Run ``B`` configurations in the original's order; arguments as ``simulate_batch``.
 
     ``precision="float64"`` runs the whole controller in float64 (as the original's Python
     floats), with JAX's x64 mode on for the call; the result's arrays are then NumPy.
     """
-    if precision not in ("float32", "float64"):
-        raise ValueError(f"precision must be float32 or float64, got {precision!r}")
-    nbr, mask = original_neighbour_order(np.asarray(centers), sim.neighbour_radius(l1, l2))
+    check_precision(precision)
+    nbr, mask = original_neighbour_order(np.asarray(centers), const.neighbour_radius(l1, l2))
     flag_nbr, flag_real = flag_slots(nbr, mask)
     static = dict(l1=float(l1), l2=float(l2), n_steps=int(n_steps),
                   symmetric_dead_band=bool(symmetric_dead_band))  # fmt: skip
     slots = (jnp.asarray(nbr), jnp.asarray(mask), jnp.asarray(flag_nbr), jnp.asarray(flag_real))
     if precision == "float32":
-        args = sim._prepare(targets, centers, l1, l2, priority, parity, assigned)
-        return _simulate_jit(*slots, *args[2:], **static)
+        inputs, _ = prepare_inputs(targets, centers, priority, parity, assigned)
+        return _simulate_jit(*slots, inputs, **static)
     with enable_x64():
-        args = sim._prepare(targets, centers, l1, l2, priority, parity, assigned)
-        wide = (
-            jnp.asarray(np.asarray(centers), jnp.float64),
-            jnp.asarray(np.asarray(targets), jnp.float64),
+        inputs, _ = prepare_inputs(targets, centers, priority, parity, assigned)
+        inputs = inputs._replace(
+            centers=jnp.asarray(np.asarray(centers), jnp.float64),
+            targets=jnp.asarray(np.asarray(targets), jnp.float64),
         )
-        result = _simulate_jit(*slots, *wide, *args[4:], **static)
-        return sim.SimulationResult(*(np.asarray(x) for x in result))
+        result = _simulate_jit(*slots, inputs, **static)
+        return SimulationResult(*(np.asarray(x) for x in result))

@@ -1,0 +1,224 @@
+"""Datasets: deterministic random targets and the resumable, chunked writing of a swarm file."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxknn import kinematics as kin
+from jaxknn.io.dataset import SCHEMA
+from jaxknn.io.swarm_writer import PartialFileMismatchError, SwarmHeader, SwarmRows, SwarmWriter
+from jaxknn.simulator.constants import BATCH, GENERATOR_VERSION, Order, Precision, check_order
+from jaxknn.simulator.context import SimulationResult
+
+__all__ = ["random_configurations", "simulate_to_file", "PartialFileMismatchError", "Plan"]
+
+
+def random_configurations(
+    seed: int, start: int, stop: int, centers: np.ndarray, l1: float, l2: float
+) -> np.ndarray:
+    """Targets of configurations ``start..stop-1`` of a seeded dataset, ``(stop-start, n, 2)``.
+
+    Configuration ``i`` uses ``jax.random.fold_in(PRNGKey(seed), i)``, so any chunking (and a
+    resume) yields the same targets.
+    """
+    key = jax.random.PRNGKey(seed)
+    c = jnp.asarray(centers, jnp.float32)
+    idx = jnp.arange(start, stop, dtype=jnp.uint32)
+    out = jax.vmap(lambda i: kin.random_targets(jax.random.fold_in(key, i), c, l1, l2))(idx)
+    return np.asarray(out, np.float32)
+
+
+def _digest(*arrays) -> str:
+    h = hashlib.sha256()
+    for x in arrays:
+        x = np.ascontiguousarray(x)
+        h.update(str(x.dtype).encode() + str(x.shape).encode())
+        h.update(x.tobytes())
+    return h.hexdigest()[:32]
+
+
+class Plan(NamedTuple):
+    """What ``simulate_to_file`` simulates: ``n_configs`` random configurations of ``seed``, or
+    the ``targets (N, n, 2)`` of a plan (``parity``, ``priority``, ``assigned`` ``(N, n)`` or
+    None for the format's defaults)."""
+
+    n_configs: int
+    seed: int | None
+    targets: np.ndarray | None
+    parity: np.ndarray | None
+    priority: np.ndarray | None
+    assigned: np.ndarray | None
+
+    def chunk(self, start: int, stop: int, centers: np.ndarray, l1: float, l2: float):
+        """Targets, parity, priority and assigned of configurations ``start..stop-1``; the
+        targets of unassigned robots are their folded tips."""
+        if self.targets is None:
+            tg = random_configurations(int(self.seed), start, stop, centers, l1, l2)
+        else:
+            tg = self.targets[start:stop]
+        shape = (stop - start, len(centers))
+        par = np.ones(shape, np.int8) if self.parity is None else self.parity[start:stop]
+        pri = np.ones(shape, np.int8) if self.priority is None else self.priority[start:stop]
+        asg = np.ones(shape, bool) if self.assigned is None else self.assigned[start:stop]
+        if self.assigned is not None:
+            folded = np.asarray(kin.folded_tip(centers.astype(np.float32), l1, l2))
+            tg = np.where(asg[..., None], tg, folded[None]).astype(np.float32)
+        return tg, par, pri, asg
+
+    def digest(self) -> str | None:
+        """A digest of a plan's arrays (None for random configurations)."""
+        if self.targets is None:
+            return None
+        none = np.zeros(0)
+        return _digest(
+            self.targets, *(none if x is None else x for x in (self.parity, self.priority,
+                                                             self.assigned))
+        )  # fmt: skip
+
+
+def _plan(n: int, n_configs, seed, targets, parity, priority, assigned) -> Plan:
+    """The validated ``Plan`` of ``simulate_to_file``'s arguments for ``n`` robots."""
+    if targets is None:
+        if n_configs is None or seed is None:
+            raise ValueError("give either targets, or n_configs and seed")
+        N = int(n_configs)
+    else:
+        targets = np.asarray(targets, np.float32)
+        if targets.ndim != 3 or targets.shape[1:] != (n, 2):
+            raise ValueError(f"targets must have shape (N, {n}, 2), got {targets.shape}")
+        N = targets.shape[0]
+
+    def opt(x, dtype):
+        if x is None:
+            return None
+        x = np.asarray(x, dtype)
+        if x.shape != (N, n):
+            raise ValueError(f"expected shape ({N}, {n}), got {x.shape}")
+        return x
+
+    plan = Plan(N, seed, targets, opt(parity, np.int8), opt(priority, np.int8), opt(assigned, bool))
+    if N <= 0 or n <= 0:
+        raise ValueError(f"need at least one configuration and one robot, got N={N}, n={n}")
+    return plan
+
+
+def _header(
+    plan: Plan, centers, l1, l2, pitch, priority_layer, order, precision, batch, command
+) -> SwarmHeader:
+    """The file's header; its ``arguments`` are everything that determines the content."""
+    arguments = {
+        "schema": SCHEMA, "generator": GENERATOR_VERSION, "n_configs": plan.n_configs,
+        "n_robots": len(centers), "seed": None if plan.seed is None else int(plan.seed),
+        "l1": float(l1), "l2": float(l2), "pitch": float(pitch),
+        "priority_layer": bool(priority_layer), "order": order, "precision": precision,
+        "batch": int(batch), "centers": _digest(centers), "plan": plan.digest(),
+    }  # fmt: skip
+    layer = "on" if priority_layer else "off"
+    wide = ", float64" if precision == "float64" else ""
+    generator = (
+        f"jaxknn.simulate {GENERATOR_VERSION} (DNF, priority layer {layer}, {order} order{wide})"
+    )
+    if command is None:
+        command = json.dumps(arguments, sort_keys=True)
+    return SwarmHeader(
+        centers, float(pitch), float(l1), float(l2), plan.n_configs, generator,
+        None if plan.seed is None else int(plan.seed), command, arguments,
+    )  # fmt: skip
+
+
+def _simulate_rows(tg, par, pri, asg, centers, l1, l2, batch: int, **options) -> SimulationResult:
+    """``simulate_batch`` on calls of the fixed width ``batch`` (the last one padded), so that
+    labels do not depend on how the rows are chunked."""
+    from jaxknn.simulator.controller import simulate_batch
+
+    outs = []
+    for s0 in range(0, len(tg), batch):
+        s1 = min(len(tg), s0 + batch)
+
+        def padded(x, s0=s0, s1=s1):
+            x = x[s0:s1]
+            pad = batch - (s1 - s0)
+            return np.concatenate([x, np.repeat(x[:1], pad, 0)]) if pad else x
+
+        r = simulate_batch(
+            padded(tg), centers, l1, l2, padded(pri), padded(par), padded(asg), **options
+        )
+        outs.append(jax.tree_util.tree_map(lambda x, k=s1 - s0: np.asarray(x)[:k], r))
+    return SimulationResult(*(np.concatenate(parts) for parts in zip(*outs, strict=True)))
+
+
+def simulate_to_file(
+    path: str | os.PathLike,
+    centers: np.ndarray,
+    l1: float,
+    l2: float,
+    pitch: float,
+    *,
+    n_configs: int | None = None,
+    seed: int | None = None,
+    targets: np.ndarray | None = None,
+    parity: np.ndarray | None = None,
+    priority: np.ndarray | None = None,
+    assigned: np.ndarray | None = None,
+    priority_layer: bool = True,
+    chunk: int = 256,
+    batch: int | None = None,
+    command: str | None = None,
+    on_chunk: Callable[[int, int], None] | None = None,
+    order: Order = "sequential",
+    precision: Precision = "float32",
+) -> str:
+    """Simulate a dataset into ``path`` (``jaxknn.swarm/1``), chunk by chunk, resumably.
+
+    Either ``n_configs`` and ``seed`` (random targets, uniform by area, configuration ``i``
+    from ``fold_in(PRNGKey(seed), i)``) or ``targets (N, n, 2)`` (a plan; ``parity``,
+    ``priority``, ``assigned`` optional ``(N, n)``).  Writes ``path + '.partial'`` through
+    ``jaxknn.io.swarm_writer.SwarmWriter``, records the completed count after each chunk of
+    ``chunk`` configurations, resumes a partial file written with the same arguments (else
+    raises :class:`PartialFileMismatchError`), and renames it to ``path`` when complete.  Every
+    simulation call has the fixed shape ``(batch, n)`` (the last one padded), so labels do not
+    depend on ``chunk``.  ``on_chunk(done, total)`` is called after every chunk (and once at
+    the start).  ``order`` as in ``simulate_batch``; ``batch`` defaults to ``BATCH[order]``
+    (the sequential order runs fastest on wide batches; labels do not depend on it).  Returns
+    the final path.
+    """
+    path = os.fspath(path)
+    centers = np.asarray(centers, np.float64)
+    plan = _plan(centers.shape[0], n_configs, seed, targets, parity, priority, assigned)
+    check_order(order)
+    batch = min(plan.n_configs, BATCH[order] if batch is None else int(batch))
+    if chunk < 1 or batch < 1:
+        raise ValueError(f"chunk and batch must be positive, got chunk={chunk}, batch={batch}")
+    header = _header(plan, centers, l1, l2, pitch, priority_layer, order, precision, batch, command)
+    options = dict(priority_layer=priority_layer, order=order, precision=precision)
+    with SwarmWriter.open(path, header) as writer:
+        if on_chunk is not None:
+            on_chunk(writer.completed, plan.n_configs)
+        while writer.completed < plan.n_configs:
+            stop = min(plan.n_configs, writer.completed + chunk)
+            tg, par, pri, asg = plan.chunk(writer.completed, stop, centers, l1, l2)
+            res = _simulate_rows(tg, par, pri, asg, centers, l1, l2, batch, **options)
+            writer.append(
+                SwarmRows(
+                    tg,
+                    res.converged,
+                    par,
+                    pri,
+                    asg,
+                    res.steps_to_converge,
+                    res.final_angles,
+                    res.min_distance,
+                    res.guard_hits,
+                )  # fmt: skip
+            )
+            if on_chunk is not None:
+                on_chunk(stop, plan.n_configs)
+        return os.fspath(writer.finish())
