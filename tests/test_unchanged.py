@@ -1,0 +1,179 @@
+"""Every number the CLI writes is the one it wrote before the package was redrawn (issue 12).
+
+``tests/data/golden/`` holds the JSON (and HDF5) outputs of the commands in :data:`COMMANDS`,
+written by the code of commit f7e2907, before the move into layers, with
+``PYTHONPATH=<that checkout> python tests/test_unchanged.py --write tests/data/golden``. The
+test runs the same commands through ``jaxknn.cli.main`` and compares every value, except
+wall-clock times and the paths and versions of the provenance block. Integers, booleans and
+strings must be equal; floats equal to 1e-12 relative (a refactoring may regroup a sum, not
+change a result). ``plan.h5`` is a 5-configuration plan on the embedded layout, made there by
+``jaxknn simulate --swarm 116 --configs 5 --seed 3``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import sys
+from pathlib import Path
+
+import h5py
+import jax
+import numpy as np
+import pytest
+
+GOLDEN = Path(__file__).parent / "data" / "golden"
+SEQ_F32 = ["--order", "sequential", "--precision", "float32"]
+COMMANDS: dict[str, list[str]] = {
+    "info": ["info"],
+    "evaluate": ["evaluate", "--iterations", "3"],
+    "evaluate_global": [
+        "evaluate", "--iterations", "2", "--global-distance", "--baselines", "all",
+        "--k", "7", "--q", "0.6", "--alpha", "0.5",
+    ],
+    "evaluate_learned": [
+        "evaluate", "--iterations", "1", "--predictor", "learned", "--epochs", "2",
+    ],
+    "sweep": [
+        "sweep", "--k", "1:8", "--alpha", "0.5:1.5:0.5", "--beta", "0.5:1:0.5",
+        "--q", "0.4:0.6:0.1", "--iterations", "2", "--out", "{tmp}/sweep.h5",
+    ],
+    "sweep_tpr": [
+        "sweep", "--k", "1:8", "--alpha-equals-beta", "--alpha", "0.5:2:0.5", "--iterations", "2",
+        "--tpr-floor", "0.8",
+    ],
+    "tune": ["tune", "--steps", "10", "--iterations", "2"],
+    "tune_robot": [
+        "tune", "--params", "per-robot", "--steps", "5", "--objective", "f1", "--iterations", "2",
+    ],
+    "predict": ["predict", "--history", "{embedded}", "--plan", "{plan}", "--min-rate", "0.7"],
+    "train": ["train", "--epochs", "2", "-o", "{tmp}/model.h5"],
+    "simulate_synchronous": [
+        "simulate", "--swarm", "37", "--configs", "3", "--seed", "5", "--order", "synchronous",
+        "-o", "{tmp}/synchronous.h5",
+    ],
+    "simulate_sequential": [
+        "simulate", "--swarm", "37", "--configs", "3", "--seed", "5", *SEQ_F32,
+        "-o", "{tmp}/sequential.h5",
+    ],
+}  # fmt: skip
+OUTPUTS = {
+    "sweep": "sweep.h5", "train": "model.h5", "simulate_synchronous": "synchronous.h5",
+    "simulate_sequential": "sequential.h5",
+}  # fmt: skip
+IGNORED_KEYS = {"seconds", "provenance", "path", "output", "command"}
+IGNORED_ATTRIBUTES = {"command"}
+
+
+@pytest.fixture
+def as_a_user_runs_it():
+    """The CLI in JAX's default precision (the test suite turns x64 on in conftest)."""
+    jax.config.update("jax_enable_x64", False)
+    yield
+    jax.config.update("jax_enable_x64", True)
+
+
+def embedded() -> Path:
+    import jaxknn
+
+    return Path(jaxknn.__file__).parent / "data" / "moons116.h5"
+
+
+def run(name: str, tmp: Path) -> dict:
+    """Run one command of COMMANDS in-process, its JSON written under ``tmp``; the JSON."""
+    from jaxknn.cli import main
+
+    words = {"tmp": str(tmp), "embedded": str(embedded()), "plan": str(GOLDEN / "plan.h5")}
+    argv = [w.format(**words) for w in COMMANDS[name]]
+    out = tmp / f"{name}.json"
+    assert main([*argv, "--json", str(out), "--quiet"]) in (0, None)
+    return json.loads(out.read_text())
+
+
+def differences(new, old, where: str = "") -> list[str]:
+    """Where two JSON values differ (ignoring :data:`IGNORED_KEYS`), as ``path: new != old``."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        keys = (set(old) | set(new)) - IGNORED_KEYS
+        pairs = [(new.get(k), old.get(k), f"{where}/{k}") for k in sorted(keys)]
+        return [d for pair in pairs for d in differences(*pair)]
+    if isinstance(old, list) and isinstance(new, list) and len(old) == len(new):
+        pairs = [(a, b, f"{where}[{i}]") for i, (a, b) in enumerate(zip(new, old, strict=True))]
+        return [d for pair in pairs for d in differences(*pair)]
+    if isinstance(old, float) and isinstance(new, float):
+        same = (math.isnan(old) and math.isnan(new)) or math.isclose(new, old, rel_tol=1e-12)
+        return [] if same else [f"{where}: {new!r} != {old!r}"]
+    return [] if new == old and type(new) is type(old) else [f"{where}: {new!r} != {old!r}"]
+
+
+def file_differences(new: Path, old: Path) -> list[str]:
+    """Datasets and attributes of two HDF5 files that differ (floats to 1e-12 relative)."""
+    found: list[str] = []
+    with h5py.File(new, "r") as a, h5py.File(old, "r") as b:
+        names: dict[str, set[str]] = {"new": set(), "old": set()}
+        a.visit(names["new"].add)
+        b.visit(names["old"].add)
+        if names["new"] != names["old"]:
+            found.append(f"objects: {sorted(names['new'] ^ names['old'])}")
+        for name in sorted(names["new"] & names["old"]):
+            x, y = a[name], b[name]
+            if isinstance(y, h5py.Dataset):
+                u, v = x[()], y[()]
+                same = u.shape == v.shape and u.dtype == v.dtype
+                if same and u.dtype.kind == "f":
+                    same = np.allclose(u, v, rtol=1e-12, atol=0, equal_nan=True)
+                elif same:
+                    same = np.array_equal(u, v)
+                if not same:
+                    found.append(f"{name}: values differ")
+        for name in sorted(names["new"] & names["old"]) + ["/"]:
+            for key in set(a[name].attrs) | set(b[name].attrs):
+                if key in IGNORED_ATTRIBUTES:
+                    continue
+                u, v = a[name].attrs.get(key), b[name].attrs.get(key)
+                if not np.array_equal(np.asarray(u), np.asarray(v)):
+                    found.append(f"{name}@{key}: {u!r} != {v!r}")
+    return found
+
+
+SLOW = {"evaluate_learned"}  # ~25 s quiet; `train` keeps the learned predictor in the default run
+
+
+@pytest.mark.parametrize(
+    "name", [pytest.param(n, marks=[pytest.mark.slow] * (n in SLOW)) for n in sorted(COMMANDS)]
+)
+def test_outputs_unchanged(name, tmp_path, as_a_user_runs_it):
+    new = run(name, tmp_path)
+    old = json.loads((GOLDEN / f"{name}.json").read_text())
+    assert differences(new, old) == []
+    if name in OUTPUTS:
+        assert file_differences(tmp_path / OUTPUTS[name], GOLDEN / OUTPUTS[name]) == []
+
+
+def test_comparison_sees_a_changed_number():
+    old = {"metrics": {"tp": 3, "tpr": 0.5, "seconds": 1.0}, "rates": [0.1, 0.2]}
+    assert differences(old, old) == []
+    assert differences({**old, "seconds": 9.0}, old) == []
+    assert differences({"metrics": {"tp": 3, "tpr": 0.5 + 1e-9}, "rates": [0.1, 0.2]}, old)
+    assert differences({"metrics": {"tp": 4, "tpr": 0.5}, "rates": [0.1, 0.2]}, old)
+    assert differences({"metrics": {"tp": 3, "tpr": 0.5}, "rates": [0.1]}, old)
+
+
+def _write(folder: Path) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    work = folder / "_work"
+    for name in COMMANDS:
+        work.mkdir(exist_ok=True)
+        result = run(name, work)
+        (folder / f"{name}.json").write_text(json.dumps(result, indent=1) + "\n")
+        if name in OUTPUTS:
+            shutil.copy(work / OUTPUTS[name], folder / OUTPUTS[name])
+        shutil.rmtree(work)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--write", type=Path, required=True, help="folder of the golden files")
+    _write(parser.parse_args().write)
+    sys.exit(0)
