@@ -65,6 +65,7 @@ OUTPUTS = {
 }  # fmt: skip
 IGNORED_KEYS = {"seconds", "provenance", "path", "output", "command"}
 IGNORED_ATTRIBUTES = {"command"}
+ADDED_KEYS = {"auc"}  # the sweep's AUC, once null without --plots, now always there
 
 
 @pytest.fixture
@@ -96,6 +97,7 @@ def differences(new, old, where: str = "") -> list[str]:
     """Where two JSON values differ (ignoring :data:`IGNORED_KEYS`), as ``path: new != old``."""
     if isinstance(old, dict) and isinstance(new, dict):
         keys = (set(old) | set(new)) - IGNORED_KEYS
+        keys -= {k for k in ADDED_KEYS if old.get(k) is None}
         pairs = [(new.get(k), old.get(k), f"{where}/{k}") for k in sorted(keys)]
         return [d for pair in pairs for d in differences(*pair)]
     if isinstance(old, list) and isinstance(new, list) and len(old) == len(new):
@@ -158,6 +160,8 @@ def test_comparison_sees_a_changed_number():
     assert differences({"metrics": {"tp": 3, "tpr": 0.5 + 1e-9}, "rates": [0.1, 0.2]}, old)
     assert differences({"metrics": {"tp": 4, "tpr": 0.5}, "rates": [0.1, 0.2]}, old)
     assert differences({"metrics": {"tp": 3, "tpr": 0.5}, "rates": [0.1]}, old)
+    assert differences({**old, "auc": 0.7}, {**old, "auc": None}) == []
+    assert differences(old, {**old, "auc": 0.7})
 
 
 def _write(folder: Path) -> None:
