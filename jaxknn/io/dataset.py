@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import os
 import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
@@ -21,6 +20,7 @@ import h5py
 import numpy as np
 
 from jaxknn import limits
+from jaxknn.io.atomic import atomic_output
 from jaxknn.layout import duplicate_center
 
 SCHEMA = "jaxknn.swarm/1"
@@ -481,26 +481,19 @@ def _warn_unreachable(file: Path, swarm: Swarm) -> None:
 
 def write_swarm(path: str | Path, swarm: Swarm, extra_attrs: dict[str, Any] | None = None) -> None:
     """Write ``swarm`` atomically: to ``NAME.partial``, then rename over ``NAME``."""
-    final = Path(path)
-    partial = final.with_name(final.name + ".partial")
-    try:
-        with h5py.File(partial, "w") as handle:
-            write_header(handle, swarm, extra_attrs)
-            n_configs, n = swarm.targets.shape[:2]
-            arrays = {
-                "targets": swarm.targets,
-                "parity": swarm.parity.astype(np.int8),
-                "priority": swarm.priority.astype(np.int8),
-                "assigned": swarm.assigned.astype(bool),
-            }
-            if swarm.converged is not None:
-                arrays["converged"] = swarm.converged.astype(bool)
-            for name, values in arrays.items():
-                create_config_dataset(handle, name, values.shape, values.dtype)[...] = values
-        os.replace(partial, final)
-    except BaseException:
-        partial.unlink(missing_ok=True)
-        raise
+    with atomic_output(path) as partial, h5py.File(partial, "w") as handle:
+        write_header(handle, swarm, extra_attrs)
+        n_configs, n = swarm.targets.shape[:2]
+        arrays = {
+            "targets": swarm.targets,
+            "parity": swarm.parity.astype(np.int8),
+            "priority": swarm.priority.astype(np.int8),
+            "assigned": swarm.assigned.astype(bool),
+        }
+        if swarm.converged is not None:
+            arrays["converged"] = swarm.converged.astype(bool)
+        for name, values in arrays.items():
+            create_config_dataset(handle, name, values.shape, values.dtype)[...] = values
 
 
 def write_header(h5: h5py.File, swarm: Swarm, extra_attrs: dict[str, Any] | None = None) -> None:

@@ -21,10 +21,11 @@ import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+from jaxknn.io.atomic import partial_path
+
 INPUT_ATTRIBUTES = ("data", "history", "plan", "inputs", "model")
 FILE_OUTPUT_ATTRIBUTES = ("json", "output", "out", "plot")
 DIRECTORY_OUTPUT_ATTRIBUTES = ("plots",)
-PARTIAL = ".partial"
 HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 
 
@@ -66,12 +67,8 @@ def _same(a: Path, b: Path) -> bool:
         return False
 
 
-def _partial(path: Path) -> Path:
-    return path.with_name(path.name + PARTIAL)
-
-
 def _written(path: Path) -> list[Path]:
-    return [path, _partial(path)]
+    return [path, partial_path(path)]
 
 
 def unfinished_simulation(path: Path) -> bool:
@@ -102,7 +99,7 @@ def _check_file_output(flag: str, path: Path, own_partial: bool) -> None:
         raise PathError(f"{path}: --{flag}: cannot write: no such folder {folder}")
     if not os.access(folder, os.W_OK | os.X_OK):
         raise PathError(f"{path}: --{flag}: cannot write: the folder {folder} is not writable")
-    partial = _partial(path)
+    partial = partial_path(path)
     if not own_partial and unfinished_simulation(partial):
         raise PathError(
             f"{partial}: an unfinished simulation is in the way of --{flag} {path}: "

@@ -23,13 +23,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import h5py
 import numpy as np
 
+from jaxknn.io.atomic import atomic_output
 from jaxknn.io.dataset import (
     DatasetError,
     _attribute_number,
@@ -77,8 +77,6 @@ def write_model(
     provenance: dict[str, Any],
 ) -> None:
     """Write a trained model atomically (``NAME.partial``, then rename)."""
-    final = Path(path)
-    partial = final.with_name(final.name + ".partial")
     spec, calibration = trained.spec, trained.calibration
     attrs = {
         "schema": MODEL_SCHEMA,
@@ -94,18 +92,13 @@ def write_model(
         **{name: float(geometry[name]) for name in GEOMETRY},
         **{k: v for k, v in provenance.items() if v is not None},
     }
-    try:
-        with h5py.File(partial, "w") as handle:
-            handle.attrs.update(attrs)
-            handle["layout/centers"] = np.asarray(centers, np.float64)
-            handle["features/node"] = np.array(NODE_FEATURES, dtype=h5py.string_dtype())
-            handle["features/edge"] = np.array(EDGE_FEATURES, dtype=h5py.string_dtype())
-            for name, array in _flatten(trained.params).items():
-                handle[f"params/{name}"] = np.asarray(array)
-        os.replace(partial, final)
-    except BaseException:
-        partial.unlink(missing_ok=True)
-        raise
+    with atomic_output(path) as partial, h5py.File(partial, "w") as handle:
+        handle.attrs.update(attrs)
+        handle["layout/centers"] = np.asarray(centers, np.float64)
+        handle["features/node"] = np.array(NODE_FEATURES, dtype=h5py.string_dtype())
+        handle["features/edge"] = np.array(EDGE_FEATURES, dtype=h5py.string_dtype())
+        for name, array in _flatten(trained.params).items():
+            handle[f"params/{name}"] = np.asarray(array)
 
 
 def read_model(path: str | Path) -> ModelFile:
