@@ -20,7 +20,7 @@ from jaxknn.simulator.constants import (
     VMIN_B,
     Z_ON,
     neighbour_radius,
-)  # fmt: skip
+)
 from jaxknn.simulator.context import controller_context, initial_state
 from jaxknn.simulator.controller import simulate_batch
 from jaxknn.simulator.synchronous import Layer, controller_step

@@ -79,9 +79,22 @@ class ControllerState(NamedTuple):
 
 
 _CONTEXT_DATA = (
-    "nbr", "nmask", "cx", "cy", "tx", "ty", "at", "bt", "ops", "assigned",
-    "opsN", "assignedN", "coefN", "txN", "tyN",
-)  # fmt: skip
+    "nbr",
+    "nmask",
+    "cx",
+    "cy",
+    "tx",
+    "ty",
+    "at",
+    "bt",
+    "ops",
+    "assigned",
+    "opsN",
+    "assignedN",
+    "coefN",
+    "txN",
+    "tyN",
+)
 
 
 @partial(jax.tree_util.register_dataclass, data_fields=_CONTEXT_DATA, meta_fields=("l1", "l2"))
@@ -214,10 +227,12 @@ def prepare_inputs(
         return x
 
     inputs = Inputs(
-        centers=jnp.asarray(centers_np, jnp.float32), targets=targets,
-        priority=opt(priority, 1, jnp.int32), parity=opt(parity, 1, jnp.int32),
+        centers=jnp.asarray(centers_np, jnp.float32),
+        targets=targets,
+        priority=opt(priority, 1, jnp.int32),
+        parity=opt(parity, 1, jnp.int32),
         assigned=opt(assigned, True, bool),
-    )  # fmt: skip
+    )
     return inputs, centers_np
 
 
@@ -232,11 +247,24 @@ def context_arrays(nbr: Array, nmask: Array, x: Inputs, *, l1: float, l2: float)
     tx, ty, ops, assigned = tgt[..., 0].T, tgt[..., 1].T, x.priority.astype(c.dtype).T, x.assigned.T
     opsN = ops[nbr]  # (n, K, B)
     return ControllerContext(
-        nbr=nbr, nmask=nmask, cx=c[:, 0:1], cy=c[:, 1:2], tx=tx, ty=ty, at=at, bt=bt, ops=ops,
-        assigned=assigned, opsN=opsN, assignedN=assigned[nbr],
-        coefN=(opsN + CSTE_FORCE) ** 2 - D2_SQ, txN=tx[nbr], tyN=ty[nbr],
-        l1=float(l1), l2=float(l2),
-    )  # fmt: skip
+        nbr=nbr,
+        nmask=nmask,
+        cx=c[:, 0:1],
+        cy=c[:, 1:2],
+        tx=tx,
+        ty=ty,
+        at=at,
+        bt=bt,
+        ops=ops,
+        assigned=assigned,
+        opsN=opsN,
+        assignedN=assigned[nbr],
+        coefN=(opsN + CSTE_FORCE) ** 2 - D2_SQ,
+        txN=tx[nbr],
+        tyN=ty[nbr],
+        l1=float(l1),
+        l2=float(l2),
+    )
 
 
 _context_jit = jax.jit(context_arrays, static_argnames=("l1", "l2"))
@@ -273,11 +301,25 @@ def initial_state(context: ControllerContext) -> ControllerState:
     none = jnp.full(shape, -1, jnp.int32)
     no = jnp.zeros(shape, bool)
     return ControllerState(
-        a=zero, b=zero, va=zero, vb=zero, buf_a=rates, buf_b=rates, mean_a=zero, mean_b=zero,
-        add_a=zero, add_b=zero, arrived=no, yield_to=none, mem_pr=zero, partner=none,
-        winner=no, conv_since=none, min_d2=jnp.full(shape, jnp.inf, jnp.float32),
+        a=zero,
+        b=zero,
+        va=zero,
+        vb=zero,
+        buf_a=rates,
+        buf_b=rates,
+        mean_a=zero,
+        mean_b=zero,
+        add_a=zero,
+        add_b=zero,
+        arrived=no,
+        yield_to=none,
+        mem_pr=zero,
+        partner=none,
+        winner=no,
+        conv_since=none,
+        min_d2=jnp.full(shape, jnp.inf, jnp.float32),
         hits=jnp.zeros(shape, jnp.int32),
-    )  # fmt: skip
+    )
 
 
 def robot_points(ctx: ControllerContext, a: Array, b: Array) -> Points:

@@ -155,7 +155,9 @@ from jaxknn.simulator.constants import (
 from jaxknn.simulator.context import (
     ControllerContext,
     ControllerState,
+    Inputs,
     SimulationResult,
+    context_arrays,
     controller_context,
     controller_result,
     initial_state,
@@ -255,3 +257,10 @@ def simulate_batch(
         anti_stall=anti_stall,
         **options,
     )
+
+
+def _context_arrays(nbr, nmask, centers, targets, priority, parity, assigned, *, l1, l2):
+    """``context.context_arrays`` with the ``Inputs`` spelled out (the former private form, still
+    called by ``tests/test_sequential_native.py``)."""
+    inputs = Inputs(centers, targets, priority, parity, assigned)
+    return context_arrays(nbr, nmask, inputs, l1=l1, l2=l2)

@@ -79,9 +79,9 @@ class Plan(NamedTuple):
             return None
         none = np.zeros(0)
         return _digest(
-            self.targets, *(none if x is None else x for x in (self.parity, self.priority,
-                                                             self.assigned))
-        )  # fmt: skip
+            self.targets,
+            *(none if x is None else x for x in (self.parity, self.priority, self.assigned)),
+        )
 
 
 def _plan(n: int, n_configs, seed, targets, parity, priority, assigned) -> Plan:
@@ -115,12 +115,21 @@ def _header(
 ) -> SwarmHeader:
     """The file's header; its ``arguments`` are everything that determines the content."""
     arguments = {
-        "schema": SCHEMA, "generator": GENERATOR_VERSION, "n_configs": plan.n_configs,
-        "n_robots": len(centers), "seed": None if plan.seed is None else int(plan.seed),
-        "l1": float(l1), "l2": float(l2), "pitch": float(pitch),
-        "priority_layer": bool(priority_layer), "order": order, "precision": precision,
-        "batch": int(batch), "centers": _digest(centers), "plan": plan.digest(),
-    }  # fmt: skip
+        "schema": SCHEMA,
+        "generator": GENERATOR_VERSION,
+        "n_configs": plan.n_configs,
+        "n_robots": len(centers),
+        "seed": None if plan.seed is None else int(plan.seed),
+        "l1": float(l1),
+        "l2": float(l2),
+        "pitch": float(pitch),
+        "priority_layer": bool(priority_layer),
+        "order": order,
+        "precision": precision,
+        "batch": int(batch),
+        "centers": _digest(centers),
+        "plan": plan.digest(),
+    }
     layer = "on" if priority_layer else "off"
     wide = ", float64" if precision == "float64" else ""
     generator = (
@@ -129,13 +138,21 @@ def _header(
     if command is None:
         command = json.dumps(arguments, sort_keys=True)
     return SwarmHeader(
-        centers, float(pitch), float(l1), float(l2), plan.n_configs, generator,
-        None if plan.seed is None else int(plan.seed), command, arguments,
-    )  # fmt: skip
+        centers,
+        float(pitch),
+        float(l1),
+        float(l2),
+        plan.n_configs,
+        generator,
+        None if plan.seed is None else int(plan.seed),
+        command,
+        arguments,
+    )
 
 
-def _simulate_rows(tg, par, pri, asg, centers, l1, l2, batch: int, **options) -> SimulationResult:
-    """``simulate_batch`` on calls of the fixed width ``batch`` (the last one padded), so that
+def _labelled_rows(tg, par, pri, asg, centers, l1, l2, batch: int, **options) -> SwarmRows:
+    """The rows of a file for targets ``tg`` and their ``par``, ``pri``, ``asg``: simulated by
+    ``simulate_batch`` in calls of the fixed width ``batch`` (the last one padded), so that
     labels do not depend on how the rows are chunked."""
     from jaxknn.simulator.controller import simulate_batch
 
@@ -152,7 +169,12 @@ def _simulate_rows(tg, par, pri, asg, centers, l1, l2, batch: int, **options) ->
             padded(tg), centers, l1, l2, padded(pri), padded(par), padded(asg), **options
         )
         outs.append(jax.tree_util.tree_map(lambda x, k=s1 - s0: np.asarray(x)[:k], r))
-    return SimulationResult(*(np.concatenate(parts) for parts in zip(*outs, strict=True)))
+    res = SimulationResult(*(np.concatenate(parts) for parts in zip(*outs, strict=True)))
+    return SwarmRows(
+        targets=tg, converged=res.converged, parity=par, priority=pri, assigned=asg,
+        steps_to_converge=res.steps_to_converge, final_angles=res.final_angles,
+        min_distance=res.min_distance, guard_hits=res.guard_hits,
+    )  # fmt: skip
 
 
 def simulate_to_file(
@@ -199,26 +221,12 @@ def simulate_to_file(
         raise ValueError(f"chunk and batch must be positive, got chunk={chunk}, batch={batch}")
     header = _header(plan, centers, l1, l2, pitch, priority_layer, order, precision, batch, command)
     options = dict(priority_layer=priority_layer, order=order, precision=precision)
+    report = on_chunk if on_chunk is not None else (lambda done, total: None)
     with SwarmWriter.open(path, header) as writer:
-        if on_chunk is not None:
-            on_chunk(writer.completed, plan.n_configs)
+        report(writer.completed, plan.n_configs)
         while writer.completed < plan.n_configs:
             stop = min(plan.n_configs, writer.completed + chunk)
-            tg, par, pri, asg = plan.chunk(writer.completed, stop, centers, l1, l2)
-            res = _simulate_rows(tg, par, pri, asg, centers, l1, l2, batch, **options)
-            writer.append(
-                SwarmRows(
-                    tg,
-                    res.converged,
-                    par,
-                    pri,
-                    asg,
-                    res.steps_to_converge,
-                    res.final_angles,
-                    res.min_distance,
-                    res.guard_hits,
-                )  # fmt: skip
-            )
-            if on_chunk is not None:
-                on_chunk(stop, plan.n_configs)
+            rows = plan.chunk(writer.completed, stop, centers, l1, l2)
+            writer.append(_labelled_rows(*rows, centers, l1, l2, batch, **options))
+            report(stop, plan.n_configs)
         return os.fspath(writer.finish())

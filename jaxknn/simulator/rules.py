@@ -116,9 +116,14 @@ def shape_rate(
 
 
 def shape_rates(
-    va: Array, vb: Array, prev_a: Array, prev_b: Array, assigned: Array, t: Array,
+    va: Array,
+    vb: Array,
+    prev_a: Array,
+    prev_b: Array,
+    assigned: Array,
+    t: Array,
     symmetric_dead_band: bool,
-) -> tuple[Array, Array]:  # fmt: skip
+) -> tuple[Array, Array]:
     """``shape_rate`` of both joints; unassigned robots' rates are 0 (reading 13)."""
     va = shape_rate(va, prev_a, VMIN_A, VMAX_A, t, symmetric_dead_band)
     vb = shape_rate(vb, prev_b, VMIN_B, VMAX_B, t, symmetric_dead_band)

@@ -12,15 +12,16 @@ order: new deadlock, end of deadlock, status change, repulsion zone, arrived, re
 
 A step (``step``) is ``layer_pass`` then ``advance``:
 
-1. ``layer_pass``: ``points`` of every robot at step t, then ``lax.scan`` over the robots in
-   layout order; each turn (``_turn``) computes its ``slot_geometry`` (distances and the
-   deadlock test against its neighbour slots, which depend on positions only), visits the
-   slots in order (``_visit`` in a ``fori_loop``), releases its yielders and sums its
-   repulsion with the zones its visits chose.  Everything is vectorised over the
-   configurations (the trailing axis ``B``).
+1. ``layer_pass``: the points of every robot at step t (``context.robot_points``), then
+   ``lax.scan`` over the robots in layout order; each turn (``_turn``) computes its
+   ``slot_geometry`` (distances and the deadlock test against its neighbour slots, which
+   depend on positions only), visits the slots in order (``_visit`` in a ``fori_loop``),
+   releases its yielders and sums its repulsion (``rules.repulsion``) with the zones its
+   visits chose.  Everything is vectorised over the configurations (the trailing axis ``B``).
 2. ``advance``: rates from the flags each robot had at the end of its own turn, velocity
    shaping, integration (all robots at once; rates never feed back into the layer within a
-   step, so this is exact).
+   step, so this is exact).  The rules it applies are ``jaxknn.simulator.rules``', the same
+   functions as the synchronous order's.
 
 Readings of this mode (numbers continue ``jaxknn.simulator.controller``'s):
 
@@ -235,10 +236,17 @@ def _new_deadlock(
     and the loser's repulsive target is the winner's target."""
     slow = v.slow & v.slow_n[k]
     form = (
-        v.inter[k] & (t > const.DEADLOCK_FROM_STEP) & me.moving & me.attracted & you.attracted
-        & (v.ops == v.ops_n[k]) & (me.pair == 0) & (you.pair == 0)
-        & (slow | g.touching[k]) & g.dead[k]
-    )  # fmt: skip
+        v.inter[k]
+        & (t > const.DEADLOCK_FROM_STEP)
+        & me.moving
+        & me.attracted
+        & you.attracted
+        & (v.ops == v.ops_n[k])
+        & (me.pair == 0)
+        & (you.pair == 0)
+        & (slow | g.touching[k])
+        & g.dead[k]
+    )
     i_wins = ~(v.to_target < v.to_target_n[k])
     pid = (v.i + 1).astype(jnp.int32)
     me = me._replace(
@@ -264,14 +272,18 @@ def _end_deadlock(me: Flags, you: Flags, v: Visit, g: SlotGeometry, k: int) -> t
     end = check & (~g.dead[k] | (~me.moving & ~you.moving) | g.apart[k])
     zero = jnp.zeros_like(me.rt_x)
     me = me._replace(
-        pair=jnp.where(end, 0, me.pair), pseudo=jnp.where(end, v.ops, me.pseudo),
-        rt_x=jnp.where(end, zero, me.rt_x), rt_y=jnp.where(end, zero, me.rt_y),
-    )  # fmt: skip
+        pair=jnp.where(end, 0, me.pair),
+        pseudo=jnp.where(end, v.ops, me.pseudo),
+        rt_x=jnp.where(end, zero, me.rt_x),
+        rt_y=jnp.where(end, zero, me.rt_y),
+    )
     back = end & (you.yield_to == v.i) & ~you.attracted
     you = you._replace(
-        pair=jnp.where(end, 0, you.pair), attracted=you.attracted | back,
-        rt_x=jnp.where(end, zero, you.rt_x), rt_y=jnp.where(end, zero, you.rt_y),
-    )  # fmt: skip
+        pair=jnp.where(end, 0, you.pair),
+        attracted=you.attracted | back,
+        rt_x=jnp.where(end, zero, you.rt_x),
+        rt_y=jnp.where(end, zero, you.rt_y),
+    )
     return me, you
 
 
@@ -301,17 +313,19 @@ def _status_change(
     ops, ops_n = v.ops, v.ops_n[k]
     yours_live = jnp.where(you.attracted, you.pseudo, you.mem_pr)
     mine = jnp.where(
-        both, jnp.where(me.attracted, me.pseudo, me.mem_pr),
+        both,
+        jnp.where(me.attracted, me.pseudo, me.mem_pr),
         jnp.where(mine_only | me.attracted, ops, me.mem_pr),
-    )  # fmt: skip
+    )
     yours = jnp.where(
         both, yours_live, jnp.where((you.pair > 0) | you.attracted, ops_n, you.mem_pr)
     )
     attracted_number = jnp.where(me.attracted, you.pseudo, ops_n)
     remember = jnp.where(
-        both, yours_live,
+        both,
+        yours_live,
         jnp.where(you.pair > 0, ops_n, jnp.where(you.attracted, attracted_number, you.mem_pr)),
-    )  # fmt: skip
+    )
     press = gate & (mine < yours)
     leave = press & mine_only
     me = me._replace(
@@ -454,14 +468,25 @@ def layer_pass(
     slow_new = jnp.abs(fresh) < const.STALL_SPEED
     before = (ctx.nbr < jnp.arange(n, dtype=jnp.int32)[:, None])[:, :, None]
     visits = Visit(
-        i=jnp.arange(n, dtype=jnp.int32), nbr=sctx.flag_nbr[:n], real=sctx.flag_real[:n],
+        i=jnp.arange(n, dtype=jnp.int32),
+        nbr=sctx.flag_nbr[:n],
+        real=sctx.flag_real[:n],
         slots=ctx.nbr,
-        inter=ctx.nmask[:, :, None] & ctx.assigned[:, None] & ctx.assignedN, coef_n=ctx.coefN,
-        ops=ctx.ops, ops_n=ctx.opsN, berr=jnp.abs(motion.b - ctx.bt),
-        slow=slow_old, slow_n=jnp.where(before, slow_new[ctx.nbr], slow_old[ctx.nbr]),
-        to_target=to_target, to_target_n=to_target[ctx.nbr],
-        tx=ctx.tx, ty=ctx.ty, tx_n=ctx.txN, ty_n=ctx.tyN, assigned=ctx.assigned,
-    )  # fmt: skip
+        inter=ctx.nmask[:, :, None] & ctx.assigned[:, None] & ctx.assignedN,
+        coef_n=ctx.coefN,
+        ops=ctx.ops,
+        ops_n=ctx.opsN,
+        berr=jnp.abs(motion.b - ctx.bt),
+        slow=slow_old,
+        slow_n=jnp.where(before, slow_new[ctx.nbr], slow_old[ctx.nbr]),
+        to_target=to_target,
+        to_target_n=to_target[ctx.nbr],
+        tx=ctx.tx,
+        ty=ctx.ty,
+        tx_n=ctx.txN,
+        ty_n=ctx.tyN,
+        assigned=ctx.assigned,
+    )
 
     def turn(flags: Flags, v: Visit) -> tuple[Flags, TurnResult]:
         return _turn(flags, v, t, pts, sctx.flag_nbr, sctx.flag_real)
@@ -470,9 +495,12 @@ def layer_pass(
 
 
 def advance(
-    ctx: ControllerContext, motion: Motion, turns: TurnResult, t: Array,
+    ctx: ControllerContext,
+    motion: Motion,
+    turns: TurnResult,
+    t: Array,
     symmetric_dead_band: bool = False,
-) -> Motion:  # fmt: skip
+) -> Motion:
     """Stage 2: rates from the turns' flags (attraction, off while yielding and for the loser
     of a pair, whose pseudo-priority is its dataset priority; repulsion ``0.2 J^T F``; the
     loser's push from its repulsive target), anti-stall, shaping, and the move to step t + 1
@@ -494,11 +522,20 @@ def advance(
     buf_a, mean_a = rules.speed_memory(motion.buf_a, motion.mean_a, va, t)
     buf_b, mean_b = rules.speed_memory(motion.buf_b, motion.mean_b, vb, t)
     return Motion(
-        a=a, b=b, va=va, vb=vb, buf_a=buf_a, buf_b=buf_b, mean_a=mean_a, mean_b=mean_b,
-        add_a=add_a, add_b=add_b,
+        a=a,
+        b=b,
+        va=va,
+        vb=vb,
+        buf_a=buf_a,
+        buf_b=buf_b,
+        mean_a=mean_a,
+        mean_b=mean_b,
+        add_a=add_a,
+        add_b=add_b,
         conv_since=rules.converged_since(motion.conv_since, a, b, ctx.at, ctx.bt, t),
-        min_d2=jnp.minimum(motion.min_d2, turns.min_d2), hits=motion.hits + turns.hits,
-    )  # fmt: skip
+        min_d2=jnp.minimum(motion.min_d2, turns.min_d2),
+        hits=motion.hits + turns.hits,
+    )
 
 
 def initial_state(sctx: SequentialContext) -> SequentialState:
@@ -510,15 +547,32 @@ def initial_state(sctx: SequentialContext) -> SequentialState:
     z = jnp.zeros((n, batch), dtype)
     buf = jnp.zeros((const.MEAN_WINDOW + 1, n, batch), dtype)
     motion = Motion(
-        z, z, z, z, buf, buf, z, z, z, z, jnp.full((n, batch), -1, jnp.int32),
-        jnp.full((n, batch), jnp.inf, dtype), jnp.zeros((n, batch), jnp.int32),
-    )  # fmt: skip
+        z,
+        z,
+        z,
+        z,
+        buf,
+        buf,
+        z,
+        z,
+        z,
+        z,
+        jnp.full((n, batch), -1, jnp.int32),
+        jnp.full((n, batch), jnp.inf, dtype),
+        jnp.zeros((n, batch), jnp.int32),
+    )
     f = jnp.zeros((n + 1, batch), dtype)
     pseudo = jnp.concatenate([ctx.ops, jnp.ones((1, batch), dtype)])
     flags = Flags(
-        jnp.ones((n + 1, batch), bool), jnp.full((n + 1, batch), -1, jnp.int32), f,
-        jnp.ones((n + 1, batch), bool), jnp.zeros((n + 1, batch), jnp.int32), pseudo, f, f,
-    )  # fmt: skip
+        jnp.ones((n + 1, batch), bool),
+        jnp.full((n + 1, batch), -1, jnp.int32),
+        f,
+        jnp.ones((n + 1, batch), bool),
+        jnp.zeros((n + 1, batch), jnp.int32),
+        pseudo,
+        f,
+        f,
+    )
     return SequentialState(motion, flags)
 
 
@@ -555,10 +609,18 @@ def _simulate_jit(
 
 
 def simulate_sequential(
-    targets, centers, l1: float, l2: float, priority=None, parity=None, assigned=None,
-    *, n_steps: int = const.N_STEPS, symmetric_dead_band: bool = False,
+    targets,
+    centers,
+    l1: float,
+    l2: float,
+    priority=None,
+    parity=None,
+    assigned=None,
+    *,
+    n_steps: int = const.N_STEPS,
+    symmetric_dead_band: bool = False,
     precision: Precision = "float32",
-) -> SimulationResult:  # fmt: skip
+) -> SimulationResult:
     """Run ``B`` configurations in the original's order; arguments as ``simulate_batch``.
 
     ``precision="float64"`` runs the whole controller in float64 (as the original's Python
@@ -567,8 +629,12 @@ def simulate_sequential(
     check_precision(precision)
     nbr, mask = original_neighbour_order(np.asarray(centers), const.neighbour_radius(l1, l2))
     flag_nbr, flag_real = flag_slots(nbr, mask)
-    static = dict(l1=float(l1), l2=float(l2), n_steps=int(n_steps),
-                  symmetric_dead_band=bool(symmetric_dead_band))  # fmt: skip
+    static = dict(
+        l1=float(l1),
+        l2=float(l2),
+        n_steps=int(n_steps),
+        symmetric_dead_band=bool(symmetric_dead_band),
+    )
     slots = (jnp.asarray(nbr), jnp.asarray(mask), jnp.asarray(flag_nbr), jnp.asarray(flag_real))
     if precision == "float32":
         inputs, _ = prepare_inputs(targets, centers, priority, parity, assigned)

@@ -268,9 +268,13 @@ def stall(
 
 
 def move(
-    ctx: ControllerContext, s: ControllerState, va: Array, vb: Array, t: Array,
+    ctx: ControllerContext,
+    s: ControllerState,
+    va: Array,
+    vb: Array,
+    t: Array,
     symmetric_dead_band: bool,
-) -> ControllerState:  # fmt: skip
+) -> ControllerState:
     """Velocity shaping, the move to step t + 1 (joint limits, reading 3), the speed memories
     (reading 4) and the convergence record; the layer's fields are left to the caller."""
     va, vb = rules.shape_rates(va, vb, s.va, s.vb, ctx.assigned, t, symmetric_dead_band)
@@ -280,9 +284,16 @@ def move(
     buf_b, mean_b = rules.speed_memory(s.buf_b, s.mean_b, vb, t)
     since = rules.converged_since(s.conv_since, a, b, ctx.at, ctx.bt, t)
     return s._replace(
-        a=a, b=b, va=va, vb=vb, buf_a=buf_a, buf_b=buf_b, mean_a=mean_a, mean_b=mean_b,
+        a=a,
+        b=b,
+        va=va,
+        vb=vb,
+        buf_a=buf_a,
+        buf_b=buf_b,
+        mean_a=mean_a,
+        mean_b=mean_b,
         conv_since=since,
-    )  # fmt: skip
+    )
 
 
 def controller_step(
@@ -325,10 +336,16 @@ def controller_step(
     va, vb, add_a, add_b = stall(ctx, s, va, vb, anti_stall)
     s = move(ctx, s, va, vb, t, symmetric_dead_band)
     return s._replace(
-        add_a=add_a, add_b=add_b, arrived=f.arrived, yield_to=f.yield_to, mem_pr=f.mem_pr,
-        partner=f.partner, winner=f.winner, min_d2=closest_approach(s.min_d2, g.d, g.real, 1),
+        add_a=add_a,
+        add_b=add_b,
+        arrived=f.arrived,
+        yield_to=f.yield_to,
+        mem_pr=f.mem_pr,
+        partner=f.partner,
+        winner=f.winner,
+        min_d2=closest_approach(s.min_d2, g.d, g.real, 1),
         hits=s.hits + hits,
-    )  # fmt: skip
+    )
 
 
 _STATIC = ("l1", "l2", "priority_layer", "n_steps", "symmetric_dead_band", "anti_stall")
