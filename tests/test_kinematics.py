@@ -94,3 +94,17 @@ def test_wrap_angle():
     w = np.asarray(kin.wrap_angle(t))
     assert np.all(w > -np.pi - 1e-6) and np.all(w <= np.pi + 1e-6)
     np.testing.assert_allclose(np.cos(w), np.cos(t), atol=1e-6)
+
+
+def test_jacobian_columns_are_the_stacked_jacobian():
+    a, b = jnp.asarray([0.3, -1.2]), jnp.asarray([-0.4, 2.0])
+    cols = kin.tip_jacobian_columns(a, b, 8.0, 17.0)
+    jac = kin.tip_jacobian(a, b, 8.0, 17.0)
+    np.testing.assert_array_equal(jac[..., 0, 0], cols.ax)
+    np.testing.assert_array_equal(jac[..., 1, 0], cols.ay)
+    np.testing.assert_array_equal(jac[..., 0, 1], cols.bx)
+    np.testing.assert_array_equal(jac[..., 1, 1], cols.by)
+    fx, fy = jnp.asarray([1.0, 2.0]), jnp.asarray([-0.5, 0.25])
+    ra, rb = cols.transpose_times(fx, fy)
+    want = jnp.einsum("nij,ni->nj", jac, jnp.stack([fx, fy], -1))
+    np.testing.assert_allclose(np.stack([ra, rb], -1), want, rtol=1e-6)
