@@ -6,8 +6,9 @@ written by the code of commit f7e2907, before the move into layers, with
 test runs the same commands through ``jaxknn.cli.main`` and compares every value, except
 wall-clock times and the paths and versions of the provenance block. Integers, booleans and
 strings must be equal; floats equal to 1e-12 relative (a refactoring may regroup a sum, not
-change a result). ``plan.h5`` is a 5-configuration plan on the embedded layout, made there by
-``jaxknn simulate --swarm 116 --configs 5 --seed 3``.
+change a result). ``history.h5`` is the first 600 configurations of the embedded dataset of
+f7e2907 (the embedded dataset itself may be re-made); ``plan.h5`` is a 5-configuration plan on
+its layout, made there by ``jaxknn simulate --swarm 116 --configs 5 --seed 3``.
 """
 
 from __future__ import annotations
@@ -27,29 +28,30 @@ import pytest
 GOLDEN = Path(__file__).parent / "data" / "golden"
 SEQ_F32 = ["--order", "sequential", "--precision", "float32"]
 COMMANDS: dict[str, list[str]] = {
-    "info": ["info"],
-    "evaluate": ["evaluate", "--iterations", "3"],
+    "info": ["info", "{history}"],
+    "evaluate": ["evaluate", "{history}", "--iterations", "3"],
     "evaluate_global": [
-        "evaluate", "--iterations", "2", "--global-distance", "--baselines", "all",
+        "evaluate", "{history}", "--iterations", "2", "--global-distance", "--baselines", "all",
         "--k", "7", "--q", "0.6", "--alpha", "0.5",
     ],
     "evaluate_learned": [
-        "evaluate", "--iterations", "1", "--predictor", "learned", "--epochs", "2",
+        "evaluate", "{history}", "--iterations", "1", "--predictor", "learned", "--epochs", "2",
     ],
     "sweep": [
-        "sweep", "--k", "1:8", "--alpha", "0.5:1.5:0.5", "--beta", "0.5:1:0.5",
+        "sweep", "{history}", "--k", "1:8", "--alpha", "0.5:1.5:0.5", "--beta", "0.5:1:0.5",
         "--q", "0.4:0.6:0.1", "--iterations", "2", "--out", "{tmp}/sweep.h5",
     ],
     "sweep_tpr": [
-        "sweep", "--k", "1:8", "--alpha-equals-beta", "--alpha", "0.5:2:0.5", "--iterations", "2",
-        "--tpr-floor", "0.8",
+        "sweep", "{history}", "--k", "1:8", "--alpha-equals-beta", "--alpha", "0.5:2:0.5",
+        "--iterations", "2", "--tpr-floor", "0.8",
     ],
-    "tune": ["tune", "--steps", "10", "--iterations", "2"],
+    "tune": ["tune", "{history}", "--steps", "10", "--iterations", "2"],
     "tune_robot": [
-        "tune", "--params", "per-robot", "--steps", "5", "--objective", "f1", "--iterations", "2",
+        "tune", "{history}", "--params", "per-robot", "--steps", "5", "--objective", "f1",
+        "--iterations", "2",
     ],
-    "predict": ["predict", "--history", "{embedded}", "--plan", "{plan}", "--min-rate", "0.7"],
-    "train": ["train", "--epochs", "2", "-o", "{tmp}/model.h5"],
+    "predict": ["predict", "--history", "{history}", "--plan", "{plan}", "--min-rate", "0.7"],
+    "train": ["train", "{history}", "--epochs", "2", "-o", "{tmp}/model.h5"],
     "simulate_synchronous": [
         "simulate", "--swarm", "37", "--configs", "3", "--seed", "5", "--order", "synchronous",
         "-o", "{tmp}/synchronous.h5",
@@ -76,17 +78,15 @@ def as_a_user_runs_it():
     jax.config.update("jax_enable_x64", True)
 
 
-def embedded() -> Path:
-    import jaxknn
-
-    return Path(jaxknn.__file__).parent / "data" / "moons116.h5"
-
-
 def run(name: str, tmp: Path) -> dict:
     """Run one command of COMMANDS in-process, its JSON written under ``tmp``; the JSON."""
     from jaxknn.cli import main
 
-    words = {"tmp": str(tmp), "embedded": str(embedded()), "plan": str(GOLDEN / "plan.h5")}
+    words = {
+        "tmp": str(tmp),
+        "history": str(GOLDEN / "history.h5"),
+        "plan": str(GOLDEN / "plan.h5"),
+    }
     argv = [w.format(**words) for w in COMMANDS[name]]
     out = tmp / f"{name}.json"
     assert main([*argv, "--json", str(out), "--quiet"]) in (0, None)
