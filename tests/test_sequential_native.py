@@ -15,6 +15,7 @@ from jaxknn.io import dataset
 from jaxknn.layout import hex_lattice
 from jaxknn.simulator import controller as sim
 from jaxknn.simulator import sequential as seq
+from jaxknn.simulator.context import Inputs, context_arrays
 from jaxknn.simulator.native import simulate_native
 
 REFERENCE = Path(__file__).parent / "data" / "reference"
@@ -40,11 +41,11 @@ def _interactions(targets, centers, priority) -> tuple[np.ndarray, np.ndarray]:
         B, n, _ = targets.shape
         nbr, mask = seq.original_neighbour_order(centers, sim.neighbour_radius(L1, L2))
         flag_nbr, flag_real = seq.flag_slots(nbr, mask)
-        base = sim._context_arrays(
-            jnp.asarray(nbr), jnp.asarray(mask), jnp.asarray(centers, jnp.float64),
-            jnp.asarray(targets, jnp.float64), jnp.asarray(priority, jnp.int32),
-            jnp.ones((B, n), jnp.int32), jnp.ones((B, n), bool), l1=L1, l2=L2,
+        inputs = Inputs(
+            jnp.asarray(centers, jnp.float64), jnp.asarray(targets, jnp.float64),
+            jnp.asarray(priority, jnp.int32), jnp.ones((B, n), jnp.int32), jnp.ones((B, n), bool),
         )  # fmt: skip
+        base = context_arrays(jnp.asarray(nbr), jnp.asarray(mask), inputs, l1=L1, l2=L2)
         sctx = seq.SequentialContext(base, jnp.asarray(flag_nbr), jnp.asarray(flag_real))
         state, step = seq.initial_state(sctx), jax.jit(seq.step)
         paired = yielded = np.zeros(B, bool)
@@ -79,7 +80,9 @@ def test_hand_built_pairs_equal_the_jax_float64_run():
 
 def test_a_robot_without_neighbours_arrives_as_in_jax():
     centers = np.array([[0.0, 0.0], [200.0, 0.0]])  # farther than the neighbour radius
-    targets = np.array([[[10.0, 15.0], [190.0, -5.0]]])
+    targets = np.array([  # three configurations: the JAX run's shape of the test above
+        [[10.0, 15.0], [190.0, -5.0]], [[-12.0, -3.0], [210.0, 12.0]], [[0.0, 20.0], [185.0, 0.0]],
+    ])  # fmt: skip
     got, want = simulate_native(targets, centers, L1, L2), _jax64(targets, centers)
     np.testing.assert_allclose(got.final_angles, want.final_angles, rtol=0, atol=1e-9)
     np.testing.assert_array_equal(got.steps_to_converge, want.steps_to_converge)

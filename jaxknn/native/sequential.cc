@@ -93,7 +93,7 @@ struct Turn {
 // Joint state and speed memories of one robot (sequential.Motion).
 struct Motion {
   double a, b, va, vb, mean_a, mean_b, add_a, add_b;
-  double buf_a[BUFFER], buf_b[BUFFER];  // ring, oldest at Run::head
+  double buf_a[BUFFER], buf_b[BUFFER];  // the last commanded rates, a ring, oldest at Run::head_
   int32_t conv_since;
 };
 
@@ -121,8 +121,10 @@ struct Layout {
   double far_status2, far_touch2, far_apart2;  // (zone + l2 + slack)^2 of the mid-arm bound
 };
 
+// jnp.sign.
 double sign(double x) { return x > 0 ? 1.0 : (x < 0 ? -1.0 : 0.0); }
 
+// The sum of the last commanded rates, oldest first (XLA's order for jnp.sum over the window).
 double sum_buffer(const double* buf, int head) {
   double s = 0.0;
   for (int r = 0; r < BUFFER; ++r) s += buf[(head + r) % BUFFER];
@@ -551,6 +553,7 @@ class Run {
     }
   }
 
+  // The closest approach of robot i to its neighbours in the current pose.
   void closest_approach(int i) {
     const int32_t* nbr = lay_.nbr + static_cast<int64_t>(i) * lay_.K;
     for (int k = 0; k < lay_.count[i]; ++k) {
@@ -584,50 +587,65 @@ class Run {
 
   // Stage 2 (sequential.advance): rates from the turns' flags (attraction, repulsion through
   // the tip Jacobian, the loser's push away from the winner's target, anti-stall), shaping,
-  // and the move to step t + 1.
+  // and the move to step t + 1 with the speed memories.
   void advance(int t) {
-    const double l1 = lay_.l1, l2 = lay_.l2;
-    const double ka = (VMAX_A + VMIN_A) / REPULSIVE_TARGET_FACTOR;
-    const double kb = (VMAX_B + VMIN_B) / REPULSIVE_TARGET_FACTOR;
-    const bool late = t >= MEAN_WINDOW + 1;
     for (int i = 0; i < lay_.n; ++i) {
       const Robot& r = robot_[i];
       const Turn& tr = turn_[i];
       const Pose& q = pose_[i];
       Motion& m = motion_[i];
-      // attraction, off while yielding and for the loser of a pair
       const bool loser = tr.pair > 0 && tr.pseudo == r.ops;
-      const double size = K_ATTR * (tr.pseudo + CONST_ATTRACTIVE) / 2;
-      const bool on = tr.attracted && !loser && r.assigned;
-      const double ea = m.a - r.at, eb = m.b - r.bt;
-      double va = on && std::abs(ea) > ATTR_TOL_A ? -sign(ea) * size : 0.0;
-      double vb = on && std::abs(eb) > ATTR_TOL_B ? -sign(eb) * size : 0.0;
-      // repulsion through the tip Jacobian
-      const double jax = -l1 * q.sa - l2 * q.ss, jay = l1 * q.ca + l2 * q.cs;
-      const double jbx = -l2 * q.ss, jby = l2 * q.cs;
-      va = va + K_REP * (tr.fx * jax + tr.fy * jay);
-      vb = vb + K_REP * (tr.fx * jbx + tr.fy * jby);
-      if (loser) {  // away from the winner: -((v_max + v_min) / 2.4) J^T unit(r - tip)
-        double ux = tr.rt_x - q.p[TIP].x, uy = tr.rt_y - q.p[TIP].y;
-        const double norm = std::sqrt(ux * ux + uy * uy);
-        ux = ux / norm, uy = uy / norm;
-        va = va + -ka * (ux * jax + uy * jay);
-        vb = vb + -kb * (ux * jbx + uy * jby);
-      }
+      double va, vb;
+      attraction(r, tr, m, loser, va, vb);
+      const double jac[4] = {-lay_.l1 * q.sa - lay_.l2 * q.ss, lay_.l1 * q.ca + lay_.l2 * q.cs,
+                             -lay_.l2 * q.ss, lay_.l2 * q.cs};  // J_a (x, y), J_b (x, y)
+      va = va + K_REP * (tr.fx * jac[0] + tr.fy * jac[1]);
+      vb = vb + K_REP * (tr.fx * jac[2] + tr.fy * jac[3]);
+      if (loser) away_from_winner(tr, q, jac, va, vb);
       anti_stall(m, va, vb, std::abs(m.b - r.bt) > STALL_FAR);
       va = r.assigned ? shape_rate(va, m.va, VMIN_A, VMAX_A, t) : 0.0;
       vb = r.assigned ? shape_rate(vb, m.vb, VMIN_B, VMAX_B, t) : 0.0;
-      m.a = m.a + DT * va, m.b = m.b + DT * vb;
-      m.va = va, m.vb = vb;
-      if (late) {
-        m.mean_a = sum_buffer(m.buf_a, head_) / MEAN_WINDOW;
-        m.mean_b = fresh_b_[i];
-      }
-      m.buf_a[head_] = va, m.buf_b[head_] = vb;  // the oldest entry becomes the newest
-      const bool crit = std::abs(m.a - r.at) < LABEL_TOL && std::abs(m.b - r.bt) < LABEL_TOL;
-      m.conv_since = crit ? (m.conv_since < 0 ? t + 1 : m.conv_since) : -1;
+      move(r, m, va, vb, fresh_b_[i], t);
     }
     head_ = (head_ + 1) % BUFFER;
+  }
+
+  // sequential._attraction: -0.2 sign(q - q*) (p + 1.8) / 2 per joint outside its tolerance,
+  // off while yielding and for the loser of a pair.
+  static void attraction(const Robot& r, const Turn& tr, const Motion& m, bool loser, double& va,
+                         double& vb) {
+    const double size = K_ATTR * (tr.pseudo + CONST_ATTRACTIVE) / 2;
+    const bool on = tr.attracted && !loser && r.assigned;
+    const double ea = m.a - r.at, eb = m.b - r.bt;
+    va = on && std::abs(ea) > ATTR_TOL_A ? -sign(ea) * size : 0.0;
+    vb = on && std::abs(eb) > ATTR_TOL_B ? -sign(eb) * size : 0.0;
+  }
+
+  // sequential._away_from_winner: the loser's push -((v_max + v_min) / 2.4) J^T unit(r - tip),
+  // r its repulsive target (the winner's target).
+  static void away_from_winner(const Turn& tr, const Pose& q, const double* jac, double& va,
+                               double& vb) {
+    const double ka = (VMAX_A + VMIN_A) / REPULSIVE_TARGET_FACTOR;
+    const double kb = (VMAX_B + VMIN_B) / REPULSIVE_TARGET_FACTOR;
+    double ux = tr.rt_x - q.p[TIP].x, uy = tr.rt_y - q.p[TIP].y;
+    const double norm = std::sqrt(ux * ux + uy * uy);
+    ux = ux / norm, uy = uy / norm;
+    va = va + -ka * (ux * jac[0] + uy * jac[1]);
+    vb = vb + -kb * (ux * jac[2] + uy * jac[3]);
+  }
+
+  // The move to step t + 1: integration without clamping, the window of commanded rates and
+  // its "6-step mean" (from step 7), and the steps since which the robot stays converged.
+  void move(const Robot& r, Motion& m, double va, double vb, double fresh_b, int t) const {
+    m.a = m.a + DT * va, m.b = m.b + DT * vb;
+    m.va = va, m.vb = vb;
+    if (t >= MEAN_WINDOW + 1) {
+      m.mean_a = sum_buffer(m.buf_a, head_) / MEAN_WINDOW;
+      m.mean_b = fresh_b;
+    }
+    m.buf_a[head_] = va, m.buf_b[head_] = vb;  // the oldest entry becomes the newest
+    const bool crit = std::abs(m.a - r.at) < LABEL_TOL && std::abs(m.b - r.bt) < LABEL_TOL;
+    m.conv_since = crit ? (m.conv_since < 0 ? t + 1 : m.conv_since) : -1;
   }
 
   // Reading 5: below 0.08 rad/s mean speed the remembered offset is added, above it the
