@@ -21,7 +21,8 @@ from functools import cache
 import numpy as np
 
 from jaxknn import native
-from jaxknn.simulator.controller import N_STEPS, SimulationResult, neighbour_radius
+from jaxknn.simulator.constants import N_STEPS, neighbour_radius
+from jaxknn.simulator.context import SimulationResult
 from jaxknn.simulator.sequential import original_neighbour_order
 
 __all__ = ["simulate_native", "default_threads"]
