@@ -1,5 +1,8 @@
-"""The experiments layer: protocols built on the core, returning typed results.
+"""The experiments layer: protocols built on the core, arguments checked on entry, typed results.
 
-``cv`` (repeated random splits and the cross-validated confusion counts), ``sweep`` (the
-threshold grid), ``baselines`` (the reference predictors reported beside the k-NN).
+``cv`` (splits, and cross-validation of any :class:`jaxknn.predict.Predictor`), ``knn`` (the
+k-NN as a predictor; ``predict_plan``), ``evaluate`` (the paper's experiment at one setting),
+``sweep`` (grids from one search), ``tune`` (optax against a grid on held-out rows),
+``baselines`` (the reference predictors beside the k-NN), ``summary`` (what ``info`` and
+``predict`` say of a dataset or a plan), ``checks`` (the argument checks).
 """

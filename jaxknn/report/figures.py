@@ -58,7 +58,6 @@ def focal_plane_figure(
     """
     plt = _pyplot()
     from matplotlib.collections import LineCollection
-    from matplotlib.lines import Line2D
 
     c = np.asarray(centers, float)
     t = np.asarray(targets, float)
@@ -82,59 +81,54 @@ def focal_plane_figure(
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     fig.canvas.draw()  # so that the data -> points scale is known
-    bbox = ax.get_window_extent()
-    pts_per_mm = bbox.width / (hi[0] - lo[0]) * 72.0 / fig.dpi
-
-    ok_col, bad_col, off_col = "#2a9d3a", "#d62728", "#9a9a9a"
-    colors = np.where(~asg, off_col, np.where(conv, ok_col, bad_col))
-    patrol = [plt.Circle(ci, l1 + l2, fill=False, lw=0.3, color="#cccccc") for ci in c]
-    for p in patrol:
-        ax.add_patch(p)
-    ax.add_collection(
-        LineCollection(
-            np.stack([c, elbow], 1),
-            linewidths=ALPHA_WIDTH_MM * pts_per_mm,
-            colors=colors,
-            alpha=0.35,
-            capstyle="round",
-        )  # fmt: skip
-    )
-    ax.add_collection(
-        LineCollection(
-            np.stack([elbow, tip], 1),
-            linewidths=BETA_WIDTH_MM * pts_per_mm,
-            colors=colors,
-            alpha=0.8,
-            capstyle="round",
-        )  # fmt: skip
-    )
-    ax.plot(c[:, 0], c[:, 1], "k.", ms=2)
-    ax.plot(tip[:, 0], tip[:, 1], "o", ms=2, color="k")
+    pts_per_mm = ax.get_window_extent().width / (hi[0] - lo[0]) * 72.0 / fig.dpi
+    colors = np.where(~asg, OFF_COLOUR, np.where(conv, OK_COLOUR, BAD_COLOUR))
+    for ci in c:
+        ax.add_patch(plt.Circle(ci, l1 + l2, fill=False, lw=0.3, color="#cccccc"))
+    _draw_arms(ax, (c, elbow, tip), colors, pts_per_mm)
     miss = asg & ~conv
     ax.plot(t[asg, 0], t[asg, 1], "x", ms=4, color="#1f4e9a")
     if miss.any():
-        ax.add_collection(
-            LineCollection(
-                np.stack([tip[miss], t[miss]], 1),
-                linewidths=0.6,
-                colors=bad_col,
-                linestyles="dotted",
-            )  # fmt: skip
-        )
-    handles = [
-        Line2D([], [], color=ok_col, lw=4, label=f"converged ({int((conv & asg).sum())})"),
-        Line2D([], [], color=bad_col, lw=4, label=f"not converged ({int(miss.sum())})"),
-        Line2D([], [], color="#1f4e9a", marker="x", ls="", label="target"),
-        Line2D([], [], color="k", marker=".", ls="", label="robot centre"),
-    ]
-    if (~asg).any():
-        handles.append(Line2D([], [], color=off_col, lw=4, label=f"unassigned ({(~asg).sum()})"))
-    ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.9)
+        ax.add_collection(LineCollection(np.stack([tip[miss], t[miss]], 1), linewidths=0.6,
+                                         colors=BAD_COLOUR, linestyles="dotted"))  # fmt: skip
+    _outcome_legend(ax, conv, asg)
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     rate = (conv & asg).sum() / max(1, asg.sum())
     ax.set_title(title if title is not None else f"{n} robots, {100 * rate:.1f} % converged")
     return fig
+
+
+OK_COLOUR, BAD_COLOUR, OFF_COLOUR = "#2a9d3a", "#d62728", "#9a9a9a"
+
+
+def _draw_arms(ax, points: tuple, colors, pts_per_mm: float) -> None:
+    """Both arms as segments of their physical width, then centres and tips as dots."""
+    from matplotlib.collections import LineCollection
+
+    centre, elbow, tip = points
+    for (start, end), width, alpha in (((centre, elbow), ALPHA_WIDTH_MM, 0.35),
+                                       ((elbow, tip), BETA_WIDTH_MM, 0.8)):  # fmt: skip
+        ax.add_collection(LineCollection(np.stack([start, end], 1),
+                                         linewidths=width * pts_per_mm, colors=colors,
+                                         alpha=alpha, capstyle="round"))  # fmt: skip
+    ax.plot(centre[:, 0], centre[:, 1], "k.", ms=2)
+    ax.plot(tip[:, 0], tip[:, 1], "o", ms=2, color="k")
+
+
+def _outcome_legend(ax, conv, asg) -> None:
+    from matplotlib.lines import Line2D
+
+    miss = asg & ~conv
+    handles = [
+        Line2D([], [], color=OK_COLOUR, lw=4, label=f"converged ({int((conv & asg).sum())})"),
+        Line2D([], [], color=BAD_COLOUR, lw=4, label=f"not converged ({int(miss.sum())})"),
+        Line2D([], [], color="#1f4e9a", marker="x", ls="", label="target"),
+        Line2D([], [], color="k", marker=".", ls="", label="robot centre"),
+    ]
+    if (~asg).any():
+        handles.append(Line2D([], [], color=OFF_COLOUR, lw=4, label=f"unassigned ({(~asg).sum()})"))
+    ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.9)
 
 
 def _percent_axis(ax, axis: str = "y") -> None:
