@@ -414,11 +414,11 @@ class Run {
   void new_deadlock(int i, int j, int t, SlotGeometry& g) {
     Flags& me = flags_[i];
     if (!(t > DEADLOCK_FROM_STEP && me.moving && me.attracted && me.pair == 0)) return;
+    const bool slow = slow_old_[i] && (j < i ? slow_new_[j] : slow_old_[j]);
+    if (!(slow || g.touching())) return;
     Flags& you = flags_[j];
     const Robot &ri = robot_[i], &rj = robot_[j];
-    if (!(rj.assigned && you.attracted && ri.ops == rj.ops && you.pair == 0)) return;
-    const bool slow = slow_old_[i] && (j < i ? slow_new_[j] : slow_old_[j]);
-    if (!((slow || g.touching()) && g.dead())) return;
+    if (!(rj.assigned && you.attracted && ri.ops == rj.ops && you.pair == 0 && g.dead())) return;
     me.pair = you.pair = i + 1;
     if (!(to_target_[i] < to_target_[j])) {
       me.pseudo = ri.ops + 1.0;
