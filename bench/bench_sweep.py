@@ -20,11 +20,10 @@ import jax
 import numpy as np
 
 from jaxknn.experiments.cv import cross_validate, make_splits, split_keys
+from jaxknn.experiments.knn import knn_predictor, prepare
 from jaxknn.experiments.sweep import Grid, grid_metrics, make_groups, parse_range, sweep_counts
 from jaxknn.io.dataset import read_swarm
-from jaxknn.layout import neighbourhoods
 from jaxknn.predict import Setting
-from jaxknn.search import history_from_arrays, neighbour_arrays
 
 
 def timed(fn, repeats: int) -> tuple[float, list[float]]:
@@ -46,9 +45,8 @@ def main() -> None:
     parser.add_argument("--grid", choices=("full", "small"), default="full")
     args = parser.parse_args()
     swarm = read_swarm(args.data, require_labels=True)
-    nb = neighbourhoods(swarm.centers, swarm.pitch_mm)
-    neighbours = neighbour_arrays(nb)
-    history = history_from_arrays(swarm.targets, swarm.converged, swarm.assigned)
+    prepared = prepare(swarm)
+    nb, neighbours, history = prepared.neighbourhoods, prepared.neighbours, prepared.history
     step = "0.01" if args.grid == "full" else "0.1"
     grid = Grid(
         np.array(parse_range("1:64", integer=True)),
@@ -59,17 +57,15 @@ def main() -> None:
     splits = make_splits(split_keys(0, 15), swarm.n_configs, 51)
     groups = make_groups(nb.neighbour_count, nb.total)
 
+    predictor = knn_predictor(history, neighbours, Setting(64, 1.0, 1.0, 0.5))
+
     def evaluate():
-        cross_validate(swarm.targets, swarm.converged, swarm.assigned, history, neighbours,
-                       Setting(64, 1.0, 1.0, 0.5), 15, 51, 0)  # fmt: skip
+        cross_validate(predictor, swarm, splits)
 
     counts_holder = {}
 
     def sweep():
-        counts_holder["counts"] = sweep_counts(
-            history, neighbours, groups, swarm.targets, swarm.converged, swarm.assigned,
-            splits, grid,
-        )  # fmt: skip
+        counts_holder["counts"] = sweep_counts(history, neighbours, groups, swarm, splits, grid)
 
     def metrics():
         grid_metrics(counts_holder["counts"], grid, spread=False)

@@ -38,24 +38,23 @@ def exact_arrays(history: Path, out: Path) -> None:
     import jax
     import jax.numpy as jnp
 
-    from jaxknn.experiments.cv import cross_validate, make_splits, split_keys
+    from jaxknn.experiments.cv import cross_validate, make_splits, monte_carlo_splits, split_keys
+    from jaxknn.experiments.knn import knn_predictor, prepare
     from jaxknn.io.dataset import read_swarm
-    from jaxknn.layout import neighbourhoods
     from jaxknn.predict import Setting
-    from jaxknn.search import history_from_arrays, neighbour_arrays, search
+    from jaxknn.search import search
 
     swarm = read_swarm(history, require_labels=True)
-    nb = neighbourhoods(swarm.centers, swarm.pitch_mm)
-    neighbours = neighbour_arrays(nb)
-    arrays = history_from_arrays(swarm.targets, swarm.converged, swarm.assigned)
+    prepared = prepare(swarm)
+    neighbours, arrays = prepared.neighbours, prepared.history
     splits = make_splits(split_keys(0, 1), swarm.n_configs, 51)
     rows_of = jax.jit(
         jax.vmap(lambda t: search(t, splits.train_mask[0], arrays, neighbours, 64).rows)
     )
     test = jnp.asarray(swarm.targets[np.asarray(splits.test_rows[0])], jnp.float32)
     rows = np.asarray(rows_of(test))
-    cv = cross_validate(swarm.targets, swarm.converged, swarm.assigned, arrays, neighbours,
-                        Setting(64), 15, 51, 0)  # fmt: skip
+    predictor = knn_predictor(arrays, neighbours, Setting(64))
+    cv = cross_validate(predictor, swarm, monte_carlo_splits(0, swarm.n_configs, 15, 51))
     np.savez(out, rows=rows, decisions=cv.prediction, backend=jax.default_backend())
 
 

@@ -123,11 +123,8 @@ def tune_knn(history: Swarm, seed: int) -> dict:
     grid = sweep_grid()
     splits = make_splits(split_keys(seed, SWEEP_ITERATIONS), history.n_configs, SWEEP_TEST_SIZE)
     groups = make_groups(nb.neighbour_count, nb.total)
-    counts = sweep_counts(
-        arrays, neighbours, groups, history.targets, history.converged, history.assigned,
-        splits, grid,
-    )  # fmt: skip
-    best = sweep_summary(counts, grid, groups, 0.8, records=False)["best"]["balanced_accuracy"]
+    counts = sweep_counts(arrays, neighbours, groups, history, splits, grid)
+    best = sweep_summary(counts, grid, groups, 0.8, records=False).best["balanced_accuracy"]
     return {
         "setting": {name: best[name] for name in ("k", "alpha", "beta", "q")},
         "sweep_balanced_accuracy": best["metrics"]["pooled"]["balanced_accuracy"],
