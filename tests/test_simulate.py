@@ -28,6 +28,21 @@ def test_interaction_slots_lattice_and_irregular():
     assert mask.shape == (3, 1) and mask[:2, 0].all() and not mask[2].any()
 
 
+def test_interaction_slots_are_the_layout_adjacency_without_margin():
+    from jaxknn.layout import adjacency_lists
+
+    c = np.random.default_rng(2).uniform(0.0, 200.0, (60, 2))
+    idx, mask = sim.interaction_slots(c, 57.5)
+    d = np.sqrt(((c[:, None] - c[None]) ** 2).sum(-1))
+    for i in range(len(c)):
+        assert idx[i][mask[i]].tolist() == [j for j in range(len(c)) if j != i and d[i, j] < 57.5]
+    # a distance just below the radius: inside the simulator's radius, outside the margin of
+    # the neighbourhoods (algorithm.md), which keeps lattice distances equal to it out
+    two = np.array([[0.0, 0.0], [57.5 * (1 - 1e-12), 0.0]])
+    assert sim.interaction_slots(two, 57.5)[1][0, 0]
+    assert adjacency_lists(two, 57.5)[0].size == 0
+
+
 def test_labels_are_the_joint_criterion(swarm7):
     c, tg, r = swarm7
     a_t, b_t = kin.inverse(c[None], tg, L1, L2, 1)

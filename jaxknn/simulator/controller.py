@@ -234,29 +234,39 @@ def simulate_batch(
     check_order(order)
     check_precision(precision)
     check_anti_stall(anti_stall)
+    arrays = (targets, centers, l1, l2, priority, parity, assigned)
     options = dict(n_steps=int(n_steps), symmetric_dead_band=bool(symmetric_dead_band))
     if order == "sequential" and priority_layer:
-        if anti_stall != "original":
-            raise ValueError("order='sequential' runs the original's anti-stall rule only")
-        from jaxknn.simulator.sequential import simulate_sequential
+        return _sequential(*arrays, anti_stall=anti_stall, precision=precision, **options)
+    return _synchronous(
+        *arrays, priority_layer, anti_stall=anti_stall, precision=precision, **options
+    )
 
-        return simulate_sequential(
-            targets, centers, l1, l2, priority, parity, assigned, precision=precision, **options
-        )
+
+def _sequential(
+    targets, centers, l1, l2, priority, parity, assigned, *, anti_stall: AntiStall, **options
+) -> SimulationResult:
+    """The original's order (``jaxknn.simulator.sequential``)."""
+    if anti_stall != "original":
+        raise ValueError("order='sequential' runs the original's anti-stall rule only")
+    from jaxknn.simulator.sequential import simulate_sequential
+
+    return simulate_sequential(targets, centers, l1, l2, priority, parity, assigned, **options)
+
+
+def _synchronous(
+    targets, centers, l1, l2, priority, parity, assigned, priority_layer: bool, *,
+    precision: Precision, **options,
+) -> SimulationResult:  # fmt: skip
+    """The synchronous order (``jaxknn.simulator.synchronous``), also the run without the layer."""
     if precision != "float32":
         raise ValueError("precision='float64' needs order='sequential' with the priority layer")
     inputs, centers_np = prepare_inputs(targets, centers, priority, parity, assigned)
     nbr, nmask = interaction_slots(centers_np, neighbour_radius(l1, l2))
     return simulate_synchronous(
-        nbr,
-        nmask,
-        inputs,
-        l1=float(l1),
-        l2=float(l2),
-        priority_layer=bool(priority_layer),
-        anti_stall=anti_stall,
+        nbr, nmask, inputs, l1=float(l1), l2=float(l2), priority_layer=bool(priority_layer),
         **options,
-    )
+    )  # fmt: skip
 
 
 def _context_arrays(nbr, nmask, centers, targets, priority, parity, assigned, *, l1, l2):
