@@ -287,3 +287,38 @@ def test_reading_15_min_distance_is_the_closest_tip_or_mid_arm_approach():
         r = simulate_batch(targets, centers, L1, L2, order=order)
         assert float(r.min_distance[0]) == pytest.approx(16.76, abs=1e-5), order
         assert np.asarray(r.final_angles).tolist() == [[[0.0, 0.0]] * 3], order
+
+
+# ---- readings 16-19 of the sequential order -------------------------------------------------
+
+
+def test_reading_16_the_sequential_order_does_not_clamp_the_joints():
+    # a lone left-armed robot whose target has b* = 2.9 rad, beyond the 150 deg (2.618 rad)
+    # stop: the synchronous order stops at the stop (0.28 rad short: not converged), the
+    # sequential order integrates through it, as the original
+    targets = np.asarray(kin.forward(jnp.zeros(2), 0.5, 2.9, L1, L2))[None, None]
+    parity = np.array([[-1]])
+    sync = simulate_batch(targets, LONE, L1, L2, parity=parity, order="synchronous")
+    seq = simulate_batch(targets, LONE, L1, L2, parity=parity, order="sequential")
+    assert float(sync.final_angles[0, 0, 1]) == F32(math.radians(150.0))
+    assert not bool(sync.converged[0, 0])
+    assert bool(seq.converged[0, 0]) and float(seq.final_angles[0, 0, 1]) > math.radians(150.0)
+
+
+def test_reading_17_the_sequential_chain_release_follows_one_branch_deep():
+    from jaxknn.simulator import sequential as seq
+
+    # four robots, all neighbours of each other; 0 yields to 1, 1 yields to 2, and 2 was
+    # just released: the chain from 2 frees 1, then 0
+    n = 4
+    others = np.array([[j for j in range(n) if j != i] for i in range(n)])
+    nbr, real = seq.flag_slots(others, np.ones(others.shape, bool))
+    yield_to = jnp.asarray([1, 2, -1, -1, -1], jnp.int32)[:, None]
+    flags = seq.Flags(
+        attracted=yield_to < 0, yield_to=yield_to, mem_pr=jnp.where(yield_to >= 0, 2.0, 0.0),
+        moving=jnp.ones((n + 1, 1), bool), pair=jnp.zeros((n + 1, 1), jnp.int32),
+        pseudo=jnp.ones((n + 1, 1)), rt_x=jnp.zeros((n + 1, 1)), rt_y=jnp.zeros((n + 1, 1)),
+    )  # fmt: skip
+    out = seq._chain(flags, jnp.asarray([2], jnp.int32), jnp.asarray(nbr), jnp.asarray(real))
+    assert col(out.attracted) == [True] * 5 and col(out.yield_to) == [-1] * 5
+    assert col(out.mem_pr) == [0.0] * 5
