@@ -155,9 +155,7 @@ from jaxknn.simulator.constants import (
 from jaxknn.simulator.context import (
     ControllerContext,
     ControllerState,
-    Inputs,
     SimulationResult,
-    context_arrays,
     controller_context,
     controller_result,
     initial_state,
@@ -267,10 +265,3 @@ def _synchronous(
         nbr, nmask, inputs, l1=float(l1), l2=float(l2), priority_layer=bool(priority_layer),
         **options,
     )  # fmt: skip
-
-
-def _context_arrays(nbr, nmask, centers, targets, priority, parity, assigned, *, l1, l2):
-    """``context.context_arrays`` with the ``Inputs`` spelled out (the former private form, still
-    called by ``tests/test_sequential_native.py``)."""
-    inputs = Inputs(centers, targets, priority, parity, assigned)
-    return context_arrays(nbr, nmask, inputs, l1=l1, l2=l2)
