@@ -19,10 +19,11 @@ def header(**arguments):
     )  # fmt: skip
 
 
-def rows(m, value):
+def rows(m, reach):
     n = len(CENTERS)
     return SwarmRows(
-        targets=np.full((m, n, 2), value, np.float32), converged=np.ones((m, n), bool),
+        targets=np.broadcast_to(CENTERS + [reach, 0.0], (m, n, 2)).astype(np.float32),
+        converged=np.ones((m, n), bool),
         parity=np.ones((m, n), np.int8), priority=np.full((m, n), 2, np.int8),
         assigned=np.ones((m, n), bool), steps_to_converge=np.full((m, n), 7, np.int32),
         final_angles=np.zeros((m, n, 2), np.float32), min_distance=np.full(m, 3.5, np.float32),
@@ -34,16 +35,16 @@ def test_create_append_resume_finish(tmp_path):
     path = tmp_path / "s.h5"
     with SwarmWriter.open(path, header()) as writer:
         assert writer.completed == 0
-        writer.append(rows(2, 1.0))
+        writer.append(rows(2, 12.0))
     assert partial_path(path).exists() and not path.exists()  # interrupted: the partial stays
     with SwarmWriter.open(path, header()) as writer:
         assert writer.completed == 2
-        writer.append(rows(1, 5.0))
+        writer.append(rows(1, 20.0))
         assert writer.finish() == path
     assert not partial_path(path).exists()
     swarm = read_swarm(path, require_labels=True)
     assert swarm.n_configs == 3 and swarm.seed == 4 and swarm.generator == "test"
-    assert swarm.targets[:, 0, 0].tolist() == [1.0, 1.0, 5.0]
+    assert swarm.targets[:, 0, 0].tolist() == [12.0, 12.0, 20.0]  # robot 0 at the origin
     assert (swarm.priority == 2).all() and swarm.converged.all()
     assert read_meta(path, "meta/steps_to_converge", (3, 3)).tolist() == [[7, 7, 7]] * 3
     with h5py.File(path, "r") as h5:
