@@ -80,6 +80,12 @@ def search_bytes(n_train: int, n_robots: int, chunk: int, itemsize: int) -> floa
     return 6.0 * chunk * n_robots * n_train * itemsize
 
 
+def splits_bytes(iterations: int, n_configs: int) -> float:
+    """Making Monte Carlo splits: per iteration and row its random bits, their sort and the
+    training mask."""
+    return 16.0 * iterations * n_configs
+
+
 def dataset_bytes(n_configs: int, n_robots: int, itemsize: int) -> float:
     """A history in memory: targets and labels on the host and on the device."""
     return 2.0 * n_configs * n_robots * (2 * itemsize + 4)

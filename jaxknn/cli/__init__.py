@@ -13,10 +13,9 @@ import os
 import sys
 import warnings
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
-from jaxknn import __version__, limits
+from jaxknn import limits
 from jaxknn.cli.parser import EXIT_USAGE, UsageError, build_parser
 from jaxknn.io import guard
 
@@ -31,27 +30,23 @@ def _handler(command: str):
     return getattr(modules.get(command, commands), f"cmd_{command}")
 
 
-def provenance(args: argparse.Namespace, datasets: dict[str, Path]) -> dict[str, Any]:
-    """Versions, backend, arguments, seed and the SHA-256 of every input dataset."""
-    import jax
+FLAG_OF = {"kind": "params"}  # experiment parameters whose flag has another name
 
-    from jaxknn.io.dataset import file_sha256
-    from jaxknn.report.json_file import json_ready
 
-    arguments = {key: json_ready(value) for key, value in vars(args).items()
-                 if key not in ("handler", "argv_text")}  # fmt: skip
-    return {
-        "jaxknn_version": __version__,
-        "jax_version": jax.__version__,
-        "backend": jax.default_backend(),
-        "command": args.command,
-        "arguments": arguments,
-        "seed": getattr(args, "seed", None),
-        "datasets": {
-            role: {"path": str(path), "sha256": file_sha256(path)}
-            for role, path in datasets.items()
-        },  # fmt: skip
-    }
+def flag_namer(args: argparse.Namespace):
+    """How an :class:`~jaxknn.experiments.checks.ExperimentError` names a parameter here: as
+    its flag with the value given (``protocol.test_size`` as ``--test-size 48``); a parameter
+    without a flag as the API names it."""
+
+    def name(parameter: str, value: Any) -> str:
+        dest = parameter.rsplit(".", 1)[-1]
+        dest = FLAG_OF.get(dest, dest)
+        if not hasattr(args, dest):
+            return parameter if value is None else f"{parameter}={value!r}"
+        shown = value if getattr(args, dest) is None else getattr(args, dest)
+        return f"--{dest.replace('_', '-')}" + ("" if shown is None else f" {shown}")
+
+    return name
 
 
 def use_every_core(argv: Sequence[str]) -> None:
@@ -113,9 +108,11 @@ def _run(args: argparse.Namespace) -> None:
         raise UsageError(str(error)) from None
     output = _handler(args.command)(args)
     if args.json is not None:
-        from jaxknn.report.json_file import write_json
+        from jaxknn.report.json_file import provenance, write_json
 
-        document = {"provenance": provenance(args, output.datasets), **output.payload}
+        arguments = {k: v for k, v in vars(args).items() if k not in ("handler", "argv_text")}
+        block = provenance(args.command, arguments, getattr(args, "seed", None), output.datasets)
+        document = {"provenance": block, **output.payload}
         try:
             write_json(args.json, document)
         except OSError as error:
@@ -156,7 +153,8 @@ def _main(args: argparse.Namespace) -> int:
     try:
         _run(args)
     except refused as error:
-        sys.stderr.write(f"{prefix} {' '.join(str(error).split())}\n")
+        text = error.render(flag_namer(args)) if isinstance(error, ExperimentError) else str(error)
+        sys.stderr.write(f"{prefix} {' '.join(text.split())}\n")
         return EXIT_USAGE
     except OSError as error:  # an output path that cannot be written, a vanished input
         sys.stderr.write(f"{prefix} {_error_line(error)}\n")

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxknn import limits
-from jaxknn.cli.commands import Output, check_memory, dataset_arg
+from jaxknn.cli.commands import Output, dataset_arg, labelled
 from jaxknn.cli.parser import UsageError
 
 
@@ -21,7 +21,7 @@ def _swarm_centers(spec: str, geometry) -> np.ndarray:
         count = int(spec)
         if count < 1:
             raise UsageError(f"--swarm {spec}: need at least one robot")
-        check_memory(f"--swarm {spec}: the layout", limits.simulation_bytes(1, count))
+        limits.check(f"--swarm {spec}: the layout", limits.simulation_bytes(1, count))
         return hex_lattice(count, geometry.pitch_mm)
     try:
         return read_centers_csv(spec)
@@ -38,28 +38,16 @@ def _simulation_inputs(args) -> tuple[dict, dict]:
         if args.swarm is not None or args.configs is not None:
             raise UsageError("--plan simulates the plan's own targets: drop --swarm / --configs")
         plan = read_swarm(args.plan)
-        return dict(
-            centers=plan.centers,
-            l1=plan.alpha_arm_mm,
-            l2=plan.beta_arm_mm,
-            pitch=plan.pitch_mm,
-            targets=plan.targets,
-            parity=plan.parity,
-            priority=plan.priority,
-            assigned=plan.assigned,
-        ), {"plan": Path(args.plan)}
+        arguments = dict(centers=plan.centers, l1=plan.alpha_arm_mm, l2=plan.beta_arm_mm,
+                         pitch=plan.pitch_mm, targets=plan.targets, parity=plan.parity,
+                         priority=plan.priority, assigned=plan.assigned)  # fmt: skip
+        return arguments, {"plan": args.plan}
     if args.configs is None or args.swarm is None:
         raise UsageError("give --swarm and --configs (or --plan PLAN.h5)")
     geometry = GEOMETRIES[args.geometry]
     centers = _swarm_centers(args.swarm, geometry)
-    return dict(
-        centers=centers,
-        l1=geometry.alpha_arm_mm,
-        l2=geometry.beta_arm_mm,
-        pitch=geometry.pitch_mm,
-        n_configs=args.configs,
-        seed=args.seed,
-    ), {}
+    return dict(centers=centers, l1=geometry.alpha_arm_mm, l2=geometry.beta_arm_mm,
+                pitch=geometry.pitch_mm, n_configs=args.configs, seed=args.seed), {}  # fmt: skip
 
 
 def cmd_simulate(args) -> Output:
@@ -76,7 +64,7 @@ def cmd_simulate(args) -> Output:
     arguments, datasets = _simulation_inputs(args)
     centers = arguments["centers"]
     n_configs = len(arguments["targets"]) if "targets" in arguments else arguments["n_configs"]
-    check_memory(f"--chunk {args.chunk} of {len(centers)} robots: the simulation",
+    limits.check(f"--chunk {args.chunk} of {len(centers)} robots: the simulation",
                  limits.simulation_bytes(min(args.chunk, n_configs), len(centers)))  # fmt: skip
     started = time.perf_counter()
     try:
@@ -114,13 +102,12 @@ def _figure_format(output: Path) -> str:
 
 
 def cmd_show(args) -> Output:
-    from jaxknn.io.dataset import read_meta, read_swarm
+    from jaxknn.io.dataset import read_meta
     from jaxknn.report.figures import save_as, show_figure
 
     output = Path(args.output)
     kind = _figure_format(output)
-    path = dataset_arg(args)
-    swarm = read_swarm(path, require_labels=True)
+    path, swarm = labelled(dataset_arg(args))
     i = args.config
     if not 0 <= i < swarm.n_configs:
         raise UsageError(f"--config {i}: the file has configurations 0..{swarm.n_configs - 1}")

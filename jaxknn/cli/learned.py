@@ -4,12 +4,11 @@
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 
 from jaxknn import __version__
-from jaxknn.cli.commands import Output, check_layout, dataset_arg
+from jaxknn.cli.commands import Output, dataset_arg, geometry, labelled
 from jaxknn.cli.parser import DEFAULT_EPOCHS, UsageError
 
 __all__ = ["DEFAULT_EPOCHS", "cmd_train", "evaluate_learned", "model_prediction"]
@@ -52,21 +51,19 @@ def evaluate_learned(args, swarm, splits, nb) -> dict:
 def cmd_train(args) -> Output:
     import jax
 
-    from jaxknn.io.dataset import file_sha256, read_swarm
+    from jaxknn.io.dataset import file_sha256
     from jaxknn.io.model_file import write_model
     from jaxknn.report.tables import print_training
 
-    path = dataset_arg(args)
-    swarm = read_swarm(path, require_labels=True)
+    path, swarm = labelled(dataset_arg(args))
     started = time.perf_counter()
     trained = _learned(swarm, args, lambda _: "training").fit(np.ones(swarm.n_configs, bool))
     seconds = time.perf_counter() - started
-    geometry = {n: getattr(swarm, n) for n in ("pitch_mm", "alpha_arm_mm", "beta_arm_mm")}
     provenance = {
         "jaxknn_version": __version__, "jax_version": jax.__version__, "seed": args.seed,
         "data_sha256": file_sha256(path), "data_name": path.name, "epochs": args.epochs,
     }  # fmt: skip
-    write_model(args.output, trained, swarm.centers, geometry, provenance)
+    write_model(args.output, trained, swarm.centers, geometry(swarm), provenance)
     record = trained.record
     best = record["history"][record["best_check"] - 1]
     payload = {
@@ -82,15 +79,16 @@ def cmd_train(args) -> Output:
     return Output(payload, {"data": path})
 
 
-def model_prediction(args, plan, plan_path: Path):
+def model_prediction(args, plan):
     """(prediction, description) of a plan by a model file; another layout or geometry is
     refused in one line."""
+    from jaxknn.experiments.checks import check_same_layout
     from jaxknn.io.model_file import read_model
     from jaxknn.learned import predict_swarm
     from jaxknn.predict import Prediction
 
     model = read_model(args.model)
-    check_layout(plan, plan_path, model.centers, model.geometry, f"model's ({args.model})")
+    check_same_layout(plan, model.centers, model.geometry, f"model's ({args.model})")
     prediction = Prediction(*predict_swarm(model.trained, plan))
     description = {"predictor": "learned", "model": str(args.model),
                    "threshold": model.trained.calibration.threshold}  # fmt: skip

@@ -30,45 +30,27 @@ class OneLineParser(argparse.ArgumentParser):
         raise SystemExit(EXIT_USAGE)
 
 
-def _number(text: str, convert, expected: str, ok) -> int | float:
-    try:
-        value = convert(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
-    if not ok(value):
-        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
-    return value
+def _checked(convert, expected: str, ok):
+    """An argument type: ``convert`` the text, refused unless ``ok`` (one line naming the flag)."""
+
+    def parse(text: str):
+        try:
+            value = convert(text)
+        except ValueError:
+            value = None
+        if value is None or not ok(value):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+        return value
+
+    return parse
 
 
-def positive_int(text: str) -> int:
-    return _number(text, int, "a positive integer", lambda v: v >= 1)
-
-
-def positive_finite(text: str) -> float:
-    finite = _number(text, float, "a number", lambda v: True)
-    if not (math.isfinite(finite) and finite > 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
-    return finite
-
-
-def unit_interval(text: str) -> float:
-    return _number(text, float, "a number in [0, 1]", lambda v: 0.0 <= v <= 1.0)
-
-
-def seed_int(text: str) -> int:
-    """A PRNG seed: an integer in the signed 64-bit range."""
-    value = _number(text, int, "an integer", lambda v: True)
-    if not SEED_RANGE[0] <= value <= SEED_RANGE[1]:
-        raise argparse.ArgumentTypeError(f"{text} is outside the 64-bit range of a seed")
-    return value
-
-
-def dpi_int(text: str) -> int:
-    """A figure resolution: 1 .. MAX_DPI dots per inch."""
-    value = positive_int(text)
-    if value > MAX_DPI:
-        raise argparse.ArgumentTypeError(f"expected at most {MAX_DPI} dots per inch, got {text}")
-    return value
+positive_int = _checked(int, "a positive integer", lambda v: v >= 1)
+positive_finite = _checked(float, "a finite number > 0", lambda v: math.isfinite(v) and v > 0)
+unit_interval = _checked(float, "a number in [0, 1]", lambda v: 0.0 <= v <= 1.0)
+seed_int = _checked(int, "an integer in the 64-bit range of a seed",  # what jax.random.key takes
+                    lambda v: SEED_RANGE[0] <= v <= SEED_RANGE[1])  # fmt: skip
+dpi_int = _checked(int, f"1 to {MAX_DPI} dots per inch", lambda v: 1 <= v <= MAX_DPI)
 
 
 def _add_common(parser: argparse.ArgumentParser) -> None:

@@ -8,8 +8,9 @@ import time
 from collections.abc import Callable
 from typing import NamedTuple
 
+from jaxknn import limits
 from jaxknn.experiments.baselines import Baselines, compute_baselines
-from jaxknn.experiments.checks import ExperimentError, check_choice
+from jaxknn.experiments.checks import check_choice, check_k, check_memory
 from jaxknn.experiments.cv import CrossValidation, Splits, cross_validate
 from jaxknn.experiments.knn import DEFAULT_SEARCH, Prepared, SearchOptions, knn_predictor
 from jaxknn.metrics import metric_block, observation_summary
@@ -80,9 +81,16 @@ def evaluate(
     """The evaluation experiment; the global-distance baseline (level ``all``) only where the
     method itself is localised."""
     check_choice("baselines", baselines, BaselineLevel)
-    n_train = prepared.swarm.n_configs - splits.test_rows.shape[1]
-    if not 1 <= setting.k <= n_train:
-        raise ExperimentError(f"k={setting.k}: expected 1..{n_train} (the training rows)")
+    swarm, (iterations, test_size) = prepared.swarm, splits.test_rows.shape
+    check_k(setting.k, swarm.n_configs - test_size,
+            f"{swarm.n_configs - test_size} configurations after the test set")  # fmt: skip
+    runs = 2 if baselines == "all" and options.localised else 1
+    estimate = limits.cross_validation_bytes(
+        swarm.n_configs, swarm.n_robots, iterations, test_size,
+        min(options.chunk, iterations * test_size), prepared.history.x.dtype.itemsize, runs,
+    )  # fmt: skip
+    check_memory("the cross-validation", estimate,
+                 {"iterations": iterations, "test_size": test_size})  # fmt: skip
     nb = prepared.neighbourhoods
     predictor = knn_predictor(prepared.history, prepared.neighbours, setting, options)
     knn = score(predictor, prepared.swarm, splits, nb.neighbour_count, progress.knn)

@@ -16,6 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxknn import limits
+from jaxknn.experiments.checks import check_k, check_memory
 from jaxknn.experiments.cv import DEFAULT_CHUNK, run_in_chunks
 from jaxknn.layout import Neighbourhoods, neighbourhoods
 from jaxknn.parallel import job_mesh, over_jobs, replicate, round_to_devices
@@ -141,7 +143,13 @@ def predict_plan(
     options: SearchOptions = DEFAULT_SEARCH,
     on_chunk: Callable[[int, int], None] | None = None,
 ) -> Prediction:
-    """(Gamma, y), each (T, n), of a plan's configurations against every row of the history."""
+    """(Gamma, y), each (T, n), of a plan's configurations against every row of the history;
+    k and the memory estimate checked on entry."""
+    (n_robots, n_history), n_plan = history.x.shape[:2], len(plan_targets)
+    check_k(int(np.max(setting.k)), n_history, f"{n_history} configurations in the history")
+    estimate = limits.prediction_bytes(n_history, n_plan, n_robots, options.chunk,
+                                       history.x.dtype.itemsize)  # fmt: skip
+    check_memory(f"the prediction of {n_plan} configurations", estimate, {"plan": None})
     fitted = fit(history, neighbours, jnp.ones(history.x.shape[1], bool))
     values = gamma(fitted, setting, plan_targets, options, on_chunk)
     return Prediction(values, values > np.asarray(setting.q, values.dtype))

@@ -24,10 +24,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxknn import native
+from jaxknn import limits, native
 from jaxknn.compat import enable_x64
 from jaxknn.experiments.baselines import compute_baselines
-from jaxknn.experiments.checks import ExperimentError, check_choice, check_unit_interval
+from jaxknn.experiments.checks import (
+    ExperimentError,
+    check_choice,
+    check_memory,
+    check_unit_interval,
+)
 from jaxknn.experiments.cv import Splits
 from jaxknn.experiments.knn import DEFAULT_SEARCH, Prepared, SearchOptions, knn_predictor
 from jaxknn.metrics import (
@@ -753,11 +758,11 @@ def run_sweep(
     """The sweep experiment: every grid point on ``splits`` from one search per test
     configuration, the best settings, ROC and AUC, and the baselines (the global distance at
     the best balanced-accuracy setting)."""
-    check_grid(grid, len(prepared.swarm.targets) - np.asarray(splits.test_rows).shape[1])
     check_unit_interval("tpr_floor", tpr_floor)
     check_choice("baselines", baselines, BaselineLevel)
     nb = prepared.neighbourhoods
     groups = make_groups(nb.neighbour_count, nb.total)
+    check_sweep(prepared, grid, splits, options, detail, groups)
     started = time.perf_counter()
     counts = sweep_counts(prepared.history, prepared.neighbours, groups, prepared.swarm, splits,
                           grid, options, on_chunk)  # fmt: skip
@@ -780,12 +785,54 @@ def run_sweep(
 def check_grid(grid: Grid, n_train: int) -> None:
     """Every k in 1 .. the training rows, correctors finite and > 0, q in [0, 1]."""
     k = np.asarray(grid.k)
-    if k.size == 0 or k.min() < 1 or k.max() > n_train:
-        raise ExperimentError(f"grid.k: every k must lie in 1..{n_train} (the training rows)")
+    if k.size == 0 or k.min() < 1:
+        raise ExperimentError("grid.k", k, "every k must be >= 1")
     for name in ("alpha", "beta"):
         values = np.asarray(getattr(grid, name), float)
         if values.size == 0 or not np.all(np.isfinite(values) & (values > 0)):
-            raise ExperimentError(f"grid.{name}: every value must be a finite number > 0")
+            raise ExperimentError(f"grid.{name}", values, "every value must be a finite number > 0")
     q = np.asarray(grid.q, float)
     if q.size == 0 or not np.all((q >= 0) & (q <= 1)):
-        raise ExperimentError("grid.q: every value must lie in [0, 1]")
+        raise ExperimentError("grid.q", q, "every value must lie in [0, 1]")
+    if k.max() > n_train:
+        raise ExperimentError("grid.k", k, f"k = {k.max()} is larger than the training set "
+                              f"({n_train} configurations after the test set)")  # fmt: skip
+
+
+def grid_from_ranges(k: str, alpha: str, beta: str | None, q: str, paired: bool = False) -> Grid:
+    """A grid from ranges ``a:b[:step]`` (:func:`parse_range`); ``paired`` sweeps beta = alpha
+    (``beta`` None). A range that does not parse is refused naming its axis."""
+
+    def axis(name: str, text: str, integer: bool = False) -> np.ndarray:
+        try:
+            return np.array(parse_range(text, integer=integer))
+        except ValueError as error:
+            raise ExperimentError(f"grid.{name}", text, str(error)) from None
+
+    if paired and beta is not None:
+        raise ExperimentError("grid.beta", beta, "a paired grid sweeps beta with alpha")
+    alphas = axis("alpha", alpha)
+    betas = alphas if paired else axis("beta", beta or "1")
+    return Grid(axis("k", k, integer=True), alphas, betas, axis("q", q), paired=paired)
+
+
+def check_sweep(
+    prepared: Prepared,
+    grid: Grid,
+    splits: Splits,
+    options: SearchOptions,
+    detail: SweepDetail,
+    groups: Groups,
+) -> None:
+    """The grid, and the sweep's memory estimate (:func:`jaxknn.limits.sweep_bytes`)."""
+    swarm, (iterations, test_size) = prepared.swarm, np.asarray(splits.test_rows).shape
+    check_grid(grid, swarm.n_configs - test_size)
+    points = int(np.prod(grid.shape))
+    estimate = limits.sweep_bytes(
+        swarm.n_configs, swarm.n_robots, iterations, test_size, min(options.chunk, test_size),
+        prepared.history.x.dtype.itemsize, grid.shape, max(len(grid.alpha), len(grid.beta)),
+        max(groups.total_onehot.shape[1], groups.partial_onehot.shape[1]),
+        points if detail.records else 0,
+    )  # fmt: skip
+    check_memory(f"over the grid {'x'.join(map(str, grid.shape))}, the sweep", estimate,
+                 {"iterations": iterations, "test_size": test_size})  # fmt: skip

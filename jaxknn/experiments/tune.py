@@ -16,9 +16,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxknn import limits
 from jaxknn.experiments.checks import (
     ExperimentError,
     check_choice,
+    check_k,
+    check_memory,
+    check_positive_finite,
     check_positive_int,
     check_unit_interval,
 )
@@ -39,6 +43,7 @@ from jaxknn.tune import (
     DEFAULT_TUNING,
     TuneConfig,
     TuningCounts,
+    TuningDiverged,
     describe,
     neighbour_group,
     robot_corrector,
@@ -139,14 +144,47 @@ def _check(swarm, k: int, config: TuneConfig, protocol: Protocol) -> int:
     check_unit_interval("protocol.holdout", protocol.holdout, open_=True)
     check_positive_int("protocol.iterations", protocol.iterations)
     check_positive_int("protocol.test_size", protocol.test_size)
-    size = holdout_size(protocol.holdout, swarm.n_configs)
-    n_train = swarm.n_configs - size - protocol.test_size
-    if n_train < k:
+    check_positive_finite("config.learning_rate", config.learning_rate)
+    n, size, test_size = (
+        swarm.n_configs,
+        holdout_size(protocol.holdout, swarm.n_configs),
+        protocol.test_size,
+    )
+    if size >= n:
         raise ExperimentError(
-            f"k={k} is larger than the training set: {swarm.n_configs} configurations less "
-            f"{size} held out less test_size={protocol.test_size}"
+            "protocol.holdout", protocol.holdout, f"holds out all {n} configurations"
         )
+    if test_size >= n - size:
+        raise ExperimentError(
+            "protocol.test_size",
+            test_size,
+            f"leaves no training set ({n} "
+            f"configurations less {size} held out leave {n - size} to tune on)",
+        )
+    check_k(
+        k,
+        n - size - test_size,
+        f"{n} configurations less {size} held out less the {test_size} of the test set",
+    )
     return size
+
+
+def _check_memory(prepared: Prepared, protocol: Protocol, options: SearchOptions) -> None:
+    jobs = protocol.iterations * protocol.test_size
+    estimate = limits.tuning_bytes(
+        prepared.swarm.n_configs,
+        prepared.swarm.n_robots,
+        protocol.iterations,
+        protocol.test_size,
+        min(options.chunk, jobs),
+        prepared.history.x.dtype.itemsize,
+        16,
+    )
+    check_memory(
+        "the tuning",
+        estimate,
+        {"protocol.iterations": protocol.iterations, "protocol.test_size": protocol.test_size},
+    )
 
 
 def tuning_counts(prepared: Prepared, k: int, splits, options: SearchOptions, on_chunk=None):
@@ -189,7 +227,12 @@ class _Scorer(NamedTuple):
 
 def _optax_candidate(counts, prepared: Prepared, config: TuneConfig, score: _Scorer):
     nb = prepared.neighbourhoods
-    params, history = tune(counts, prepared.neighbours, nb.neighbour_count, config)
+    try:
+        params, history = tune(counts, prepared.neighbours, nb.neighbour_count, config)
+    except TuningDiverged as error:
+        raise ExperimentError(
+            "config.learning_rate", config.learning_rate, f"{error} (try a smaller one)"
+        ) from None
     group = jnp.asarray(neighbour_group(nb.neighbour_count), jnp.int32)
     corrector = np.asarray(robot_corrector(config.kind, params, prepared.neighbours.total, group))
     q = float(jax.nn.sigmoid(params["logit_q"]))
@@ -243,6 +286,7 @@ def heldout_tuning(
     held = holdout_rows(protocol.seed, swarm.n_configs, size)
     tuning = swarm.rows(np.setdiff1d(np.arange(swarm.n_configs), held))
     prepared = prepare(tuning)
+    _check_memory(prepared, protocol, options)
     splits = make_splits(split_keys(protocol.seed, protocol.iterations), tuning.n_configs,
                          protocol.test_size)  # fmt: skip
     counts = tuning_counts(prepared, k, splits, options, progress.search)

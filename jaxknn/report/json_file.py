@@ -40,3 +40,25 @@ def write_json(path: Path, payload: dict) -> None:
     except OSError:
         partial.unlink(missing_ok=True)
         raise
+
+
+def provenance(command: str, arguments: dict, seed: Any, datasets: dict[str, Path]) -> dict:
+    """The ``provenance`` block of a command's JSON: versions, backend, the command's arguments,
+    its seed and the SHA-256 of every input dataset (by role)."""
+    import jax
+
+    from jaxknn import __version__
+    from jaxknn.io.dataset import file_sha256
+
+    return {
+        "jaxknn_version": __version__,
+        "jax_version": jax.__version__,
+        "backend": jax.default_backend(),
+        "command": command,
+        "arguments": {key: json_ready(value) for key, value in arguments.items()},
+        "seed": seed,
+        "datasets": {
+            role: {"path": str(path), "sha256": file_sha256(path)}
+            for role, path in datasets.items()
+        },  # fmt: skip
+    }
