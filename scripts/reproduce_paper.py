@@ -15,14 +15,19 @@ import argparse
 import json
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
-from jaxknn.cli import main as jaxknn
+from jaxknn.experiments.cv import monte_carlo_splits
+from jaxknn.experiments.evaluate import evaluate
+from jaxknn.experiments.knn import SearchOptions, prepare
+from jaxknn.experiments.sweep import grid_from_ranges, run_sweep
 from jaxknn.io.dataset import read_swarm
+from jaxknn.predict import Setting
+from jaxknn.report import figures
+from jaxknn.report.plots import write_sweep_plots
 
 ROOT = Path(__file__).resolve().parent.parent
-CV = ["--iterations", "15", "--test-size", "51", "--seed", "0", "--quiet"]
+ITERATIONS, TEST_SIZE, SEED = 15, 51, 0
 CONFUSION_K = (3, 13, 25, 39)
 # swarm, k, alpha, beta, TPR, TNR, balanced accuracy, precision, F1 (the paper's Table 1)
 PAPER_TABLE = [
@@ -36,100 +41,63 @@ PAPER_TABLE = [
 METRICS = ("tpr", "tnr", "balanced_accuracy", "precision", "f1")
 
 
-def run_json(argv: list[str]) -> dict:
-    """Run one jaxknn command with --json and return what it wrote."""
-    with tempfile.TemporaryDirectory() as folder:
-        out = Path(folder) / "out.json"
-        code = jaxknn([*argv, "--json", str(out)])
-        if code:
-            raise SystemExit(f"jaxknn {' '.join(argv)} failed with exit code {code}")
-        return json.loads(out.read_text())
-
-
 def percent(value: float | None) -> str:
     return "—" if value is None else f"{100 * value:.2f}"
+
+
+def pooled(prepared, splits, setting: Setting) -> dict:
+    """The k-NN's pooled metrics at ``setting`` (``jaxknn evaluate``'s, without baselines)."""
+    return evaluate(prepared, setting, splits, baselines="none").knn.metrics["pooled"]
+
+
+def confusion_rows(prepared, splits, folder: Path) -> list[str]:
+    """The confusion-matrix settings: a table row and ``confusion_k{k}.png`` each."""
+    rows = []
+    for k in CONFUSION_K:
+        setting = Setting(k)
+        found = pooled(prepared, splits, setting)
+        label = f"k={k}, alpha={setting.alpha:g}, beta={setting.beta:g}"
+        title = f"pooled confusion matrix, {label}, q={setting.q:g}"  # as `evaluate --plots`
+        figures.save(figures.confusion_figure(found, title), folder / f"confusion_k{k}.png")
+        rows.append(f"| {k} | " + " | ".join(percent(found[m]) for m in METRICS) + " |")
+    return rows
+
+
+def sweep(prepared, splits, folder: Path, k: str, alpha: str, q: str, paired: bool):
+    """A sweep (``jaxknn sweep``'s, its default chunk) with its figures in ``folder``."""
+    grid = grid_from_ranges(k, alpha, None if paired else "1", q, paired=paired)
+    result = run_sweep(prepared, grid, splits, options=SearchOptions(chunk=4), baselines="none")
+    write_sweep_plots(folder, result, grid)
+    return result
 
 
 def reproduce(swarm: str, data: Path, out: Path) -> list[str]:
     """All experiments of one swarm; returns the markdown rows of the Table-1 comparison."""
     folder = out / f"moons{swarm}"
     folder.mkdir(parents=True, exist_ok=True)
-    generator = read_swarm(data).generator
-    lines = [f"\n### {swarm} robots ({data.name}, generator: {generator})\n"]
+    history = read_swarm(data, require_labels=True)
+    prepared = prepare(history)
+    splits = monte_carlo_splits(SEED, history.n_configs, ITERATIONS, TEST_SIZE)
+    lines = [f"\n### {swarm} robots ({data.name}, generator: {history.generator})\n"]
     lines.append("| k | TPR % | TNR % | balanced acc. % | precision % | F1 % |")
     lines.append("| --- | --- | --- | --- | --- | --- |")
-    for k in CONFUSION_K:
-        plots = folder / f"k{k}"
-        result = run_json(
-            ["evaluate", str(data), "--k", str(k), *CV, "--no-baselines", "--plots", str(plots)]
-        )
-        for extra in plots.iterdir():
-            if extra.name != "confusion.png":
-                extra.unlink()
-        (plots / "confusion.png").replace(folder / f"confusion_k{k}.png")
-        plots.rmdir()
-        pooled = result["metrics"]["pooled"]
-        lines.append(f"| {k} | " + " | ".join(percent(pooled[m]) for m in METRICS) + " |")
-    sweep_k = run_json(
-        [
-            "sweep",
-            str(data),
-            "--k",
-            "1:64",
-            "--alpha",
-            "1",
-            "--beta",
-            "1",
-            "--q",
-            "0.3:0.7:0.05",
-            *CV,
-            "--plots",
-            str(folder / "k_sweep"),
-        ]
-    )
-    sweep_ab = run_json(
-        [
-            "sweep",
-            str(data),
-            "--k",
-            "13",
-            "--alpha",
-            "0.8:1.2:0.02",
-            "--alpha-equals-beta",
-            "--q",
-            "0.5",
-            *CV,
-            "--plots",
-            str(folder / "alpha_beta_sweep"),
-        ]
-    )
-    best = sweep_k["best"]["balanced_accuracy"]
+    lines += confusion_rows(prepared, splits, folder)
+    sweep_k = sweep(prepared, splits, folder / "k_sweep", "1:64", "1", "0.3:0.7:0.05", False)
+    sweep_ab = sweep(prepared, splits, folder / "alpha_beta_sweep", "13", "0.8:1.2:0.02", "0.5",
+                     paired=True)  # fmt: skip
+    best = sweep_k.summary.best["balanced_accuracy"]
     lines.append(
         f"\nk sweep (alpha = beta = 1, q from 0.3 to 0.7): best balanced accuracy "
         f"{percent(best['metrics']['pooled']['balanced_accuracy'])} % at k = {best['k']}, "
         f"q = {best['q']:g} (chosen on the test folds, as the paper did); the alpha = beta sweep "
-        f"at k = 13 has ROC AUC {sweep_ab['auc'].get('varying alpha = beta', float('nan')):.3f}.\n"
+        f"at k = 13 has ROC AUC {sweep_ab.auc.get('varying alpha = beta', float('nan')):.3f}.\n"
     )
     rows = []
     for table_swarm, k, alpha, beta, *paper in PAPER_TABLE:
         if table_swarm != swarm:
             continue
-        result = run_json(
-            [
-                "evaluate",
-                str(data),
-                "--k",
-                str(k),
-                "--alpha",
-                str(alpha),
-                "--beta",
-                str(beta),
-                *CV,
-                "--no-baselines",
-            ]
-        )
-        pooled = result["metrics"]["pooled"]
-        ours = " | ".join(percent(pooled[m]) for m in METRICS)
+        found = pooled(prepared, splits, Setting(k, alpha, beta))
+        ours = " | ".join(percent(found[m]) for m in METRICS)
         theirs = " | ".join(f"{v:g}" for v in paper)
         rows.append(f"| {swarm} | {k} | {alpha:g} | {beta:g} | {ours} | {theirs} |")
     return lines + ["", *rows]
