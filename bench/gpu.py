@@ -64,33 +64,25 @@ def timed(args: list[str]) -> float:
     return time.perf_counter() - start
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--exact-only", type=Path, help=argparse.SUPPRESS)  # child process
-    parser.add_argument("--small", action="store_true", help="a 37 x 600 smoke test of the script")
-    args = parser.parse_args()
-    out = args.out
-    if args.exact_only is not None:
-        exact_arrays(args.exact_only, out)
-        return
-    import jax
+def write_inputs(out: Path, small: bool) -> tuple[Path, Path, int, int]:
+    """The synthetic history (bench/run.py's workload) and a one-configuration plan."""
     from run import workload
 
     from jaxknn.io.dataset import Swarm, write_swarm
     from jaxknn.layout import MOONS
 
-    started = time.perf_counter()
-    device = (
-        f"{jax.devices()[0].device_kind} ({jax.default_backend()}, {len(jax.devices())} device(s))"
-    )
-    n, n_configs = (37, 600) if args.small else (487, 10100)
+    n, n_configs = (37, 600) if small else (487, 10100)
     targets, converged, assigned, centers, _ = workload(n, n_configs)
     geometry = dict(centers=centers, pitch_mm=MOONS.pitch_mm, alpha_arm_mm=8.0, beta_arm_mm=17.0)
     history, plan = out / "history.h5", out / "plan.h5"
     write_swarm(history, Swarm(targets=targets, converged=converged, assigned=assigned,
                                generator="bench/gpu.py workload", **geometry))  # fmt: skip
     write_swarm(plan, Swarm(targets=targets[:1], **geometry))
+    return history, plan, n, n_configs
+
+
+def exactness(out: Path, history: Path, n: int) -> str:
+    """The exactness line: this backend's rows and decisions against a CPU child process's."""
     me = [sys.executable, str(Path(__file__).resolve())]
     subprocess.run([*me, "--out", str(out / "cpu.npz"), "--exact-only", str(history)], check=True,
                    env=dict(os.environ, JAX_PLATFORMS="cpu"))  # fmt: skip
@@ -99,20 +91,23 @@ def main() -> None:
     rows_differ = int((cpu["rows"] != gpu["rows"]).any(axis=-1).sum())
     sets_differ = int((np.sort(cpu["rows"], -1) != np.sort(gpu["rows"], -1)).any(axis=-1).sum())
     decisions_differ = int((cpu["decisions"] != gpu["decisions"]).sum())
+    return (
+        f"- Exactness against this machine's CPU (fused kernel), split 0's 51 test configurations, "
+        f"top-64 rows of {cpu['rows'].shape[0] * n} neighbourhoods: order differs in "
+        f"{rows_differ}, set in "
+        f"{sets_differ}; decisions of the 15 x 51 cross-validation (k 64): {decisions_differ} of "
+        f"{cpu['decisions'].size} differ."
+    )
+
+
+def command_times(out: Path, history: Path, plan: Path, n: int) -> tuple[dict, float]:
+    """Wall times of whole commands {name: runs}, and the seconds evaluate reports."""
     cli = [sys.executable, "-m", "jaxknn.cli"]
     times = {}
-    evaluate = [
-        *cli,
-        "evaluate",
-        str(history),
-        "--k",
-        "64",
-        "--quiet",
-        "--json",
-        str(out / "e.json"),
-    ]
+    report = out / "e.json"
+    evaluate = [*cli, "evaluate", str(history), "--k", "64", "--quiet", "--json", str(report)]
     times["evaluate --k 64"] = [timed(evaluate) for _ in range(2)]
-    reported = json.loads((out / "e.json").read_text())["seconds"]
+    reported = json.loads(report.read_text())["seconds"]
     times["sweep (issue 4's grid)"] = [timed([*cli, "sweep", str(history), *GRID, "--quiet"])]
     predict = [*cli, "predict", "--history", str(history), "--plan", str(plan), "--quiet"]
     timed(predict)
@@ -124,6 +119,28 @@ def main() -> None:
     simulate = [*cli, "simulate", "--swarm", str(n), "--configs", "256", "-o", str(out / "s.h5"),
                 "--quiet"]  # fmt: skip
     times[f"simulate --swarm {n} --configs 256"] = [timed(simulate)]
+    return times, reported
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--exact-only", type=Path, help=argparse.SUPPRESS)  # child process
+    parser.add_argument("--small", action="store_true", help="a 37 x 600 smoke test of the script")
+    args = parser.parse_args()
+    out = args.out
+    if args.exact_only is not None:
+        exact_arrays(args.exact_only, out)
+        return
+    import jax
+
+    started = time.perf_counter()
+    device = (
+        f"{jax.devices()[0].device_kind} ({jax.default_backend()}, {len(jax.devices())} device(s))"
+    )
+    history, plan, n, n_configs = write_inputs(out, args.small)
+    exact = exactness(out, history, n)
+    times, reported = command_times(out, history, plan, n)
     lines = [
         f"{SECTION} ({device})",
         "",
@@ -131,11 +148,7 @@ def main() -> None:
         f"{time.perf_counter() - started:.0f} s): synthetic {n} x {n_configs} history "
         "(bench/run.py's workload), XLA path on the device.",
         "",
-        f"- Exactness against this machine's CPU (fused kernel), split 0's 51 test configurations, "
-        f"top-64 rows of {cpu['rows'].shape[0] * n} neighbourhoods: order differs in "
-        f"{rows_differ}, set in "
-        f"{sets_differ}; decisions of the 15 x 51 cross-validation (k 64): {decisions_differ} of "
-        f"{cpu['decisions'].size} differ.",
+        exact,
         f"- evaluate reports {reported:.2f} s of cross-validation.",
         "",
         "| whole command | median (s) | runs (s) |",
