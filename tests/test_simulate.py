@@ -128,7 +128,8 @@ def test_chunk_size_does_not_change_labels(tmp_path):
     # and the same as one direct batch of the first four
     r = sim.simulate_batch(da["targets"][:4], c, L1, L2)
     np.testing.assert_array_equal(np.asarray(r.converged), da["converged"][:4])
-    np.testing.assert_array_equal(np.asarray(r.final_angles), da["final_angles"][:4])
+    stored = da["final_angles"].dtype  # float32 in the file; float64 from the native engine
+    np.testing.assert_array_equal(np.asarray(r.final_angles, stored), da["final_angles"][:4])
     attrs = da["attrs"]
     assert attrs["schema"] == "jaxknn.swarm/1"
     assert attrs["pitch_mm"] == PITCH and attrs["alpha_arm_mm"] == L1

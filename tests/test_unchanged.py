@@ -66,7 +66,9 @@ OUTPUTS = {
     "simulate_sequential": "sequential.h5",
 }  # fmt: skip
 IGNORED_KEYS = {"seconds", "provenance", "path", "output", "command"}
-IGNORED_ATTRIBUTES = {"command"}
+# the generator's version (0.3.0: float64 and the native engine by default) and the resume
+# fingerprint naming it and the engine; the labels of the options pinned here are unchanged
+IGNORED_ATTRIBUTES = {"command", "generator", "simulate_arguments"}
 ADDED_KEYS = {"auc"}  # the sweep's AUC, once null without --plots, now always there
 
 

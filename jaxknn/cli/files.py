@@ -56,11 +56,14 @@ def cmd_simulate(args) -> Output:
     from jaxknn.simulator.controller import PartialFileMismatchError, simulate_to_file
 
     output = Path(args.output)
-    if args.precision == "float64" and (args.order != "sequential" or args.no_priority_layer):
+    layered_sequential = args.order == "sequential" and not args.no_priority_layer
+    if args.precision == "float64" and not layered_sequential:
         raise UsageError("--precision float64 needs the sequential order with the priority layer")
+    if args.engine == "native" and not (layered_sequential and args.precision != "float32"):
+        raise UsageError("--engine native runs the sequential order, priority layer, in float64")
     common = dict(priority_layer=not args.no_priority_layer, chunk=args.chunk,
                   command="jaxknn " + " ".join(args.argv_text), order=args.order,
-                  precision=args.precision)  # fmt: skip
+                  precision=args.precision, engine=args.engine)  # fmt: skip
     arguments, datasets = _simulation_inputs(args)
     centers = arguments["centers"]
     n_configs = len(arguments["targets"]) if "targets" in arguments else arguments["n_configs"]

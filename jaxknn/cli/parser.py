@@ -178,8 +178,12 @@ def _files(commands) -> None:
         help="update order: the original's robot by robot (default), or all at once",
     )  # fmt: skip
     simulate.add_argument(
-        "--precision", choices=("float32", "float64"), default="float32",
-        help="float64 (sequential order only) agrees with the original on a few more robots",
+        "--precision", choices=("float32", "float64"),
+        help="float64 (sequential order only, its default) agrees with the original best",
+    )  # fmt: skip
+    simulate.add_argument(
+        "--engine", choices=("auto", "native", "jax"), default="auto",
+        help="sequential float64: C++ on a CPU (auto, native) or JAX (jax, accelerators)",
     )  # fmt: skip
     simulate.add_argument("--chunk", type=positive_int, default=256, help="configs per write")
     simulate.add_argument("-o", "--output", required=True, type=Path)

@@ -27,7 +27,8 @@ __all__ = [
     "check_anti_stall",
 ]
 
-GENERATOR_VERSION = "0.2.0"  # 0.2.0: the original's update order by default
+GENERATOR_VERSION = "0.3.0"  # 0.2.0: the original's update order by default; 0.3.0: float64
+# by default, the native engine
 
 Order = Literal["sequential", "synchronous"]
 Precision = Literal["float32", "float64"]
@@ -82,6 +83,11 @@ def _check(name: str, value: str, allowed: tuple[str, ...]) -> None:
 def check_order(order: str) -> None:
     """Refuse an ``order`` that is not one of ``ORDERS``."""
     _check("order", order, ORDERS)
+
+
+def default_precision(order: str, priority_layer: bool) -> Precision:
+    """float64 where it runs (the sequential order with the priority layer), else float32."""
+    return "float64" if order == "sequential" and priority_layer else "float32"
 
 
 def check_precision(precision: str) -> None:

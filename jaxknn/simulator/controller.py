@@ -150,6 +150,7 @@ from jaxknn.simulator.constants import (
     check_anti_stall,
     check_order,
     check_precision,
+    default_precision,
     neighbour_radius,
 )
 from jaxknn.simulator.context import (
@@ -167,6 +168,8 @@ from jaxknn.simulator.datasets import (
     random_configurations,
     simulate_to_file,
 )
+from jaxknn.simulator.engines import ENGINES, Engine, resolve_engine, traced
+from jaxknn.simulator.native import simulate_native
 from jaxknn.simulator.rules import shape_rate
 from jaxknn.simulator.synchronous import controller_step, simulate_synchronous
 
@@ -191,6 +194,8 @@ __all__ = [
     "ORDERS",
     "PRECISIONS",
     "ANTI_STALL",
+    "Engine",
+    "ENGINES",
     "BATCH",
     "N_STEPS",
     "DT",
@@ -213,7 +218,8 @@ def simulate_batch(
     symmetric_dead_band: bool = False,
     anti_stall: AntiStall = "original",
     order: Order = "sequential",
-    precision: Precision = "float32",
+    precision: Precision | None = None,
+    engine: Engine = "auto",
 ) -> SimulationResult:
     """Run the DNF controller on ``B`` configurations of one swarm.
 
@@ -224,16 +230,27 @@ def simulate_batch(
     the priority layer in place, as the original (``jaxknn.simulator.sequential``); the
     synchronous order reads step ``t`` of every flag.  Without the priority layer the two
     orders are the same controller, and the synchronous step runs.  ``precision="float64"``
-    (sequential order only) computes in float64 as the original does: it agrees with the
-    original on more robots (99.0 % against 98.2 % on its 114-robot set) at a higher cost.
+    (sequential order only; its default, float32 elsewhere and under a user's ``jit``)
+    computes in float64 as the original does: it agrees with the original on more robots
+    (99.0 % against 98.2 % in float32 on its 114-robot set).
+    ``engine`` (``jaxknn.simulator.engines``): ``auto`` runs the sequential float64 order in
+    C++ on a CPU and in JAX elsewhere (an accelerator, traced arrays); ``native`` or ``jax``
+    insist.  The native engine's arrays are NumPy float64.
     The synchronous run, step by step: ``controller_context``, ``initial_state``,
     ``controller_step`` (``n_steps`` times) and ``controller_result``.
     """
     check_order(order)
+    arrays = (targets, centers, l1, l2, priority, parity, assigned)
+    if precision is None:  # inside a user's jit only float32 traces (float64 runs on NumPy)
+        precision = "float32" if traced(arrays) else default_precision(order, priority_layer)
     check_precision(precision)
     check_anti_stall(anti_stall)
-    arrays = (targets, centers, l1, l2, priority, parity, assigned)
     options = dict(n_steps=int(n_steps), symmetric_dead_band=bool(symmetric_dead_band))
+    chosen = resolve_engine(
+        engine, order=order, precision=precision, priority_layer=priority_layer, arrays=arrays
+    )
+    if chosen == "native":
+        return simulate_native(*arrays, **options)
     if order == "sequential" and priority_layer:
         return _sequential(*arrays, anti_stall=anti_stall, precision=precision, **options)
     return _synchronous(

@@ -15,8 +15,16 @@ import numpy as np
 from jaxknn import kinematics as kin
 from jaxknn.io.dataset import SCHEMA
 from jaxknn.io.swarm_writer import PartialFileMismatchError, SwarmHeader, SwarmRows, SwarmWriter
-from jaxknn.simulator.constants import BATCH, GENERATOR_VERSION, Order, Precision, check_order
+from jaxknn.simulator.constants import (
+    BATCH,
+    GENERATOR_VERSION,
+    Order,
+    Precision,
+    check_order,
+    default_precision,
+)
 from jaxknn.simulator.context import SimulationResult
+from jaxknn.simulator.engines import Engine, resolve_engine
 
 __all__ = ["random_configurations", "simulate_to_file", "PartialFileMismatchError", "Plan"]
 
@@ -111,7 +119,7 @@ def _plan(n: int, n_configs, seed, targets, parity, priority, assigned) -> Plan:
 
 
 def _header(
-    plan: Plan, centers, l1, l2, pitch, priority_layer, order, precision, batch, command
+    plan: Plan, centers, l1, l2, pitch, batch, command, *, priority_layer, order, precision, engine
 ) -> SwarmHeader:
     """The file's header; its ``arguments`` are everything that determines the content."""
     arguments = {
@@ -126,6 +134,7 @@ def _header(
         "priority_layer": bool(priority_layer),
         "order": order,
         "precision": precision,
+        "engine": engine,
         "batch": int(batch),
         "centers": _digest(centers),
         "plan": plan.digest(),
@@ -133,7 +142,8 @@ def _header(
     layer = "on" if priority_layer else "off"
     wide = ", float64" if precision == "float64" else ""
     generator = (
-        f"jaxknn.simulate {GENERATOR_VERSION} (DNF, priority layer {layer}, {order} order{wide})"
+        f"jaxknn.simulate {GENERATOR_VERSION} "
+        f"(DNF, priority layer {layer}, {order} order{wide}, {engine} engine)"
     )
     if command is None:
         command = json.dumps(arguments, sort_keys=True)
@@ -196,7 +206,8 @@ def simulate_to_file(
     command: str | None = None,
     on_chunk: Callable[[int, int], None] | None = None,
     order: Order = "sequential",
-    precision: Precision = "float32",
+    precision: Precision | None = None,
+    engine: Engine = "auto",
 ) -> str:
     """Simulate a dataset into ``path`` (``jaxknn.swarm/1``), chunk by chunk, resumably.
 
@@ -208,9 +219,10 @@ def simulate_to_file(
     raises :class:`PartialFileMismatchError`), and renames it to ``path`` when complete.  Every
     simulation call has the fixed shape ``(batch, n)`` (the last one padded), so labels do not
     depend on ``chunk``.  ``on_chunk(done, total)`` is called after every chunk (and once at
-    the start).  ``order`` as in ``simulate_batch``; ``batch`` defaults to ``BATCH[order]``
-    (the sequential order runs fastest on wide batches; labels do not depend on it).  Returns
-    the final path.
+    the start).  ``order``, ``precision`` and ``engine`` as in ``simulate_batch``; the engine
+    that runs (``auto`` resolved first) is part of the file's arguments and generator, so a
+    file never mixes engines.  ``batch`` defaults to ``BATCH[order]`` (the JAX sequential order
+    runs fastest on wide batches; labels do not depend on it).  Returns the final path.
     """
     path = os.fspath(path)
     centers = np.asarray(centers, np.float64)
@@ -219,8 +231,10 @@ def simulate_to_file(
     batch = min(plan.n_configs, BATCH[order] if batch is None else int(batch))
     if chunk < 1 or batch < 1:
         raise ValueError(f"chunk and batch must be positive, got chunk={chunk}, batch={batch}")
-    header = _header(plan, centers, l1, l2, pitch, priority_layer, order, precision, batch, command)
-    options = dict(priority_layer=priority_layer, order=order, precision=precision)
+    precision = default_precision(order, priority_layer) if precision is None else precision
+    engine = resolve_engine(engine, order=order, precision=precision, priority_layer=priority_layer)
+    options = dict(priority_layer=priority_layer, order=order, precision=precision, engine=engine)
+    header = _header(plan, centers, l1, l2, pitch, batch, command, **options)
     report = on_chunk if on_chunk is not None else (lambda done, total: None)
     with SwarmWriter.open(path, header) as writer:
         report(writer.completed, plan.n_configs)
