@@ -53,7 +53,7 @@ def cmd_train(args) -> Output:
 
     from jaxknn.io.dataset import file_sha256
     from jaxknn.io.model_file import write_model
-    from jaxknn.report.tables import print_training
+    from jaxknn.report.tables import print_training, training_payload
 
     path, swarm = labelled(dataset_arg(args))
     started = time.perf_counter()
@@ -64,18 +64,8 @@ def cmd_train(args) -> Output:
         "data_sha256": file_sha256(path), "data_name": path.name, "epochs": args.epochs,
     }  # fmt: skip
     write_model(args.output, trained, swarm.centers, geometry(swarm), provenance)
-    record = trained.record
-    best = record["history"][record["best_check"] - 1]
-    payload = {
-        "output": str(args.output),
-        "steps_run": record["history"][-1]["step"],
-        "best_step": best["step"],
-        "validation": {k: v for k, v in best.items() if k != "step"},
-        "training_rate": record["training_rate"],
-        "threshold": trained.calibration.threshold,
-        "seconds": seconds,
-    }
-    print_training(args, swarm, record, payload, best, quiet=args.quiet)
+    payload = training_payload(args.output, trained, seconds)
+    print_training(args.output, swarm, trained.record, payload, quiet=args.quiet)
     return Output(payload, {"data": path})
 
 

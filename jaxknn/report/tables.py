@@ -381,12 +381,28 @@ def plot_prediction(output: Path, plan, plan_path: Path, gamma, label: str) -> N
     )
 
 
-def print_training(args, swarm, record: dict, payload: dict, best: dict, quiet: bool) -> None:
+def training_payload(output: Path, trained, seconds: float) -> dict:
+    """The JSON of ``jaxknn train``: the run's length, its best check on the validation split,
+    the training rate and the calibrated threshold."""
+    record = trained.record
+    best = record["history"][record["best_check"] - 1]
+    return {
+        "output": str(output),
+        "steps_run": record["history"][-1]["step"],
+        "best_step": best["step"],
+        "validation": {k: v for k, v in best.items() if k != "step"},
+        "training_rate": record["training_rate"],
+        "threshold": trained.calibration.threshold,
+        "seconds": seconds,
+    }
+
+
+def print_training(output: Path, swarm, record: dict, payload: dict, quiet: bool) -> None:
     if quiet:
         return
     console().print(
         f"trained on {record['training_configurations']} configurations of "
         f"{swarm.n_robots} robots in {payload['seconds']:.1f} s ({payload['steps_run']} steps, "
         f"best at {payload['best_step']}): validation balanced accuracy "
-        f"{_fmt(best['validation_balanced_accuracy'])} → [bold]{args.output}[/]"
+        f"{_fmt(payload['validation']['validation_balanced_accuracy'])} → [bold]{output}[/]"
     )
