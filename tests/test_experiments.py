@@ -127,3 +127,31 @@ def test_any_predictor_plugs_into_cross_validation(data):
     found = evaluate(prepared, Setting(5), splits, baselines="none")
     np.testing.assert_array_equal(knn.gamma, found.knn.cv.gamma)
     assert found.as_json()["baselines"] == {}
+
+
+def test_experiment_errors_keep_parameter_value_and_problem_apart(data, capsys):
+    """The API names the parameter (``test_size=80``), the command line its flag with the value
+    as typed (``--test-size 80``), from the one check in the experiments."""
+    from jaxknn import limits
+    from jaxknn.experiments.sweep import grid_from_ranges
+
+    swarm = read_swarm(data, require_labels=True)
+    with pytest.raises(ExperimentError) as caught:
+        monte_carlo_splits(0, swarm.n_configs, 2, swarm.n_configs)
+    assert caught.value.parameters == {"test_size": 80}
+    assert str(caught.value).startswith("test_size=80: leaves no training set (80 ")
+    assert main(["evaluate", str(data), "--test-size", "80", "--quiet"]) == 2
+    assert "error: --test-size 80: leaves no training set (80 " in capsys.readouterr().err
+    with pytest.raises(ExperimentError) as caught:
+        grid_from_ranges("1:3", "1", None, "0:1:0")
+    assert set(caught.value.parameters) == {"grid.q"} and "step" in caught.value.problem
+    limits.set_limit(1e-5)  # the splits fit (2 x 80 rows), the cross-validation does not
+    try:
+        with pytest.raises(ExperimentError) as caught:
+            evaluate(prepare(swarm), Setting(5), monte_carlo_splits(0, swarm.n_configs, 2, 9))
+    finally:
+        limits.set_limit(None)
+    assert caught.value.parameters == {"iterations": 2, "test_size": 9}
+    assert "the cross-validation needs about" in caught.value.problem
+    assert main(["tune", str(data), "--params", "abq", "--k", "60", "--quiet"]) == 2
+    assert "error: --k 60: larger than the training set" in capsys.readouterr().err
