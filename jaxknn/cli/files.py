@@ -91,25 +91,15 @@ def cmd_simulate(args) -> Output:
     return Output(payload, {**datasets, "output": output})
 
 
-def _figure_format(output: Path) -> str:
-    """The image format of ``-o`` (its suffix; PNG without one), refused if matplotlib cannot
-    write it."""
-    from matplotlib.figure import Figure
-
-    kind = output.suffix.lstrip(".").lower() or "png"
-    supported = Figure().canvas.get_supported_filetypes()
-    if kind not in supported:
-        raise UsageError(f"{output}: -o: cannot write a .{kind} image (formats: "
-                         f"{', '.join(sorted(supported))})")  # fmt: skip
-    return kind
-
-
 def cmd_show(args) -> Output:
     from jaxknn.io.dataset import read_meta
-    from jaxknn.report.figures import save_as, show_figure
+    from jaxknn.report.figures import image_format, save_as, show_figure
 
     output = Path(args.output)
-    kind = _figure_format(output)
+    try:
+        kind = image_format(output)
+    except ValueError as error:
+        raise UsageError(f"{output}: -o: {error}") from None
     path, swarm = labelled(dataset_arg(args))
     i = args.config
     if not 0 <= i < swarm.n_configs:

@@ -348,6 +348,21 @@ def show_figure(swarm, i: int, final_angles, name: str):
     )
 
 
+def image_format(output) -> str:
+    """The image format of a path (its suffix; PNG without one); a :class:`ValueError` where
+    matplotlib cannot write it."""
+    from pathlib import Path
+
+    from matplotlib.figure import Figure
+
+    kind = Path(output).suffix.lstrip(".").lower() or "png"
+    supported = Figure().canvas.get_supported_filetypes()
+    if kind not in supported:
+        formats = ", ".join(sorted(supported))
+        raise ValueError(f"cannot write a .{kind} image (formats: {formats})")
+    return kind
+
+
 def save_as(fig, output, dpi: int, kind: str) -> None:
     """Save a figure in format ``kind`` atomically (NAME.partial, then rename)."""
     from pathlib import Path
