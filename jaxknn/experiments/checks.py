@@ -26,9 +26,12 @@ class ExperimentError(ValueError):
 
     ``parameter``: the parameter's name (``test_size``, ``grid.q``, ``protocol.holdout``), a
     dict {name: value} of several, or None where no single argument is at fault; ``value``: its
-    value (None: not worth repeating); ``problem``: what is wrong, after the names."""
+    value (None: not worth repeating); ``problem``: what is wrong, after the names. A single
+    text, ``ExperimentError("message")``, is a problem naming no parameter."""
 
     def __init__(self, parameter: str | dict | None, value: Any = None, problem: str = ""):
+        if isinstance(parameter, str) and value is None and not problem:
+            parameter, problem = None, parameter
         if isinstance(parameter, dict):
             self.parameters = dict(parameter)
         else:
