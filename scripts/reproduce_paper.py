@@ -1,11 +1,11 @@
-"""Reproduce the paper's experiments on simulated paper-scale datasets and write bench/paper/.
+"""Reproduce the paper's experiments on simulated paper-scale datasets and write results/paper/.
 
-    python scripts/reproduce_paper.py [--datasets datasets] [--out bench/paper] [--only 116|487]
+    python scripts/reproduce_paper.py [--datasets datasets] [--out results/paper] [--only 116|487]
 
 Simulates (or reuses) the 116- and 487-robot datasets of 10100 configurations
 (scripts/make_datasets.py), then, with 15 iterations x 51 test configurations and seed 0:
 confusion matrices at k in {3, 13, 25, 39}; the k sweep 1..64; alpha = beta from 0.8 to 1.2 at
-k = 13 (with ROC); the settings of the paper's Table 1. Writes ``bench/paper/README.md`` (our
+k = 13 (with ROC); the settings of the paper's Table 1. Writes ``results/paper/README.md`` (our
 numbers beside the paper's) and the figures as PNG.
 """
 
@@ -116,7 +116,7 @@ def generators(datasets: Path) -> list[str]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--datasets", type=Path, default=ROOT / "datasets")
-    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "paper")
+    parser.add_argument("--out", type=Path, default=ROOT / "results" / "paper")
     parser.add_argument("--only", choices=("116", "487"))
     args = parser.parse_args()
     swarms = [args.only] if args.only else ["116", "487"]
