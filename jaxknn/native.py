@@ -310,11 +310,19 @@ def sweep_grid(
         f"jaxknn_sweep_grid_{'f32' if dtype == np.float32 else 'f64'}",
         jax.ShapeDtypeStruct(
             (grid_k.shape[0], correctors.shape[0], n_codes, q.shape[0] + 1), np.int32
-        ),  # fmt: skip
+        ),
         vmap_method="sequential",
     )
     ints = (hits, valid)
-    return call(*(a.astype(np.int32) for a in ints), weights, correctors.astype(dtype),
-                q.astype(dtype), grid_k.astype(np.int32), robots.astype(np.int32),
-                eta.astype(np.int32), slot_mask.astype(bool), code.astype(np.int32),
-                real.astype(bool))  # fmt: skip
+    return call(
+        *(a.astype(np.int32) for a in ints),
+        weights,
+        correctors.astype(dtype),
+        q.astype(dtype),
+        grid_k.astype(np.int32),
+        robots.astype(np.int32),
+        eta.astype(np.int32),
+        slot_mask.astype(bool),
+        code.astype(np.int32),
+        real.astype(bool),
+    )

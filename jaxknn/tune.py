@@ -85,8 +85,10 @@ def initial_params(kind: Parametrisation, n_groups: int, n_robots: int) -> dict:
     """Start from the paper's setting: every corrector 1, q = 0.5."""
     if kind not in _CORRECTORS:
         raise ValueError(f"unknown parametrisation {kind!r}; expected one of {PARAMETRISATIONS}")
-    return {"log_corrector": jnp.zeros(_CORRECTORS[kind](n_groups, n_robots)),
-            "logit_q": jnp.zeros(())}  # fmt: skip
+    return {
+        "log_corrector": jnp.zeros(_CORRECTORS[kind](n_groups, n_robots)),
+        "logit_q": jnp.zeros(()),
+    }
 
 
 def robot_corrector(
@@ -207,8 +209,7 @@ def describe(kind: Parametrisation, params: dict, neighbour_count: np.ndarray) -
         return {"alpha": float(values[0]), "beta": float(values[1]), "q": q}
     if kind == "per-neighbour-count":
         present = sorted({int(c) for c in neighbour_group(neighbour_count)})
-        return {"corrector_by_neighbour_count": {str(c): float(values[c]) for c in present},
-                "q": q}  # fmt: skip
+        return {"corrector_by_neighbour_count": {str(c): float(values[c]) for c in present}, "q": q}
     return {
         "corrector_per_robot": values.tolist(),
         "corrector_summary": {

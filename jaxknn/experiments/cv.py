@@ -122,10 +122,16 @@ def monte_carlo_splits(seed: int, n_configs: int, iterations: int, test_size: in
     check_positive_int("iterations", iterations)
     check_positive_int("test_size", test_size)
     if test_size >= n_configs:
-        raise ExperimentError("test_size", test_size, f"leaves no training set ({n_configs} "
-                              "configurations in the dataset)")  # fmt: skip
-    check_memory("making the splits", limits.splits_bytes(iterations, n_configs),
-                 {"iterations": iterations, "test_size": test_size})  # fmt: skip
+        raise ExperimentError(
+            "test_size",
+            test_size,
+            f"leaves no training set ({n_configs} configurations in the dataset)",
+        )
+    check_memory(
+        "making the splits",
+        limits.splits_bytes(iterations, n_configs),
+        {"iterations": iterations, "test_size": test_size},
+    )
     return make_splits(split_keys(seed, iterations), n_configs, test_size)
 
 
@@ -140,8 +146,9 @@ def cross_validate(
     test_rows = np.asarray(splits.test_rows)
     expected = (len(test_rows), data.n_configs)
     if test_rows.ndim != 2 or np.asarray(splits.train_mask).shape != expected:
-        raise ExperimentError("splits", None, f"of shape {test_rows.shape} do not fit "
-                              f"{data.n_configs} rows")  # fmt: skip
+        raise ExperimentError(
+            "splits", None, f"of shape {test_rows.shape} do not fit {data.n_configs} rows"
+        )
     gammas, decisions = [], []
     for r, rows in enumerate(test_rows):
         fitted = predictor.fit(splits.train_mask[r])

@@ -82,25 +82,37 @@ def evaluate(
     method itself is localised."""
     check_choice("baselines", baselines, BaselineLevel)
     swarm, (iterations, test_size) = prepared.swarm, splits.test_rows.shape
-    check_k(setting.k, swarm.n_configs - test_size,
-            f"{swarm.n_configs - test_size} configurations after the test set")  # fmt: skip
+    check_k(
+        setting.k,
+        swarm.n_configs - test_size,
+        f"{swarm.n_configs - test_size} configurations after the test set",
+    )
     runs = 2 if baselines == "all" and options.localised else 1
     estimate = limits.cross_validation_bytes(
-        swarm.n_configs, swarm.n_robots, iterations, test_size,
-        min(options.chunk, iterations * test_size), prepared.history.x.dtype.itemsize, runs,
-    )  # fmt: skip
-    check_memory("the cross-validation", estimate,
-                 {"iterations": iterations, "test_size": test_size})  # fmt: skip
+        swarm.n_configs,
+        swarm.n_robots,
+        iterations,
+        test_size,
+        min(options.chunk, iterations * test_size),
+        prepared.history.x.dtype.itemsize,
+        runs,
+    )
+    check_memory(
+        "the cross-validation", estimate, {"iterations": iterations, "test_size": test_size}
+    )
     nb = prepared.neighbourhoods
     predictor = knn_predictor(prepared.history, prepared.neighbours, setting, options)
     knn = score(predictor, prepared.swarm, splits, nb.neighbour_count, progress.knn)
     unlocalised = None
     if options.localised:
         global_options = options._replace(localised=False)
-        unlocalised = (knn_predictor(prepared.history, prepared.neighbours, setting,
-                                     global_options), setting)  # fmt: skip
-    found = compute_baselines(prepared.swarm, nb.neighbour_count, splits, baselines, unlocalised,
-                              progress.baseline)  # fmt: skip
+        unlocalised = (
+            knn_predictor(prepared.history, prepared.neighbours, setting, global_options),
+            setting,
+        )
+    found = compute_baselines(
+        prepared.swarm, nb.neighbour_count, splits, baselines, unlocalised, progress.baseline
+    )
     return Evaluation(setting, options.localised, knn, found)
 
 
@@ -108,5 +120,9 @@ def learned_comparison(predictor: Predictor, data, splits: Splits, neighbour_cou
     """Another predictor (the learned one) on the same splits, as the ``learned`` JSON block
     (without ``epochs``, which only the caller knows)."""
     scores = score(predictor, data, splits, neighbour_count)
-    return {"iterations": int(len(scores.cv.test_rows)), "metrics": scores.metrics,
-            "observation": scores.observation, "seconds": scores.seconds}  # fmt: skip
+    return {
+        "iterations": int(len(scores.cv.test_rows)),
+        "metrics": scores.metrics,
+        "observation": scores.observation,
+        "seconds": scores.seconds,
+    }

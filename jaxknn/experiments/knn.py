@@ -85,10 +85,12 @@ def _gamma_chunk(fitted: Fitted, setting: Setting, test_targets, k_max, localise
         fitted, setting = shared
 
         def one(config: jax.Array) -> jax.Array:
-            found = search(config, fitted.train_mask, fitted.history, fitted.neighbours, k_max,
-                           localised)  # fmt: skip
-            return probability(found, fitted.weights, fitted.neighbours, setting.k,
-                               setting.alpha, setting.beta)  # fmt: skip
+            found = search(
+                config, fitted.train_mask, fitted.history, fitted.neighbours, k_max, localised
+            )
+            return probability(
+                found, fitted.weights, fitted.neighbours, setting.k, setting.alpha, setting.beta
+            )
 
         return over_configurations(one, targets)
 
@@ -112,8 +114,9 @@ def gamma(
     k_max = int(np.max(setting.k))
 
     def chunk_fn(targets: np.ndarray) -> jax.Array:
-        return _gamma_chunk(*shared, np.asarray(targets, dtype), k_max=k_max,
-                            localised=options.localised, mesh=mesh)  # fmt: skip
+        return _gamma_chunk(
+            *shared, np.asarray(targets, dtype), k_max=k_max, localised=options.localised, mesh=mesh
+        )
 
     chunk = round_to_devices(min(options.chunk, len(test_targets)), mesh)
     return run_in_chunks(chunk_fn, (test_targets,), chunk, on_chunk)
@@ -147,8 +150,9 @@ def predict_plan(
     k and the memory estimate checked on entry."""
     (n_robots, n_history), n_plan = history.x.shape[:2], len(plan_targets)
     check_k(int(np.max(setting.k)), n_history, f"{n_history} configurations in the history")
-    estimate = limits.prediction_bytes(n_history, n_plan, n_robots, options.chunk,
-                                       history.x.dtype.itemsize)  # fmt: skip
+    estimate = limits.prediction_bytes(
+        n_history, n_plan, n_robots, options.chunk, history.x.dtype.itemsize
+    )
     check_memory(f"the prediction of {n_plan} configurations", estimate, {"plan": None})
     fitted = fit(history, neighbours, jnp.ones(history.x.shape[1], bool))
     values = gamma(fitted, setting, plan_targets, options, on_chunk)
@@ -186,7 +190,14 @@ def counts_for_jobs(
     dtype = history.x.dtype
 
     def chunk_fn(targets: np.ndarray, split: np.ndarray):
-        return _counts_chunk(history, neighbours, jobs.train_masks, jnp.asarray(targets, dtype),
-                             jnp.asarray(split, jnp.int32), k, options.localised)  # fmt: skip
+        return _counts_chunk(
+            history,
+            neighbours,
+            jobs.train_masks,
+            jnp.asarray(targets, dtype),
+            jnp.asarray(split, jnp.int32),
+            k,
+            options.localised,
+        )
 
     return run_in_chunks(chunk_fn, (jobs.targets, jobs.split), options.chunk, on_chunk)

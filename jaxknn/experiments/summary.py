@@ -33,7 +33,7 @@ def dataset_summary(swarm, neighbour_count: np.ndarray, closest: np.ndarray | No
         "plan": swarm.is_plan,
         "geometry": {
             name: getattr(swarm, name) for name in ("pitch_mm", "alpha_arm_mm", "beta_arm_mm")
-        },  # fmt: skip
+        },
         "generator": swarm.generator,
         "seed": swarm.seed,
         "assigned_fraction": float(swarm.assigned.mean()),

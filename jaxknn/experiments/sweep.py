@@ -243,22 +243,40 @@ def _chunk_histograms(shared: SweepShared, jobs: SweepJobs, static: SweepStatic)
     history, neighbours, grid = shared.history, shared.neighbours, shared.grid
 
     def one(targets):
-        found = search(targets, shared.train_masks[shared.split], history, neighbours,
-                       static.k_max, static.localised)  # fmt: skip
+        found = search(
+            targets,
+            shared.train_masks[shared.split],
+            history,
+            neighbours,
+            static.k_max,
+            static.localised,
+        )
         return robot_view(found, neighbours)  # each (n, M, k_max)
 
     hits, valid = over_configurations(one, jobs.targets)
     weights = shared.weights[shared.split]
-    parts = zip(shared.robots, (grid.alpha, grid.beta), jobs.codes, static.group_counts,
-                strict=True)  # fmt: skip
+    parts = zip(
+        shared.robots, (grid.alpha, grid.beta), jobs.codes, static.group_counts, strict=True
+    )
     if native.available() and native.only_cpus():
         w = jnp.broadcast_to(weights, (len(jobs.targets), weights.shape[0]))
         return tuple(
-            native.sweep_grid(hits, valid, w, correctors, grid.q, grid.k, robots,
-                              neighbours.eta, neighbours.mask, code, jobs.real, groups * 2)
-            .reshape(len(grid.k), len(correctors), groups, 2, len(grid.q) + 1)
+            native.sweep_grid(
+                hits,
+                valid,
+                w,
+                correctors,
+                grid.q,
+                grid.k,
+                robots,
+                neighbours.eta,
+                neighbours.mask,
+                code,
+                jobs.real,
+                groups * 2,
+            ).reshape(len(grid.k), len(correctors), groups, 2, len(grid.q) + 1)
             for robots, correctors, code, groups in parts
-        )  # fmt: skip
+        )
     counts = RobotCounts(hits, valid, weights, neighbours)
     return tuple(
         _histogram(
@@ -268,7 +286,7 @@ def _chunk_histograms(shared: SweepShared, jobs: SweepJobs, static: SweepStatic)
             len(correctors),
             groups,
             len(grid.q),
-        )  # fmt: skip
+        )
         for robots, correctors, code, groups in parts
     )
 
@@ -350,19 +368,26 @@ def sweep_counts(
     flat_rows = test_rows.reshape(-1)
     accumulator = _accumulator(grid, groups, iterations)
     truth, counted = data.converged[flat_rows], data.assigned[flat_rows]
-    codes = tuple(_class_codes(truth, counted, robots, onehot.argmax(axis=1))
-                  for robots, onehot in _parts(groups))  # fmt: skip
+    codes = tuple(
+        _class_codes(truth, counted, robots, onehot.argmax(axis=1))
+        for robots, onehot in _parts(groups)
+    )
     mesh = job_mesh(options.devices)
     weights = jax.vmap(lambda mask: training_weights(history, mask, dtype))(splits.train_mask)
-    device_grid = Grid(jnp.asarray(grid.k, jnp.int32),
-                       *(jnp.asarray(values, dtype) for values in grid[1:4]))  # fmt: skip
+    device_grid = Grid(
+        jnp.asarray(grid.k, jnp.int32), *(jnp.asarray(values, dtype) for values in grid[1:4])
+    )
     robots = tuple(jnp.asarray(robots, jnp.int32) for robots, _ in _parts(groups))
     shared = replicate(
         SweepShared(history, neighbours, splits.train_mask, weights, device_grid, robots, 0), mesh
     )
-    static = SweepStatic(int(np.max(grid.k)), options.localised,
-                         is_uniform(np.asarray(device_grid.q)),
-                         tuple(onehot.shape[1] for _, onehot in _parts(groups)), mesh)  # fmt: skip
+    static = SweepStatic(
+        int(np.max(grid.k)),
+        options.localised,
+        is_uniform(np.asarray(device_grid.q)),
+        tuple(onehot.shape[1] for _, onehot in _parts(groups)),
+        mesh,
+    )
     chunk = round_to_devices(min(options.chunk, test_size), mesh)
     done = 0
     for split in range(iterations):  # chunks never straddle two splits
@@ -370,9 +395,11 @@ def sweep_counts(
         for start in range(0, test_size, chunk):
             slot = np.arange(start, start + chunk)
             take = split * test_size + np.minimum(slot, test_size - 1)
-            jobs = SweepJobs(jnp.asarray(data.targets[flat_rows[take]], dtype),
-                             tuple(jnp.asarray(c[take]) for c in codes),
-                             jnp.asarray(slot < test_size))  # fmt: skip
+            jobs = SweepJobs(
+                jnp.asarray(data.targets[flat_rows[take]], dtype),
+                tuple(jnp.asarray(c[take]) for c in codes),
+                jnp.asarray(slot < test_size),
+            )
             accumulator = _sweep_chunk(accumulator, at_split, jobs, static)
             done += min(chunk, test_size - start)
             if on_chunk is not None:
@@ -713,8 +740,11 @@ def roc_curves(summary: SweepSummary, grid: Grid) -> dict[str, tuple]:
     roc = {}
     tpr = diagonal(summary, grid, "tpr", index)
     if tpr is not None:
-        roc["varying alpha = beta"] = (diagonal(summary, grid, "fpr", index).metric, tpr.metric,
-                                       tpr.values)  # fmt: skip
+        roc["varying alpha = beta"] = (
+            diagonal(summary, grid, "fpr", index).metric,
+            tpr.metric,
+            tpr.values,
+        )
     if len(summary.axes["q"]) > 1:
         fpr, tpr = (along(summary, grid, "q", m, index).metric for m in ("fpr", "tpr"))
         roc["varying q"] = (fpr, tpr, summary.axes["q"])
@@ -764,8 +794,16 @@ def run_sweep(
     groups = make_groups(nb.neighbour_count, nb.total)
     check_sweep(prepared, grid, splits, options, detail, groups)
     started = time.perf_counter()
-    counts = sweep_counts(prepared.history, prepared.neighbours, groups, prepared.swarm, splits,
-                          grid, options, on_chunk)  # fmt: skip
+    counts = sweep_counts(
+        prepared.history,
+        prepared.neighbours,
+        groups,
+        prepared.swarm,
+        splits,
+        grid,
+        options,
+        on_chunk,
+    )
     seconds = time.perf_counter() - started
     summary = sweep_summary(counts, grid, groups, tpr_floor, detail.records, detail.spread)
     roc = roc_curves(summary, grid)
@@ -774,10 +812,13 @@ def run_sweep(
     if best is not None and options.localised:
         setting = Setting(best["k"], best["alpha"], best["beta"], best["q"])
         global_options = options._replace(localised=False)
-        unlocalised = (knn_predictor(prepared.history, prepared.neighbours, setting,
-                                     global_options), setting)  # fmt: skip
-    found = compute_baselines(prepared.swarm, nb.neighbour_count, splits, baselines, unlocalised,
-                              on_baseline)  # fmt: skip
+        unlocalised = (
+            knn_predictor(prepared.history, prepared.neighbours, setting, global_options),
+            setting,
+        )
+    found = compute_baselines(
+        prepared.swarm, nb.neighbour_count, splits, baselines, unlocalised, on_baseline
+    )
     auc = {label: roc_auc(fpr, tpr) for label, (fpr, tpr, _) in roc.items()}
     return SweepResult(summary, roc, auc, found, seconds)
 
@@ -795,8 +836,12 @@ def check_grid(grid: Grid, n_train: int) -> None:
     if q.size == 0 or not np.all((q >= 0) & (q <= 1)):
         raise ExperimentError("grid.q", q, "every value must lie in [0, 1]")
     if k.max() > n_train:
-        raise ExperimentError("grid.k", k, f"k = {k.max()} is larger than the training set "
-                              f"({n_train} configurations after the test set)")  # fmt: skip
+        raise ExperimentError(
+            "grid.k",
+            k,
+            f"k = {k.max()} is larger than the training set "
+            f"({n_train} configurations after the test set)",
+        )
 
 
 def grid_from_ranges(k: str, alpha: str, beta: str | None, q: str, paired: bool = False) -> Grid:
@@ -829,10 +874,19 @@ def check_sweep(
     check_grid(grid, swarm.n_configs - test_size)
     points = int(np.prod(grid.shape))
     estimate = limits.sweep_bytes(
-        swarm.n_configs, swarm.n_robots, iterations, test_size, min(options.chunk, test_size),
-        prepared.history.x.dtype.itemsize, grid.shape, max(len(grid.alpha), len(grid.beta)),
+        swarm.n_configs,
+        swarm.n_robots,
+        iterations,
+        test_size,
+        min(options.chunk, test_size),
+        prepared.history.x.dtype.itemsize,
+        grid.shape,
+        max(len(grid.alpha), len(grid.beta)),
         max(groups.total_onehot.shape[1], groups.partial_onehot.shape[1]),
         points if detail.records else 0,
-    )  # fmt: skip
-    check_memory(f"over the grid {'x'.join(map(str, grid.shape))}, the sweep", estimate,
-                 {"iterations": iterations, "test_size": test_size})  # fmt: skip
+    )
+    check_memory(
+        f"over the grid {'x'.join(map(str, grid.shape))}, the sweep",
+        estimate,
+        {"iterations": iterations, "test_size": test_size},
+    )

@@ -99,11 +99,17 @@ class Candidate(NamedTuple):
 
     def as_json(self, grid: str | None = None) -> dict:
         if self.surrogate_first_last is not None:
-            return {"values": self.values,
-                    "surrogate_objective_first_last": self.surrogate_first_last,
-                    "heldout": self.heldout}  # fmt: skip
-        return {"values": self.values, "tuning_splits": self.tuning_splits,
-                "heldout": self.heldout, "grid": grid}  # fmt: skip
+            return {
+                "values": self.values,
+                "surrogate_objective_first_last": self.surrogate_first_last,
+                "heldout": self.heldout,
+            }
+        return {
+            "values": self.values,
+            "tuning_splits": self.tuning_splits,
+            "heldout": self.heldout,
+            "grid": grid,
+        }
 
 
 class HeldOutTuning(NamedTuple):
@@ -195,8 +201,9 @@ def tuning_counts(prepared: Prepared, k: int, splits, options: SearchOptions, on
     job_split = np.repeat(np.arange(iterations), test_size)
     jobs = Jobs(swarm.targets[rows], job_split, splits.train_mask)
     chunk = min(options.chunk, len(rows))
-    hits, valid = counts_for_jobs(history, prepared.neighbours, jobs, k,
-                                  options._replace(chunk=chunk), on_chunk)  # fmt: skip
+    hits, valid = counts_for_jobs(
+        history, prepared.neighbours, jobs, k, options._replace(chunk=chunk), on_chunk
+    )
     dtype = history.x.dtype
     weights = jax.vmap(lambda mask: training_weights(history, mask, dtype))(splits.train_mask)
     return TuningCounts(
@@ -217,12 +224,19 @@ class _Scorer(NamedTuple):
     options: SearchOptions
 
     def __call__(self, alpha, beta, q) -> dict:
-        prediction = predict_plan(self.prepared.history, self.prepared.neighbours,
-                                  self.heldout.targets, Setting(self.k, alpha, beta, q),
-                                  self.options._replace(devices=None))  # fmt: skip
-        return metric_block(prediction.decision[None], self.heldout.converged[None],
-                            self.heldout.assigned[None],
-                            self.prepared.neighbourhoods.neighbour_count)  # fmt: skip
+        prediction = predict_plan(
+            self.prepared.history,
+            self.prepared.neighbours,
+            self.heldout.targets,
+            Setting(self.k, alpha, beta, q),
+            self.options._replace(devices=None),
+        )
+        return metric_block(
+            prediction.decision[None],
+            self.heldout.converged[None],
+            self.heldout.assigned[None],
+            self.prepared.neighbourhoods.neighbour_count,
+        )
 
 
 def _optax_candidate(counts, prepared: Prepared, config: TuneConfig, score: _Scorer):
@@ -236,15 +250,26 @@ def _optax_candidate(counts, prepared: Prepared, config: TuneConfig, score: _Sco
     group = jnp.asarray(neighbour_group(nb.neighbour_count), jnp.int32)
     corrector = np.asarray(robot_corrector(config.kind, params, prepared.neighbours.total, group))
     q = float(jax.nn.sigmoid(params["logit_q"]))
-    return Candidate(describe(config.kind, params, nb.neighbour_count),
-                     score(corrector, corrector, q), [history[0], history[-1]])  # fmt: skip
+    return Candidate(
+        describe(config.kind, params, nb.neighbour_count),
+        score(corrector, corrector, q),
+        [history[0], history[-1]],
+    )
 
 
 def _grid_candidate(prepared, splits, grid, config: TuneConfig, score, options, on_chunk):
     nb = prepared.neighbourhoods
     groups = make_groups(nb.neighbour_count, nb.total)
-    counts = sweep_counts(prepared.history, prepared.neighbours, groups, prepared.swarm, splits,
-                          grid, options, on_chunk)  # fmt: skip
+    counts = sweep_counts(
+        prepared.history,
+        prepared.neighbours,
+        groups,
+        prepared.swarm,
+        splits,
+        grid,
+        options,
+        on_chunk,
+    )
     summary = sweep_summary(counts, grid, groups, config.tpr_floor, records=False)
     key = {"balanced_accuracy_at_tpr": "balanced_accuracy_at_tpr_floor"}.get(
         config.objective, config.objective
@@ -255,8 +280,11 @@ def _grid_candidate(prepared, splits, grid, config: TuneConfig, score, options, 
             f"no grid point meets the objective {config.objective} on the tuning splits"
         )
     values = {"alpha": best["alpha"], "beta": best["beta"], "q": best["q"]}
-    return Candidate(values, score(best["alpha"], best["beta"], best["q"]),
-                     tuning_splits=best["metrics"]["pooled"])  # fmt: skip
+    return Candidate(
+        values,
+        score(best["alpha"], best["beta"], best["q"]),
+        tuning_splits=best["metrics"]["pooled"],
+    )
 
 
 class Progress(NamedTuple):
@@ -287,15 +315,18 @@ def heldout_tuning(
     tuning = swarm.rows(np.setdiff1d(np.arange(swarm.n_configs), held))
     prepared = prepare(tuning)
     _check_memory(prepared, protocol, options)
-    splits = make_splits(split_keys(protocol.seed, protocol.iterations), tuning.n_configs,
-                         protocol.test_size)  # fmt: skip
+    splits = make_splits(
+        split_keys(protocol.seed, protocol.iterations), tuning.n_configs, protocol.test_size
+    )
     counts = tuning_counts(prepared, k, splits, options, progress.search)
     score = _Scorer(prepared, swarm.rows(held), k, options)
     tuned = _optax_candidate(counts, prepared, config, score)
     abq = None
     if config.kind != "abq":
         abq = _optax_candidate(counts, prepared, config._replace(kind="abq"), score)
-    best = _grid_candidate(prepared, splits, comparison.grid(k), config, score, options,
-                           progress.grid)  # fmt: skip
-    return HeldOutTuning(k, config, int(size), int(tuning.n_configs), tuned, abq, best,
-                         comparison.describe())  # fmt: skip
+    best = _grid_candidate(
+        prepared, splits, comparison.grid(k), config, score, options, progress.grid
+    )
+    return HeldOutTuning(
+        k, config, int(size), int(tuning.n_configs), tuned, abq, best, comparison.describe()
+    )

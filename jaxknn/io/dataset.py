@@ -337,9 +337,11 @@ def _check_link(file: Path, handle: h5py.File, name: str) -> None:
     link = handle.get(name, getlink=True)
     if isinstance(link, h5py.ExternalLink):
         raise DatasetError(
-            file, where, f"an external link to {link.filename}:{link.path} (the format is one "
-            "self-contained file)"
-        )  # fmt: skip
+            file,
+            where,
+            f"an external link to {link.filename}:{link.path} (the format is one "
+            "self-contained file)",
+        )
     if not isinstance(link, (h5py.SoftLink, h5py.HardLink)):
         raise DatasetError(file, where, f"a link of an unknown kind ({type(link).__name__})")
     try:
@@ -356,9 +358,10 @@ def _check_link(file: Path, handle: h5py.File, name: str) -> None:
             )
         if node.external:
             raise DatasetError(
-                file, where, "raw data stored in external files (the format is one "
-                "self-contained file)"
-            )  # fmt: skip
+                file,
+                where,
+                "raw data stored in external files (the format is one self-contained file)",
+            )
 
 
 def _read_open(file: Path, handle: h5py.File, require_labels: bool) -> Swarm:

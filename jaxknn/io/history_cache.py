@@ -106,8 +106,15 @@ def cache_folder() -> tuple[Path | None, bool]:
 def file_key(path: Path) -> str:
     """The file's identity: its resolved path, device, inode, size and both timestamps."""
     info = os.stat(path)
-    parts = (os.path.realpath(path), info.st_dev, info.st_ino, info.st_size,
-             info.st_mtime_ns, info.st_ctime_ns, CACHE_VERSION)  # fmt: skip
+    parts = (
+        os.path.realpath(path),
+        info.st_dev,
+        info.st_ino,
+        info.st_size,
+        info.st_mtime_ns,
+        info.st_ctime_ns,
+        CACHE_VERSION,
+    )
     return hashlib.sha256(repr(parts).encode()).hexdigest()[:32]
 
 
@@ -119,8 +126,12 @@ def _load(entry: Path) -> RobotMajor | None:
         return None
     for message in meta.get("warnings", []):
         warnings.warn(message, stacklevel=3)
-    return RobotMajor(pitch_mm=meta["pitch_mm"], alpha_arm_mm=meta["alpha_arm_mm"],
-                      beta_arm_mm=meta["beta_arm_mm"], **arrays)  # fmt: skip
+    return RobotMajor(
+        pitch_mm=meta["pitch_mm"],
+        alpha_arm_mm=meta["alpha_arm_mm"],
+        beta_arm_mm=meta["beta_arm_mm"],
+        **arrays,
+    )
 
 
 def _store(folder: Path, key: str, history: RobotMajor, messages: list[str]) -> None:
@@ -138,8 +149,9 @@ def _store(folder: Path, key: str, history: RobotMajor, messages: list[str]) -> 
     except OSError:  # a full disk, or another process stored the same key first
         shutil.rmtree(scratch, ignore_errors=True)
         return
-    entries = sorted((p for p in folder.iterdir() if not p.name.startswith(".")),
-                     key=lambda p: p.stat().st_mtime)  # fmt: skip
+    entries = sorted(
+        (p for p in folder.iterdir() if not p.name.startswith(".")), key=lambda p: p.stat().st_mtime
+    )
     for old in entries[:-MAX_ENTRIES]:
         shutil.rmtree(old, ignore_errors=True)
 

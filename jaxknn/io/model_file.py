@@ -154,8 +154,9 @@ def _read_spec(file: Path, handle: h5py.File) -> ModelSpec:
             raise DatasetError(file, f"/{group}", "feature names differ from this jaxknn's")
     slots, width, rounds = (_integer(file, attrs, n) for n in ("slots", "width", "rounds"))
     if not (1 <= slots <= 18 and 1 <= width <= 4096 and 0 <= rounds <= 16):
-        raise DatasetError(file, "/", f"impossible model (slots {slots}, width {width}, "
-                           f"rounds {rounds})")  # fmt: skip
+        raise DatasetError(
+            file, "/", f"impossible model (slots {slots}, width {width}, rounds {rounds})"
+        )
     return ModelSpec(len(NODE_FEATURES), len(EDGE_FEATURES), slots, width, rounds)
 
 

@@ -113,10 +113,14 @@ class SwarmWriter:
         handle = h5py.File(partial, "w")
         try:
             swarm = Swarm(
-                np.zeros((0, n, 2), np.float32), np.asarray(header.centers, np.float64),
-                header.pitch_mm, header.alpha_arm_mm, header.beta_arm_mm,
-                generator=header.generator, seed=header.seed,
-            )  # fmt: skip
+                np.zeros((0, n, 2), np.float32),
+                np.asarray(header.centers, np.float64),
+                header.pitch_mm,
+                header.alpha_arm_mm,
+                header.beta_arm_mm,
+                generator=header.generator,
+                seed=header.seed,
+            )
             extra = {"command": header.command, _ARGUMENTS: _arguments_json(header.arguments)}
             write_header(handle, swarm, extra)
             for name, dtype, tail in _DATASETS.values():

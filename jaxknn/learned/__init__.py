@@ -28,10 +28,26 @@ from jaxknn.learned.train import gamma as predict
 from jaxknn.predict import Prediction, Predictor
 
 __all__ = [
-    "EDGE_FEATURES", "NODE_FEATURES", "Calibration", "Configurations", "Features", "ModelSpec",
-    "SwarmGraph", "TrainConfig", "Trained", "apply", "features", "fit", "graph_of", "init",
-    "learned_predictor", "predict", "predict_swarm", "swarm_graph", "train",
-]  # fmt: skip
+    "EDGE_FEATURES",
+    "NODE_FEATURES",
+    "Calibration",
+    "Configurations",
+    "Features",
+    "ModelSpec",
+    "SwarmGraph",
+    "TrainConfig",
+    "Trained",
+    "apply",
+    "features",
+    "fit",
+    "graph_of",
+    "init",
+    "learned_predictor",
+    "predict",
+    "predict_swarm",
+    "swarm_graph",
+    "train",
+]
 
 
 def graph_of(swarm, slots: int = 6) -> SwarmGraph:
@@ -41,8 +57,9 @@ def graph_of(swarm, slots: int = 6) -> SwarmGraph:
 
 def configurations(swarm) -> Configurations:
     """A swarm's arrays as the trainer's configurations."""
-    return Configurations(swarm.targets, swarm.parity, swarm.priority, swarm.assigned,
-                          swarm.converged)  # fmt: skip
+    return Configurations(
+        swarm.targets, swarm.parity, swarm.priority, swarm.assigned, swarm.converged
+    )
 
 
 def fit(swarm, seed: int = 0, config: TrainConfig | None = None, on_check=None) -> Trained:

@@ -57,16 +57,51 @@ from jaxknn import kinematics
 from jaxknn.layout import TOTAL_NEIGHBOUR_COUNT, neighbourhoods
 
 NODE_FEATURES = (
-    "target_x", "target_y", "target_r", "sin_a", "cos_a", "sin_b", "cos_b", "travel_a",
-    "travel_b", "elbow_x", "elbow_y", "mid_x", "mid_y", "parity", "priority", "assigned",
-    "ring_count", "reach_count",
-)  # fmt: skip
+    "target_x",
+    "target_y",
+    "target_r",
+    "sin_a",
+    "cos_a",
+    "sin_b",
+    "cos_b",
+    "travel_a",
+    "travel_b",
+    "elbow_x",
+    "elbow_y",
+    "mid_x",
+    "mid_y",
+    "parity",
+    "priority",
+    "assigned",
+    "ring_count",
+    "reach_count",
+)
 EDGE_FEATURES = (
-    "offset_x", "offset_y", "offset_r", "other_target_x", "other_target_y", "target_gap_x",
-    "target_gap_y", "target_gap_r", "tip_tip", "tip_mid", "mid_tip", "mid_mid", "elbow_tip",
-    "tip_elbow", "arm_arm", "arm_tip", "tip_arm", "start_gap", "other_start_gap",
-    "priority_gap", "other_assigned", "other_parity", "other_travel_a", "other_travel_b",
-)  # fmt: skip
+    "offset_x",
+    "offset_y",
+    "offset_r",
+    "other_target_x",
+    "other_target_y",
+    "target_gap_x",
+    "target_gap_y",
+    "target_gap_r",
+    "tip_tip",
+    "tip_mid",
+    "mid_tip",
+    "mid_mid",
+    "elbow_tip",
+    "tip_elbow",
+    "arm_arm",
+    "arm_tip",
+    "tip_arm",
+    "start_gap",
+    "other_start_gap",
+    "priority_gap",
+    "other_assigned",
+    "other_parity",
+    "other_travel_a",
+    "other_travel_b",
+)
 FEATURE_VERSION = 1
 REACH_RING_SLOTS = 18  # robots within the interaction radius on a lattice (three rings)
 
@@ -211,14 +246,17 @@ def node_features(graph: SwarmGraph, pose: Pose, targets, parity, priority, assi
     reach = graph.l1 + graph.l2
     rel = (targets - graph.centers) / reach
     columns = [
-        rel, _norm(rel),
+        rel,
+        _norm(rel),
         jnp.stack([jnp.sin(pose.a), jnp.cos(pose.a), jnp.sin(pose.b), jnp.cos(pose.b)], -1),
         jnp.stack([jnp.abs(pose.a), jnp.abs(pose.b)], -1) / jnp.pi,
-        (pose.elbow - graph.centers) / reach, (pose.mid - graph.centers) / reach,
+        (pose.elbow - graph.centers) / reach,
+        (pose.mid - graph.centers) / reach,
         jnp.stack([parity, (priority - 1) / 3.0, assigned], -1).astype(rel.dtype),
-        jnp.stack([graph.ring_count / TOTAL_NEIGHBOUR_COUNT, graph.reach_count / REACH_RING_SLOTS],
-                  -1).astype(rel.dtype),
-    ]  # fmt: skip
+        jnp.stack(
+            [graph.ring_count / TOTAL_NEIGHBOUR_COUNT, graph.reach_count / REACH_RING_SLOTS], -1
+        ).astype(rel.dtype),
+    ]
     return jnp.concatenate(columns, axis=-1)
 
 
@@ -241,11 +279,15 @@ def edge_features(graph: SwarmGraph, pose: Pose, targets, parity, priority, assi
     folded = kinematics.folded_tip(graph.centers, graph.l1, graph.l2)
     arm_i, arm_j = (mine(pose.elbow), mine(pose.tip)), (other(pose.elbow), other(pose.tip))
     pairs = [
-        (mine(pose.tip), other(pose.tip)), (mine(pose.tip), other(pose.mid)),
-        (mine(pose.mid), other(pose.tip)), (mine(pose.mid), other(pose.mid)),
-        (mine(pose.elbow), other(pose.tip)), (mine(pose.tip), other(pose.elbow)),
-        (other(targets), mine(folded)), (mine(targets), other(folded)),
-    ]  # fmt: skip
+        (mine(pose.tip), other(pose.tip)),
+        (mine(pose.tip), other(pose.mid)),
+        (mine(pose.mid), other(pose.tip)),
+        (mine(pose.mid), other(pose.mid)),
+        (mine(pose.elbow), other(pose.tip)),
+        (mine(pose.tip), other(pose.elbow)),
+        (other(targets), mine(folded)),
+        (mine(targets), other(folded)),
+    ]
     distances = [dist(u, v) for u, v in pairs]
     arms = [
         segment_distance(*arm_i, *arm_j),
@@ -263,8 +305,15 @@ def edge_features(graph: SwarmGraph, pose: Pose, targets, parity, priority, assi
         ],
         -1,
     ).astype(offset.dtype)
-    columns = [offset, _norm(offset), (other(targets) - mine(graph.centers)) / reach, gap,
-               _norm(gap), scalars, flags]  # fmt: skip
+    columns = [
+        offset,
+        _norm(offset),
+        (other(targets) - mine(graph.centers)) / reach,
+        gap,
+        _norm(gap),
+        scalars,
+        flags,
+    ]
     return jnp.where(graph.mask[..., None], jnp.concatenate(columns, -1), 0.0)
 
 

@@ -212,8 +212,9 @@ def train(
     rate = float(np.sum(train_data.converged & counted) / max(np.sum(counted), 1))
     if not 0.0 < rate < 1.0:
         raise ValueError(f"the training rows hold one class only (convergence rate {rate:.3f})")
-    spec = ModelSpec(len(NODE_FEATURES), len(EDGE_FEATURES), config.slots, config.width,
-                     config.rounds)  # fmt: skip
+    spec = ModelSpec(
+        len(NODE_FEATURES), len(EDGE_FEATURES), config.slots, config.width, config.rounds
+    )
     key = jax.random.key(seed)
     sample = features(graph, *train_data.rows(slice(0, 256))[:4])
     params = with_scaling(init(jax.random.fold_in(key, 0), spec), sample)

@@ -270,15 +270,29 @@ def _sequential(
 
 
 def _synchronous(
-    targets, centers, l1, l2, priority, parity, assigned, priority_layer: bool, *,
-    precision: Precision, **options,
-) -> SimulationResult:  # fmt: skip
+    targets,
+    centers,
+    l1,
+    l2,
+    priority,
+    parity,
+    assigned,
+    priority_layer: bool,
+    *,
+    precision: Precision,
+    **options,
+) -> SimulationResult:
     """The synchronous order (``jaxknn.simulator.synchronous``), also the run without the layer."""
     if precision != "float32":
         raise ValueError("precision='float64' needs order='sequential' with the priority layer")
     inputs, centers_np = prepare_inputs(targets, centers, priority, parity, assigned)
     nbr, nmask = interaction_slots(centers_np, neighbour_radius(l1, l2))
     return simulate_synchronous(
-        nbr, nmask, inputs, l1=float(l1), l2=float(l2), priority_layer=bool(priority_layer),
+        nbr,
+        nmask,
+        inputs,
+        l1=float(l1),
+        l2=float(l2),
+        priority_layer=bool(priority_layer),
         **options,
-    )  # fmt: skip
+    )

@@ -181,10 +181,16 @@ def _labelled_rows(tg, par, pri, asg, centers, l1, l2, batch: int, **options) ->
         outs.append(jax.tree_util.tree_map(lambda x, k=s1 - s0: np.asarray(x)[:k], r))
     res = SimulationResult(*(np.concatenate(parts) for parts in zip(*outs, strict=True)))
     return SwarmRows(
-        targets=tg, converged=res.converged, parity=par, priority=pri, assigned=asg,
-        steps_to_converge=res.steps_to_converge, final_angles=res.final_angles,
-        min_distance=res.min_distance, guard_hits=res.guard_hits,
-    )  # fmt: skip
+        targets=tg,
+        converged=res.converged,
+        parity=par,
+        priority=pri,
+        assigned=asg,
+        steps_to_converge=res.steps_to_converge,
+        final_angles=res.final_angles,
+        min_distance=res.min_distance,
+        guard_hits=res.guard_hits,
+    )
 
 
 def simulate_to_file(

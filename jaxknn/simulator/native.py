@@ -38,9 +38,27 @@ def _entry() -> ctypes._CFuncPtr:
     function = native.load(native.SEQUENTIAL_SOURCE).jaxknn_sequential_f64
     c_int, c_double = ctypes.c_int, ctypes.c_double
     function.argtypes = [
-        c_int, c_int, c_int, _I32, _I32, _F64, _F64, _I32, _I32, _U8,
-        c_double, c_double, c_int, c_int, c_int, _U8, _F64, _I32, _F64, _I32,
-    ]  # fmt: skip
+        c_int,
+        c_int,
+        c_int,
+        _I32,
+        _I32,
+        _F64,
+        _F64,
+        _I32,
+        _I32,
+        _U8,
+        c_double,
+        c_double,
+        c_int,
+        c_int,
+        c_int,
+        _U8,
+        _F64,
+        _I32,
+        _F64,
+        _I32,
+    ]
     function.restype = c_int
     return function
 
@@ -112,11 +130,28 @@ def simulate_native(
     if workers < 1:
         raise ValueError(f"threads must be >= 1, got {threads}")
     out = SimulationResult(
-        np.zeros((B, n), np.uint8), np.zeros((B, n, 2)), np.zeros((B, n), np.int32),
-        np.zeros(B), np.zeros(B, np.int32),
-    )  # fmt: skip
+        np.zeros((B, n), np.uint8),
+        np.zeros((B, n, 2)),
+        np.zeros((B, n), np.int32),
+        np.zeros(B),
+        np.zeros(B, np.int32),
+    )
     _entry()(
-        B, n, nbr.shape[1], np.ascontiguousarray(nbr, np.int32), count, c, tg, pri, par, asg,
-        l1, l2, int(n_steps), int(bool(symmetric_dead_band)), workers, *out,
-    )  # fmt: skip
+        B,
+        n,
+        nbr.shape[1],
+        np.ascontiguousarray(nbr, np.int32),
+        count,
+        c,
+        tg,
+        pri,
+        par,
+        asg,
+        l1,
+        l2,
+        int(n_steps),
+        int(bool(symmetric_dead_band)),
+        workers,
+        *out,
+    )
     return out._replace(converged=out.converged.view(bool))
