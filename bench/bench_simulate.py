@@ -41,7 +41,7 @@ def runner(engine: str, layer: bool, threads: int | None):
             raise SystemExit("the native engine runs with the priority layer only")
         return lambda tg, c: simulate_native(tg, c, L1, L2, threads=threads)
     order, _, precision = engine.partition("-")
-    kw = dict(priority_layer=layer, order=order, precision=precision or "float32")
+    kw = dict(priority_layer=layer, order=order, precision=precision or "float32", engine="jax")
     return lambda tg, c: sim.simulate_batch(tg, c, L1, L2, **kw)
 
 

@@ -37,13 +37,16 @@ SETS = {"114": "moons114_original_50.h5", "487": "moons487_original_36.h5"}
 def run(swarm: dataset.Swarm, targets: np.ndarray, order: str) -> tuple[np.ndarray, float]:
     """Our labels ``(B, n)`` for ``targets`` and the seconds they took (compilation included).
 
-    ``order`` is ``sequential``, ``synchronous``, ``sequential-float64`` or ``native``."""
+    ``order`` is ``sequential`` (JAX, float32), ``synchronous``, ``sequential-float64`` (JAX)
+    or ``native`` (C++, float64: the default engine of ``jaxknn simulate``)."""
     t0 = time.perf_counter()
     geometry = (swarm.centers, swarm.alpha_arm_mm, swarm.beta_arm_mm)
     if order == "native":
         result = simulate_native(targets, *geometry)
     elif order == "sequential-float64":
         result = seq.simulate_sequential(targets, *geometry, precision="float64")
+    elif order == "sequential":  # the JAX engine in float32 (the default before 0.3.0)
+        result = sim.simulate_batch(targets, *geometry, order=order, precision="float32")
     else:
         result = sim.simulate_batch(targets, *geometry, order=order)
     labels = np.asarray(result.converged)
