@@ -15,12 +15,12 @@ import warnings
 from collections.abc import Sequence
 from typing import Any
 
-from jaxknn import limits
+from jaxknn import limits, runtime
 from jaxknn.cli.parser import EXIT_USAGE, UsageError, build_parser
 from jaxknn.io import guard
 
 __all__ = ["EXIT_USAGE", "UsageError", "build_parser", "main"]
-PARALLEL_COMMANDS = ("evaluate", "predict", "sweep", "tune")
+PARALLEL_COMMANDS = ("evaluate", "predict", "sweep", "tune")  # a CPU's cores as devices
 
 
 def _handler(command: str):
@@ -49,35 +49,6 @@ def flag_namer(args: argparse.Namespace):
     return name
 
 
-def use_every_core(argv: Sequence[str]) -> None:
-    """Expose each CPU core as a host device for the predictor's commands (test configurations
-    are split over devices, see jaxknn.parallel), unless JAX is already running or the user set
-    the device count. The simulator keeps one device (its batch is one program)."""
-    if "jax" in sys.modules or not any(command in argv for command in PARALLEL_COMMANDS):
-        return
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_force_host_platform_device_count" not in flags:
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-        count = f"--xla_force_host_platform_device_count={max(1, cores or 1)}"
-        os.environ["XLA_FLAGS"] = f"{flags} {count}".strip()
-
-
-def use_compilation_cache() -> None:
-    """JAX's persistent compilation cache, on by default in a user cache folder
-    (``$JAXKNN_COMPILATION_CACHE``, or ``$XDG_CACHE_HOME/jaxknn/xla``, or ``~/.cache/jaxknn/xla``;
-    ``JAXKNN_COMPILATION_CACHE=off`` disables it), so repeated commands skip compilation."""
-    import jax
-
-    folder = os.environ.get("JAXKNN_COMPILATION_CACHE")
-    if folder == "off" or jax.config.jax_compilation_cache_dir:
-        return
-    if folder is None:
-        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-        folder = os.path.join(base, "jaxknn", "xla")
-    jax.config.update("jax_compilation_cache_dir", folder)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-
-
 def _one_line_warning(command: str):
     """A ``warnings.formatwarning`` of one line: ``jaxknn CMD: warning: message`` (formatting
     only, so whoever records warnings still gets them)."""
@@ -88,9 +59,12 @@ def _one_line_warning(command: str):
     return format_warning
 
 
-def _error_line(error: BaseException) -> str:
-    """One line for an error: the path an OS error names (no ``file:``), no line breaks."""
-    text = str(error)
+def _error_line(error: Exception, args: argparse.Namespace) -> str:
+    """One line for an error: a parameter of an experiment named by its flag, the path an OS
+    error names (no ``file:``), no line breaks."""
+    from jaxknn.experiments.checks import ExperimentError
+
+    text = error.render(flag_namer(args)) if isinstance(error, ExperimentError) else str(error)
     if isinstance(error, OSError) and error.strerror:
         text = error.strerror
         if error.filename:
@@ -110,7 +84,7 @@ def _run(args: argparse.Namespace) -> None:
     if args.json is not None:
         from jaxknn.report.json_file import provenance, write_json
 
-        arguments = {k: v for k, v in vars(args).items() if k not in ("handler", "argv_text")}
+        arguments = {k: v for k, v in vars(args).items() if k != "argv_text"}
         block = provenance(args.command, arguments, getattr(args, "seed", None), output.datasets)
         document = {"provenance": block, **output.payload}
         try:
@@ -120,11 +94,12 @@ def _run(args: argparse.Namespace) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    use_every_core(list(sys.argv[1:] if argv is None else argv))
-    parser = build_parser(__doc__.splitlines()[0])
+    argv_text = list(sys.argv[1:] if argv is None else argv)
+    if any(command in argv_text for command in PARALLEL_COMMANDS):
+        runtime.use_every_core()  # the simulator keeps one device (its batch is one program)
     try:
-        args = parser.parse_args(argv)
-        args.argv_text = list(sys.argv[1:] if argv is None else argv)
+        args = build_parser(__doc__.splitlines()[0]).parse_args(argv)
+        args.argv_text = argv_text
     except SystemExit as exit_:  # usage errors (one line, code 2), --help, --version
         return int(exit_.code or 0)
     default_format = warnings.formatwarning
@@ -143,30 +118,24 @@ def _main(args: argparse.Namespace) -> int:
 
     limits.set_limit(getattr(args, "memory_limit", None))
     if args.command in PARALLEL_COMMANDS:
-        use_compilation_cache()
+        runtime.use_compilation_cache()
     if getattr(args, "float64", False):
         import jax
 
         jax.config.update("jax_enable_x64", True)
-    prefix = f"jaxknn {args.command}: error:"
     refused = (DatasetError, UsageError, GridTooLarge, ExperimentError, limits.ResourceError)
     try:
         _run(args)
-    except refused as error:
-        text = error.render(flag_namer(args)) if isinstance(error, ExperimentError) else str(error)
-        sys.stderr.write(f"{prefix} {' '.join(text.split())}\n")
-        return EXIT_USAGE
-    except OSError as error:  # an output path that cannot be written, a vanished input
-        sys.stderr.write(f"{prefix} {_error_line(error)}\n")
-        return EXIT_USAGE
     except KeyboardInterrupt:
         sys.stderr.write(f"jaxknn {args.command}: interrupted\n")
         return 130
-    except (ArithmeticError, MemoryError, RuntimeError, TypeError, ValueError) as error:
-        if os.environ.get("JAXKNN_DEBUG"):
-            raise
-        name = type(error).__name__
-        sys.stderr.write(f"{prefix} {name}: {_error_line(error)} (JAXKNN_DEBUG=1 for details)\n")
+    except (ArithmeticError, MemoryError, OSError, RuntimeError, TypeError, ValueError) as error:
+        line = _error_line(error, args)  # OS errors: an output path, a vanished input
+        if not isinstance(error, (*refused, OSError)):  # a failure that nothing checked for
+            if os.environ.get("JAXKNN_DEBUG"):
+                raise
+            line = f"{type(error).__name__}: {line} (JAXKNN_DEBUG=1 for details)"
+        sys.stderr.write(f"jaxknn {args.command}: error: {line}\n")
         return EXIT_USAGE
     finally:
         limits.set_limit(None)

@@ -1,17 +1,32 @@
 """The command handlers: each reads its inputs, runs an experiment of :mod:`jaxknn.experiments`
 (which checks its own arguments, see :func:`jaxknn.cli.flag_namer`), renders it
 (:mod:`jaxknn.report`) and returns its JSON payload with the datasets it read (for the
-provenance block)."""
+provenance block). Imported once a command is parsed (``--help`` imports no JAX)."""
 
 from __future__ import annotations
 
-import contextlib
 from pathlib import Path
 from typing import NamedTuple
 
+import jax.numpy as jnp
 import numpy as np
 
 from jaxknn.cli.parser import UsageError
+from jaxknn.experiments.checks import check_same_layout
+from jaxknn.experiments.cv import monte_carlo_splits
+from jaxknn.experiments.evaluate import Progress, evaluate
+from jaxknn.experiments.knn import SearchOptions, predict_plan, prepare
+from jaxknn.experiments.summary import dataset_summary, plan_summary
+from jaxknn.experiments.sweep import SweepDetail, grid_from_ranges, run_sweep
+from jaxknn.experiments.tune import Progress as TuneProgress
+from jaxknn.experiments.tune import Protocol, heldout_tuning
+from jaxknn.io import history_cache
+from jaxknn.io.dataset import default_dataset_path, merge_swarms, read_meta, read_swarm, write_swarm
+from jaxknn.io.sweep_file import write_sweep
+from jaxknn.layout import neighbourhoods
+from jaxknn.predict import Setting
+from jaxknn.report import plots, tables
+from jaxknn.tune import TuneConfig
 
 MAX_JSON_POINTS = 200_000
 GEOMETRY = ("pitch_mm", "alpha_arm_mm", "beta_arm_mm")
@@ -25,8 +40,6 @@ class Output(NamedTuple):
 
 
 def dataset_arg(args) -> Path:
-    from jaxknn.io.dataset import default_dataset_path
-
     return Path(args.data) if args.data is not None else default_dataset_path()
 
 
@@ -34,11 +47,7 @@ def labelled(path: Path, cached: bool = False):
     """(path, labelled swarm); ``cached``: targets and labels only, through
     :mod:`jaxknn.io.history_cache` (a large history read before is not decompressed again)."""
     if cached:
-        from jaxknn.io.history_cache import read_history, to_swarm
-
-        return path, to_swarm(read_history(path))
-    from jaxknn.io.dataset import read_swarm
-
+        return path, history_cache.to_swarm(history_cache.read_history(path))
     return path, read_swarm(path, require_labels=True)
 
 
@@ -48,18 +57,12 @@ def geometry(swarm) -> dict:
 
 def _search(args):
     """(SearchOptions, prepare) of the search flags: the distance, chunk, precision, radius."""
-    import jax.numpy as jnp
-
-    from jaxknn.experiments.knn import SearchOptions, prepare
-
     dtype = jnp.float64 if args.float64 else jnp.float32
     options = SearchOptions(localised=not args.global_distance, chunk=args.chunk)
     return options, lambda swarm: prepare(swarm, args.radius_factor, dtype)
 
 
-def _setting(args):
-    from jaxknn.predict import Setting
-
+def _setting(args) -> Setting:
     return Setting(args.k, args.alpha, args.beta, args.q)
 
 
@@ -68,67 +71,44 @@ def baseline_level(args) -> str:
     return "cheap" if args.no_baselines else args.baselines
 
 
-@contextlib.contextmanager
-def bars(args, total: int, *descriptions: str):
-    """One progress bar per description (nested, as ``with progress(a), progress(b)``)."""
-    from jaxknn.report.tables import progress
-
-    with contextlib.ExitStack() as stack:
-        yield [stack.enter_context(progress(d, total, args.quiet)) for d in descriptions]
-
-
 def cmd_info(args) -> Output:
-    from jaxknn.experiments.summary import dataset_summary
-    from jaxknn.io.dataset import read_meta, read_swarm
-    from jaxknn.layout import neighbourhoods
-    from jaxknn.report.tables import print_info
-
     path = dataset_arg(args)
     swarm = read_swarm(path)
     nb = neighbourhoods(swarm.centers, swarm.pitch_mm, args.radius_factor)
     clearance = read_meta(path, "meta/min_distance", (None,))
     payload = dataset_summary(swarm, nb.neighbour_count, clearance)
-    print_info(path, payload, quiet=args.quiet)
+    tables.print_info(path, payload, quiet=args.quiet)
     return Output({"dataset": payload}, {"data": path})
 
 
 def cmd_evaluate(args) -> Output:
-    from jaxknn.experiments.cv import monte_carlo_splits
-    from jaxknn.experiments.evaluate import Progress, evaluate
-    from jaxknn.report.plots import calibration_plot, write_evaluation_plots
-    from jaxknn.report.tables import print_evaluation
-
     knn_only = args.predictor == "knn" and args.plots is None  # targets and labels suffice
     path, swarm = labelled(dataset_arg(args), cached=knn_only)
-    options, prepare = _search(args)
-    prepared = prepare(swarm)
+    options, prepare_swarm = _search(args)
+    prepared = prepare_swarm(swarm)
     splits = monte_carlo_splits(args.seed, swarm.n_configs, args.iterations, args.test_size)
     names = ("cross-validation", "baseline: global distance")
-    with bars(args, args.iterations * args.test_size, *names) as (tick, baseline):
+    bars = tables.progress_bars(args.iterations * args.test_size, args.quiet, *names)
+    with bars as (tick, baseline):
         found = evaluate(prepared, _setting(args), splits, options=options,
                          baselines=baseline_level(args),
                          progress=Progress(tick, baseline))  # fmt: skip
     payload = {**found.as_json(), "robots": swarm.n_robots, "configurations": swarm.n_configs,
                "seconds": found.knn.seconds}  # fmt: skip
     if args.plots is not None:
-        plots = write_evaluation_plots(args.plots, swarm, found.knn.cv, payload)
-        payload["plots"] = [str(p) for p in plots]
+        written = plots.write_evaluation_plots(args.plots, swarm, found.knn.cv, payload)
+        payload["plots"] = [str(p) for p in written]
     if args.predictor == "learned":
         from jaxknn.cli.learned import evaluate_learned
 
         payload["learned"] = evaluate_learned(args, swarm, splits, prepared.neighbourhoods)
         if args.plots is not None:
-            payload["plots"].append(str(calibration_plot(args.plots, payload)))
-    print_evaluation(path, swarm, payload, quiet=args.quiet)
+            payload["plots"].append(str(plots.calibration_plot(args.plots, payload)))
+    tables.print_evaluation(path, swarm, payload, quiet=args.quiet)
     return Output(payload, {"data": path})
 
 
 def cmd_predict(args) -> Output:
-    from jaxknn.experiments.summary import plan_summary
-    from jaxknn.io.dataset import read_swarm
-    from jaxknn.layout import neighbourhoods
-    from jaxknn.report.tables import plot_prediction, print_prediction
-
     plan_path = Path(args.plan)
     plan = read_swarm(plan_path)
     if args.model is not None:
@@ -142,31 +122,24 @@ def cmd_predict(args) -> Output:
     payload = {"setting": setting, **summary}
     if args.plot is not None:
         label = " (learned model)" if args.model is not None else f", k={args.k}"
-        plot_prediction(args.plot, plan, plan_path, prediction.gamma, label)
-    print_prediction(plan_path, payload, args.min_rate, quiet=args.quiet)
+        tables.plot_prediction(args.plot, plan, plan_path, prediction.gamma, label)
+    tables.print_prediction(plan_path, payload, args.min_rate, quiet=args.quiet)
     return Output(payload, {**source, "plan": plan_path})
 
 
 def _knn_prediction(args, plan):
     """(prediction, setting) of a plan by the k-NN against a history."""
-    from jaxknn.experiments.checks import check_same_layout
-    from jaxknn.experiments.knn import predict_plan
-
     path, swarm = labelled(Path(args.history), cached=True)
     check_same_layout(plan, swarm.centers, geometry(swarm), f"history's ({path})")
-    options, prepare = _search(args)
-    prepared, setting = prepare(swarm), _setting(args)
-    with bars(args, plan.n_configs, "prediction") as (tick,):
+    options, prepare_swarm = _search(args)
+    prepared, setting = prepare_swarm(swarm), _setting(args)
+    with tables.progress("prediction", plan.n_configs, args.quiet) as tick:
         found = predict_plan(prepared.history, prepared.neighbours, plan.targets, setting,
                              options, tick)  # fmt: skip
     return found, setting._asdict()
 
 
 def cmd_sweep(args) -> Output:
-    from jaxknn.experiments.cv import monte_carlo_splits
-    from jaxknn.experiments.sweep import SweepDetail, grid_from_ranges, run_sweep
-    from jaxknn.report.tables import print_sweep, sweep_payload
-
     if args.alpha_equals_beta and args.beta is not None:
         raise UsageError("--alpha-equals-beta sweeps beta with alpha: drop --beta")
     grid = grid_from_ranges(args.k, args.alpha, args.beta, args.q, args.alpha_equals_beta)
@@ -176,57 +149,45 @@ def cmd_sweep(args) -> Output:
                          f"for at most {MAX_JSON_POINTS} (use --out FILE.h5 for larger "
                          "grids)")  # fmt: skip
     path, swarm = labelled(dataset_arg(args))
-    options, prepare = _search(args)
+    options, prepare_swarm = _search(args)
     splits = monte_carlo_splits(args.seed, swarm.n_configs, args.iterations, args.test_size)
     detail = SweepDetail(records=args.json is not None,
                          spread=args.json is not None or args.out is not None)  # fmt: skip
-    with bars(args, args.iterations * args.test_size, "sweep", "baseline: global distance") as (
-        tick, baseline):  # fmt: skip
-        result = run_sweep(prepare(swarm), grid, splits, tpr_floor=args.tpr_floor, detail=detail,
-                           options=options, baselines=baseline_level(args), on_chunk=tick,
-                           on_baseline=baseline)  # fmt: skip
+    names = ("sweep", "baseline: global distance")
+    bars = tables.progress_bars(args.iterations * args.test_size, args.quiet, *names)
+    with bars as (tick, baseline):
+        result = run_sweep(prepare_swarm(swarm), grid, splits, tpr_floor=args.tpr_floor,
+                           detail=detail, options=options, baselines=baseline_level(args),
+                           on_chunk=tick, on_baseline=baseline)  # fmt: skip
     if args.out is not None:
-        from jaxknn.io.sweep_file import write_sweep
-
         write_sweep(args.out, result.summary)
-    plots = []
-    if args.plots is not None:
-        from jaxknn.report.plots import write_sweep_plots
-
-        plots = [str(p) for p in write_sweep_plots(args.plots, result, grid)]
-    payload = sweep_payload(result, points, args.iterations, args.test_size, plots)
-    print_sweep(path, payload, args.tpr_floor, quiet=args.quiet)
+    written = [] if args.plots is None else plots.write_sweep_plots(args.plots, result, grid)
+    payload = tables.sweep_payload(result, points, args.iterations, args.test_size,
+                                   [str(p) for p in written])  # fmt: skip
+    tables.print_sweep(path, payload, args.tpr_floor, quiet=args.quiet)
     return Output(payload, {"data": path})
 
 
 def cmd_tune(args) -> Output:
-    from jaxknn.experiments.tune import Progress, Protocol, heldout_tuning
-    from jaxknn.report.tables import print_tune
-    from jaxknn.tune import TuneConfig
-
     path, swarm = labelled(dataset_arg(args))
-    options, prepare = _search(args)
+    options, prepare_swarm = _search(args)
     config = TuneConfig(args.params, args.objective, args.tpr_floor, args.steps, args.learning_rate)
     protocol = Protocol(args.holdout, args.iterations, args.test_size, args.seed)
     names = ("search", "grid on the tuning splits")
-    with bars(args, args.iterations * args.test_size, *names) as (search, grid):
-        result = heldout_tuning(swarm, args.k, config, protocol, prepare=prepare, options=options,
-                                progress=Progress(search, grid))  # fmt: skip
+    bars = tables.progress_bars(args.iterations * args.test_size, args.quiet, *names)
+    with bars as (search, grid):
+        result = heldout_tuning(swarm, args.k, config, protocol, prepare=prepare_swarm,
+                                options=options, progress=TuneProgress(search, grid))  # fmt: skip
     payload = result.as_json()
-    print_tune(path, payload, quiet=args.quiet)
+    tables.print_tune(path, payload, quiet=args.quiet)
     return Output(payload, {"data": path})
 
 
 def cmd_merge(args) -> Output:
-    from jaxknn.io.dataset import merge_swarms, read_swarm, write_swarm
-    from jaxknn.report.tables import console
-
     paths = [Path(p) for p in args.inputs]
     merged = merge_swarms([read_swarm(p) for p in paths], [str(p) for p in paths])
     write_swarm(args.output, merged)
-    if not args.quiet:
-        console().print(f"merged {len(paths)} files, {merged.n_configs} configurations of "
-                        f"{merged.n_robots} robots → [bold]{args.output}[/]")  # fmt: skip
     payload = {"output": str(args.output), "configurations": merged.n_configs,
                "robots": merged.n_robots}  # fmt: skip
+    tables.print_written(payload, args.quiet, before=f"merged {len(paths)} files, ")
     return Output(payload, {f"input_{i}": p for i, p in enumerate(paths)})

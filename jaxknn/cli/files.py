@@ -11,12 +11,15 @@ import numpy as np
 from jaxknn import limits
 from jaxknn.cli.commands import Output, dataset_arg, labelled
 from jaxknn.cli.parser import UsageError
+from jaxknn.io.dataset import read_meta, read_swarm
+from jaxknn.layout import GEOMETRIES, hex_lattice, read_centers_csv
+from jaxknn.report.figures import image_format, save_as, show_figure
+from jaxknn.report.tables import print_written, progress
+from jaxknn.simulator.controller import PartialFileMismatchError, simulate_to_file
 
 
 def _swarm_centers(spec: str, geometry) -> np.ndarray:
     """``--swarm``: 116, 487, any robot count (a lattice disc), or a CSV file of centres."""
-    from jaxknn.layout import hex_lattice, read_centers_csv
-
     if spec.isdigit():
         count = int(spec)
         if count < 1:
@@ -31,9 +34,6 @@ def _swarm_centers(spec: str, geometry) -> np.ndarray:
 
 def _simulation_inputs(args) -> tuple[dict, dict]:
     """(the keyword arguments of ``simulate_to_file`` for the swarm, the datasets read)."""
-    from jaxknn.io.dataset import read_swarm
-    from jaxknn.layout import GEOMETRIES
-
     if args.plan is not None:
         if args.swarm is not None or args.configs is not None:
             raise UsageError("--plan simulates the plan's own targets: drop --swarm / --configs")
@@ -51,10 +51,6 @@ def _simulation_inputs(args) -> tuple[dict, dict]:
 
 
 def cmd_simulate(args) -> Output:
-    from jaxknn.io.dataset import read_swarm
-    from jaxknn.report.tables import console, progress
-    from jaxknn.simulator.controller import PartialFileMismatchError, simulate_to_file
-
     output = Path(args.output)
     layered_sequential = args.order == "sequential" and not args.no_priority_layer
     if args.precision == "float64" and not layered_sequential:
@@ -81,20 +77,14 @@ def cmd_simulate(args) -> Output:
     seconds = time.perf_counter() - started
     swarm = read_swarm(output, require_labels=True)
     rate = float(swarm.converged[swarm.assigned].mean())
-    if not args.quiet:
-        console().print(
-            f"{swarm.n_configs} configurations of {swarm.n_robots} robots → [bold]"
-            f"{output}[/] ({seconds:.1f} s); convergence rate {100 * rate:.2f} %"
-        )
     payload = {"output": str(output), "configurations": swarm.n_configs,
                "robots": swarm.n_robots, "convergence_rate": rate, "seconds": seconds}  # fmt: skip
+    print_written(payload, args.quiet, after=f" ({seconds:.1f} s); convergence rate "
+                  f"{100 * rate:.2f} %")  # fmt: skip
     return Output(payload, {**datasets, "output": output})
 
 
 def cmd_show(args) -> Output:
-    from jaxknn.io.dataset import read_meta
-    from jaxknn.report.figures import image_format, save_as, show_figure
-
     output = Path(args.output)
     try:
         kind = image_format(output)

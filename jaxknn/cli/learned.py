@@ -5,11 +5,19 @@ from __future__ import annotations
 
 import time
 
+import jax
 import numpy as np
 
 from jaxknn import __version__
 from jaxknn.cli.commands import Output, dataset_arg, geometry, labelled
 from jaxknn.cli.parser import DEFAULT_EPOCHS, UsageError
+from jaxknn.experiments.checks import check_same_layout
+from jaxknn.experiments.evaluate import learned_comparison
+from jaxknn.io.dataset import file_sha256
+from jaxknn.io.model_file import read_model, write_model
+from jaxknn.learned import TrainConfig, learned_predictor, predict_swarm
+from jaxknn.predict import Prediction, Predictor
+from jaxknn.report.tables import print_training, progress, training_payload
 
 __all__ = ["DEFAULT_EPOCHS", "cmd_train", "evaluate_learned", "model_prediction"]
 
@@ -17,10 +25,6 @@ __all__ = ["DEFAULT_EPOCHS", "cmd_train", "evaluate_learned", "model_prediction"
 def _learned(swarm, args, label):
     """The learned predictor over ``swarm`` whose every fit shows a progress bar over epochs,
     needs 2 configurations and refuses one class in one line, named ``label(fit number)``."""
-    from jaxknn.learned import TrainConfig, learned_predictor
-    from jaxknn.predict import Predictor
-    from jaxknn.report.tables import progress
-
     config, fits = TrainConfig(epochs=args.epochs), []
 
     def fit(train_mask):
@@ -40,8 +44,6 @@ def _learned(swarm, args, label):
 
 def evaluate_learned(args, swarm, splits, nb) -> dict:
     """The learned predictor on the k-NN's own splits, in the shared metric layouts."""
-    from jaxknn.experiments.evaluate import learned_comparison
-
     iterations = len(np.asarray(splits.test_rows))
     predictor = _learned(swarm, args, lambda r: f"learned, split {r} of {iterations}")
     found = learned_comparison(predictor, swarm, splits, nb.neighbour_count)
@@ -49,12 +51,6 @@ def evaluate_learned(args, swarm, splits, nb) -> dict:
 
 
 def cmd_train(args) -> Output:
-    import jax
-
-    from jaxknn.io.dataset import file_sha256
-    from jaxknn.io.model_file import write_model
-    from jaxknn.report.tables import print_training, training_payload
-
     path, swarm = labelled(dataset_arg(args))
     started = time.perf_counter()
     trained = _learned(swarm, args, lambda _: "training").fit(np.ones(swarm.n_configs, bool))
@@ -72,11 +68,6 @@ def cmd_train(args) -> Output:
 def model_prediction(args, plan):
     """(prediction, description) of a plan by a model file; another layout or geometry is
     refused in one line."""
-    from jaxknn.experiments.checks import check_same_layout
-    from jaxknn.io.model_file import read_model
-    from jaxknn.learned import predict_swarm
-    from jaxknn.predict import Prediction
-
     model = read_model(args.model)
     check_same_layout(plan, model.centers, model.geometry, f"model's ({args.model})")
     prediction = Prediction(*predict_swarm(model.trained, plan))

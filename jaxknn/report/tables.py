@@ -82,6 +82,13 @@ def progress(
 _BARS: _Bars | None = None
 
 
+@contextlib.contextmanager
+def progress_bars(total: int, quiet: bool, *descriptions: str):
+    """One progress bar per description (nested, as ``with progress(a), progress(b)``)."""
+    with contextlib.ExitStack() as stack:
+        yield [stack.enter_context(progress(d, total, quiet)) for d in descriptions]
+
+
 def _fmt(value: Any, percent: bool = True) -> str:
     if value is None:
         return "—"
@@ -344,6 +351,15 @@ def print_tune(path: Path, payload: dict, quiet: bool) -> None:
             label, shown, *(_fmt(pooled[m]) for m in ("tpr", "tnr", "balanced_accuracy", "f1"))
         )
     console().print(table)
+
+
+def print_written(payload: dict, quiet: bool, before: str = "", after: str = "") -> None:
+    """What ``merge`` and ``simulate`` wrote: its configurations, robots and file."""
+    if not quiet:
+        console().print(
+            f"{before}{payload['configurations']} configurations of "
+            f"{payload['robots']} robots → [bold]{payload['output']}[/]{after}"
+        )
 
 
 def sweep_payload(result, points: int, iterations: int, test_size: int, plots: list) -> dict:

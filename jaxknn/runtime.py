@@ -1,0 +1,34 @@
+"""Process setup for JAX, before it runs: every CPU core as a host device, and the persistent
+compilation cache (the ``jaxknn`` command does both for the predictor's commands)."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+
+def use_every_core() -> None:
+    """Expose each CPU core as a host device (test configurations are split over devices, see
+    :mod:`jaxknn.parallel`), unless JAX is already running or the user set the device count."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "jax" in sys.modules or "xla_force_host_platform_device_count" in flags:
+        return
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    count = f"--xla_force_host_platform_device_count={max(1, cores or 1)}"
+    os.environ["XLA_FLAGS"] = f"{flags} {count}".strip()
+
+
+def use_compilation_cache() -> None:
+    """JAX's persistent compilation cache, on by default in a user cache folder
+    (``$JAXKNN_COMPILATION_CACHE``, or ``$XDG_CACHE_HOME/jaxknn/xla``, or ``~/.cache/jaxknn/xla``;
+    ``JAXKNN_COMPILATION_CACHE=off`` disables it), so repeated commands skip compilation."""
+    import jax
+
+    folder = os.environ.get("JAXKNN_COMPILATION_CACHE")
+    if folder == "off" or jax.config.jax_compilation_cache_dir:
+        return
+    if folder is None:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        folder = os.path.join(base, "jaxknn", "xla")
+    jax.config.update("jax_compilation_cache_dir", folder)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
