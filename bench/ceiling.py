@@ -15,13 +15,11 @@ is simulated ``R`` times, every run with every target moved by an independent di
 Re-projection is radial about the robot's centre ``c``: with ``u = t + d - c``,
 ``t' = c + u · clip(|u|, r₀, r₁) / |u|``, ``(r₀, r₁) = (|l₂ - l₁|, l₁ + l₂)``.
 
-Precision.  ``jaxknn.simulator.controller`` runs in float32 throughout
-(it casts targets and centres to
-float32 itself), so the runs are float32.  The displacements are added in float64 and the
-targets rounded once to float32: at the 487-robot swarm's outermost centres (~300 mm) one
-float32 step is 3e-5 mm = 0.03 µm, well below ε = 1 µm.  The simulator is called on
-fixed-shape batches of ``--batch`` configurations (the last one padded), as
-``simulate_to_file`` does, so the labels do not depend on how runs are grouped.
+Precision.  The runs use the simulator's default, the sequential order in float64 (the
+native engine on a CPU, generator 0.3.0); the plans' targets are float32 (as a dataset stores
+them), the displacements are added in float64 and the perturbed targets stay float64.  The
+simulator is called on fixed-shape batches of ``--batch`` configurations (the last one
+padded), as ``simulate_to_file`` does, so the labels do not depend on how runs are grouped.
 
 For one ε, with labels ``L[m, r, i]`` (1 = converged, the positive class), the assignment mask
 ``A[m, i]`` (only assigned robots count) and ``k[m, i] = Σ_r L[m, r, i]``:
@@ -123,9 +121,10 @@ def simulate_labels(
 ) -> np.ndarray:
     """Converged labels ``(N, n)`` of ``targets (N, n, 2)``, in fixed-shape batches of ``batch``.
 
-    Float32 (the simulator's precision); the last batch is padded with its first row.
+    The simulator's default (sequential order, float64); the last batch is padded with its
+    first row.
     """
-    tg = np.asarray(targets, np.float32)
+    tg = np.asarray(targets, np.float64)
     N, n, _ = tg.shape
     asg = np.ones((N, n), bool) if assigned is None else np.asarray(assigned, bool)
     out = []
@@ -303,7 +302,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         "seed": args.seed,
         "noise": args.noise,
         "ties": "converged" if (args.runs - 1) % 2 == 0 else "none (odd number of voters)",
-        "precision": "float32 simulation (jaxknn.simulator.controller), float64 perturbation",
+        "precision": "float64 simulation (the default engine), float64 perturbation",
         "batch": args.batch,
         "machine": {
             "platform": platform.platform(),
