@@ -292,7 +292,7 @@ def test_the_cache_is_created_private_and_reused_without_a_compiler(monkeypatch,
 def test_sweep_grid_counts_equal_the_xla_grid(dtype):
     """The kernel's Gamma, bins and counts of a sweep equal the XLA path's (robot_probability,
     threshold_bins, segment_sum) integer for integer, on random counts with ties at every q."""
-    from jaxknn.experiments.sweep import _grid_bins, _histogram
+    from jaxknn.experiments.sweep import Grid, RobotCounts, _grid_bins, _histogram
 
     if not native.available():
         pytest.skip("no C++ compiler")
@@ -317,9 +317,9 @@ def test_sweep_grid_counts_equal_the_xla_grid(dtype):
         *(jnp.asarray(a) for a in (correctors, q, grid_k, robots)),
         neighbours.eta, neighbours.mask, jnp.asarray(code), jnp.asarray(real), 2 * groups,
     )  # fmt: skip
-    bins = _grid_bins(jnp.asarray(hits), jnp.asarray(valid), jnp.asarray(weights),
-                      jnp.asarray(robots), jnp.asarray(correctors), jnp.asarray(grid_k),
-                      jnp.asarray(q), neighbours, False)  # fmt: skip
+    counts = RobotCounts(jnp.asarray(hits), jnp.asarray(valid), jnp.asarray(weights), neighbours)
+    grid = Grid(k=jnp.asarray(grid_k), alpha=correctors, beta=correctors, q=jnp.asarray(q))
+    bins = _grid_bins(counts, jnp.asarray(robots), jnp.asarray(correctors), grid, False)
     xla = _histogram(bins, jnp.asarray(code), jnp.asarray(real), len(correctors), groups,
                      len(q))  # fmt: skip
     np.testing.assert_array_equal(np.asarray(kernel).reshape(xla.shape), np.asarray(xla))
