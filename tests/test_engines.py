@@ -16,7 +16,15 @@ L1, L2, PITCH = 8.0, 17.0, 25.26
 SEQUENTIAL = dict(order="sequential", priority_layer=True)
 
 
-def test_auto_takes_native_only_for_the_sequential_float64_order():
+@pytest.fixture
+def native_built():
+    """Skip where the native simulator cannot be built here (no C++ compiler)."""
+    failure = engines._native_failure()
+    if failure is not None:
+        pytest.skip(f"native simulator unavailable: {failure}")
+
+
+def test_auto_takes_native_only_for_the_sequential_float64_order(native_built):
     assert engines.resolve_engine("auto", precision="float64", **SEQUENTIAL) == "native"
     assert engines.resolve_engine("auto", precision="float32", **SEQUENTIAL) == "jax"
     assert (
@@ -50,7 +58,7 @@ def test_auto_falls_back_to_jax_with_a_warning_where_the_build_fails(monkeypatch
         engines.resolve_engine("native", precision="float64", **SEQUENTIAL)
 
 
-def test_default_is_native_float64_and_agrees_with_the_jax_engine():
+def test_default_is_native_float64_and_agrees_with_the_jax_engine(native_built):
     c = hex_lattice(19)
     tg = sim.random_configurations(4, 0, 6, c, L1, L2)
     auto = sim.simulate_batch(tg, c, L1, L2)
@@ -68,7 +76,7 @@ def test_inside_a_user_jit_the_default_is_the_float32_jax_order():
     np.testing.assert_array_equal(np.asarray(traced), np.asarray(eager))
 
 
-def test_the_file_names_its_engine(tmp_path):
+def test_the_file_names_its_engine(tmp_path, native_built):
     c = hex_lattice(7)
     out = sim.simulate_to_file(tmp_path / "a.h5", c, L1, L2, PITCH, n_configs=3, seed=2)
     with h5py.File(out) as f:

@@ -407,6 +407,20 @@ def sweep_counts(
     return _counts_from_histograms(accumulator, groups, data, test_rows)
 
 
+def prepared_sweep_counts(prepared, groups: Groups, splits: Splits, grid: Grid, options, on_chunk):
+    """:func:`sweep_counts` on a prepared history (``experiments.knn.prepare``)."""
+    return sweep_counts(
+        prepared.history,
+        prepared.neighbours,
+        groups,
+        prepared.swarm,
+        splits,
+        grid,
+        options,
+        on_chunk,
+    )
+
+
 def _parts(groups: Groups) -> tuple:
     """(robots, one-hot of their groups) of the total part, then of the partial part."""
     return (
@@ -794,16 +808,7 @@ def run_sweep(
     groups = make_groups(nb.neighbour_count, nb.total)
     check_sweep(prepared, grid, splits, options, detail, groups)
     started = time.perf_counter()
-    counts = sweep_counts(
-        prepared.history,
-        prepared.neighbours,
-        groups,
-        prepared.swarm,
-        splits,
-        grid,
-        options,
-        on_chunk,
-    )
+    counts = prepared_sweep_counts(prepared, groups, splits, grid, options, on_chunk)
     seconds = time.perf_counter() - started
     summary = sweep_summary(counts, grid, groups, tpr_floor, detail.records, detail.spread)
     roc = roc_curves(summary, grid)

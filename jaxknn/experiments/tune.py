@@ -35,7 +35,13 @@ from jaxknn.experiments.knn import (
     counts_for_jobs,
     predict_plan,
 )
-from jaxknn.experiments.sweep import Grid, make_groups, parse_range, sweep_counts, sweep_summary
+from jaxknn.experiments.sweep import (
+    Grid,
+    make_groups,
+    parse_range,
+    prepared_sweep_counts,
+    sweep_summary,
+)
 from jaxknn.metrics import metric_block
 from jaxknn.options import Objective, Parametrisation
 from jaxknn.predict import Setting, training_weights
@@ -260,16 +266,7 @@ def _optax_candidate(counts, prepared: Prepared, config: TuneConfig, score: _Sco
 def _grid_candidate(prepared, splits, grid, config: TuneConfig, score, options, on_chunk):
     nb = prepared.neighbourhoods
     groups = make_groups(nb.neighbour_count, nb.total)
-    counts = sweep_counts(
-        prepared.history,
-        prepared.neighbours,
-        groups,
-        prepared.swarm,
-        splits,
-        grid,
-        options,
-        on_chunk,
-    )
+    counts = prepared_sweep_counts(prepared, groups, splits, grid, options, on_chunk)
     summary = sweep_summary(counts, grid, groups, config.tpr_floor, records=False)
     key = {"balanced_accuracy_at_tpr": "balanced_accuracy_at_tpr_floor"}.get(
         config.objective, config.objective
