@@ -66,10 +66,22 @@ OUTPUTS = {
     "simulate_sequential": "sequential.h5",
 }  # fmt: skip
 IGNORED_KEYS = {"seconds", "provenance", "path", "output", "command"}
-# the generator's version (0.3.0: float64 and the native engine by default) and the resume
-# fingerprint naming it and the engine; the labels of the options pinned here are unchanged
-IGNORED_ATTRIBUTES = {"command", "generator", "simulate_arguments"}
+IGNORED_ATTRIBUTES = {"command"}
+# Generator 0.3.0 (float64 and the native engine by default) names its version and engine in
+# the file: the generator string and the resume fingerprint are compared without them.
+VERSIONED = ("0.2.0", "0.3.0")
+ENGINE_SUFFIX = ", jax engine)"
 ADDED_KEYS = {"auc"}  # the sweep's AUC, once null without --plots, now always there
+
+
+def _unversioned(key: str, value):
+    """An attribute as it compares across generator versions (see :data:`VERSIONED`)."""
+    if key == "generator":
+        return str(value).replace(VERSIONED[1], VERSIONED[0]).replace(ENGINE_SUFFIX, ")")
+    if key == "simulate_arguments":
+        arguments = json.loads(value)
+        return json.dumps({k: v for k, v in arguments.items() if k not in ("generator", "engine")})
+    return value
 
 
 @pytest.fixture
@@ -135,7 +147,7 @@ def file_differences(new: Path, old: Path) -> list[str]:
             for key in set(a[name].attrs) | set(b[name].attrs):
                 if key in IGNORED_ATTRIBUTES:
                     continue
-                u, v = a[name].attrs.get(key), b[name].attrs.get(key)
+                u, v = (_unversioned(key, f[name].attrs.get(key)) for f in (a, b))
                 if not np.array_equal(np.asarray(u), np.asarray(v)):
                     found.append(f"{name}@{key}: {u!r} != {v!r}")
     return found
@@ -164,6 +176,10 @@ def test_comparison_sees_a_changed_number():
     assert differences({"metrics": {"tp": 3, "tpr": 0.5}, "rates": [0.1]}, old)
     assert differences({**old, "auc": 0.7}, {**old, "auc": None}) == []
     assert differences(old, {**old, "auc": 0.7})
+    before = "jaxknn.simulate 0.2.0 (DNF, priority layer on, sequential order)"
+    after = before.replace("0.2.0", "0.3.0")[:-1] + ", jax engine)"
+    assert _unversioned("generator", after) == before
+    assert _unversioned("generator", before[:-1] + ", float64, native engine)") != before
 
 
 def _write(folder: Path) -> None:
