@@ -326,3 +326,43 @@ def test_best_records_without_grid_spread_arrays_are_the_same(tmp_path):
         for part in ("mean", "std"):
             for name, value in record["metrics"][part].items():
                 assert other["metrics"][part][name] == pytest.approx(value, rel=1e-12), name
+
+
+def test_sweep_file_holds_the_summary_arrays_exactly(tmp_path):
+    """Every array of the summary (pooled, mean, std, each group's) reads back from the file
+    equal, NaN where undefined, in the grid's shape; the groups' metrics equal the rates of
+    their own counts (they are computed on one part's grid and broadcast)."""
+    from jaxknn.experiments.cv import make_splits, split_keys
+    from jaxknn.experiments.sweep import Grid, make_groups, sweep_counts, sweep_summary
+    from jaxknn.io.dataset import read_swarm
+    from jaxknn.io.sweep_file import write_sweep
+    from jaxknn.layout import neighbourhoods
+    from jaxknn.metrics import rates
+    from jaxknn.search import history_from_arrays, neighbour_arrays
+
+    data = tmp_path / "d.h5"
+    write_foreign(data)
+    swarm = read_swarm(data)
+    nb = neighbourhoods(swarm.centers, swarm.pitch_mm)
+    history = history_from_arrays(swarm.targets, swarm.converged, swarm.assigned)
+    grid = Grid(np.arange(1, 5), np.array([0.8, 1.0, 1.2]), np.array([0.9, 1.1]),
+                np.array([0.4, 0.6]))  # fmt: skip
+    groups = make_groups(nb.neighbour_count, nb.total)
+    counts = sweep_counts(history, neighbour_arrays(nb), groups, swarm,
+                          make_splits(split_keys(1, 3), 80, 9), grid)  # fmt: skip
+    summary = sweep_summary(counts, grid, groups, 0.8, records=False, spread=True)
+    write_sweep(tmp_path / "s.h5", summary)
+    expected = {f"{part}/{m}": a for part in ("pooled", "mean", "std")
+                for m, a in summary.arrays[part].items()}  # fmt: skip
+    for count, group in summary.by_neighbour_count.items():
+        expected.update({f"by_neighbour_count/{count}/{m}": a for m, a in group.items()})
+        point = (3, 2, 1, 0)
+        tp, fp, tn, fn = (int(group[name][point]) for name in ("tp", "fp", "tn", "fn"))
+        for name, value in rates(tp, fp, tn, fn).items():
+            assert (np.isnan(group[name][point]) if value is None
+                    else group[name][point] == pytest.approx(value, rel=1e-15))  # fmt: skip
+    with h5py.File(tmp_path / "s.h5") as f:
+        assert len(summary.by_neighbour_count) >= 2
+        for name, array in expected.items():
+            assert f[name].shape == grid.shape, name
+            np.testing.assert_array_equal(f[name][()], np.asarray(array), err_msg=name)

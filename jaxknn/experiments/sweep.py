@@ -538,17 +538,18 @@ def _grid_metrics_traced(counts: SweepCounts, grid: Grid, spread: bool) -> dict:
     return {**arrays, "mean": mean, "std": std}
 
 
-def _expand(array: np.ndarray, grid: Grid, corrector_axis: str) -> np.ndarray:
-    """(..., K, C, Q) of one part to the grid's shape (alpha part or beta part)."""
-    if grid.paired:
-        return array
-    if corrector_axis == "alpha":
-        return array[..., :, :, None, :]
-    return array[..., :, None, :, :]
+def _on_grid(array: np.ndarray, grid: Grid, corrector_axis: str) -> np.ndarray:
+    """(K, C, Q) of one part as a read-only view of the grid's shape (alpha or beta part)."""
+    if not grid.paired:
+        array = array[:, :, None, :] if corrector_axis == "alpha" else array[:, None, :, :]
+    return np.broadcast_to(array, grid.shape)
 
 
-def group_confusion(counts: SweepCounts, grid: Grid, groups: Groups) -> dict[str, dict]:
-    """Pooled TP, FP, TN, FN of each neighbour-count group over the grid's shape."""
+def group_metrics(counts: SweepCounts, grid: Grid, groups: Groups) -> dict[str, dict]:
+    """Pooled counts and rates of each neighbour-count group over the grid's shape.
+
+    A group lies in one part, so its metrics depend on (k, its corrector, q) only: they are
+    computed on that (K, C, Q) grid and broadcast (as views) to the whole grid."""
     result = {}
     parts = (
         (
@@ -570,16 +571,15 @@ def group_confusion(counts: SweepCounts, grid: Grid, groups: Groups) -> dict[str
     )
     for axis, tp, fp, positives, negatives, neighbour_counts in parts:
         for g, count in enumerate(neighbour_counts):
-            tp_g = _expand(tp[..., g].sum(axis=0), grid, axis)
-            fp_g = _expand(fp[..., g].sum(axis=0), grid, axis)
-            shape = np.broadcast_shapes(tp_g.shape, grid.shape)
-            tp_g, fp_g = np.broadcast_to(tp_g, shape), np.broadcast_to(fp_g, shape)
-            result[str(count)] = {
+            tp_g, fp_g = tp[..., g].sum(axis=0), fp[..., g].sum(axis=0)  # (K, C, Q)
+            confusion = {
                 "tp": tp_g,
                 "fp": fp_g,
                 "tn": negatives[:, g].sum() - fp_g,
                 "fn": positives[:, g].sum() - tp_g,
             }
+            metrics = {**confusion, **rate_arrays(*(confusion[n] for n in COUNT_NAMES))}
+            result[str(count)] = {name: _on_grid(a, grid, axis) for name, a in metrics.items()}
     return dict(sorted(result.items(), key=lambda item: int(item[0])))
 
 
@@ -688,10 +688,7 @@ def sweep_summary(
     without them a record's mean and std are computed for that point alone."""
     spread = records if spread is None else spread
     arrays = grid_metrics(counts, grid, spread)
-    by_group = {
-        count: {**group, **rate_arrays(group["tp"], group["fp"], group["tn"], group["fn"])}
-        for count, group in group_confusion(counts, grid, groups).items()
-    }
+    by_group = group_metrics(counts, grid, groups)
     made = _Records(counts, grid, _axes(grid), arrays, by_group, _group_sizes(groups), spread)
     pooled = arrays["pooled"]
     floor_ok = np.where(pooled["tpr"] >= tpr_floor, pooled["balanced_accuracy"], np.nan)
