@@ -67,12 +67,18 @@ def history_from_arrays(
 ) -> History:
     """Configuration-major NumPy arrays ``(N, n, 2)``, ``(N, n)`` to a robot-major History
     (converted on the host: no device program to compile)."""
+    return robot_major_history(targets[..., 0].T, targets[..., 1].T, converged.T, assigned.T, dtype)
+
+
+def robot_major_history(x, y, converged, assigned, dtype=jnp.float32) -> History:
+    """Robot-major host arrays ``(n, N)`` (a cached history's, memory-mapped ones too) to a
+    History on the device: copied once, in ``dtype``."""
     dtype = np.dtype(dtype)
     return History(
-        x=jnp.asarray(np.ascontiguousarray(targets[..., 0].T, dtype=dtype)),
-        y=jnp.asarray(np.ascontiguousarray(targets[..., 1].T, dtype=dtype)),
-        converged=jnp.asarray(np.ascontiguousarray(converged.T, dtype=bool)),
-        assigned=jnp.asarray(np.ascontiguousarray(assigned.T, dtype=bool)),
+        x=jnp.asarray(np.ascontiguousarray(x, dtype=dtype)),
+        y=jnp.asarray(np.ascontiguousarray(y, dtype=dtype)),
+        converged=jnp.asarray(np.ascontiguousarray(converged, dtype=bool)),
+        assigned=jnp.asarray(np.ascontiguousarray(assigned, dtype=bool)),
     )
 
 

@@ -3,6 +3,7 @@ composability, deterministic training, model files, planted structure, and the c
 
 from __future__ import annotations
 
+import itertools
 import json
 
 import h5py
@@ -58,6 +59,40 @@ def test_slots_follow_the_lattice_directions():
         np.testing.assert_allclose(centers[index[0, slot]], expected, atol=1e-9)
     edge = int(np.argmax(np.linalg.norm(centers, axis=1)))
     assert 0 < mask[edge, :6].sum() < 6
+
+
+def _slots_by_loop(centers: np.ndarray, pitch: float, radius: float):
+    """slot_neighbours' definition written robot by robot: the nearest-to-ideal neighbour of
+    each (robot, slot), the first index among equally near ones."""
+    index = np.tile(np.arange(len(centers))[:, None], (1, 18))
+    mask, misfit = np.zeros((len(centers), 18), bool), np.full((len(centers), 18), np.inf)
+    for i, j in itertools.permutations(range(len(centers)), 2):
+        offset = centers[j] - centers[i]
+        distance = np.hypot(*offset)
+        if distance >= radius:
+            continue
+        ring = int(
+            np.searchsorted(np.array([1.5, 0.5 * (3**0.5 + 2.0)]) * pitch, distance, "right")
+        )
+        first = (0.0, 30.0, 0.0)[ring]
+        direction = int(np.round((np.degrees(np.arctan2(offset[1], offset[0])) - first) / 60)) % 6
+        ideal = np.radians(first + 60.0 * direction)
+        gap = offset - (1.0, 3**0.5, 2.0)[ring] * pitch * np.array([np.cos(ideal), np.sin(ideal)])
+        if np.hypot(*gap) < misfit[i, 6 * ring + direction]:
+            slot = 6 * ring + direction
+            index[i, slot], mask[i, slot], misfit[i, slot] = j, True, np.hypot(*gap)
+    return index, mask
+
+
+@pytest.mark.parametrize("count, jitter", [(1, 0.0), (19, 0.0), (61, 0.4), (61, 3.0)])
+def test_slots_equal_the_robot_by_robot_definition(count, jitter):
+    centers = hex_lattice(count, PITCH) + jitter * np.random.default_rng(count).normal(
+        size=(count, 2)
+    )
+    index, mask = slot_neighbours(centers, PITCH, 2 * (L1 + L2) + 7.5)
+    expected_index, expected_mask = _slots_by_loop(centers, PITCH, 2 * (L1 + L2) + 7.5)
+    np.testing.assert_array_equal(mask, expected_mask)
+    np.testing.assert_array_equal(index, expected_index)
 
 
 def _rotation(t: float) -> np.ndarray:

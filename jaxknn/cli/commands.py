@@ -15,7 +15,7 @@ from jaxknn.cli.parser import UsageError
 from jaxknn.experiments.checks import check_same_layout
 from jaxknn.experiments.cv import monte_carlo_splits
 from jaxknn.experiments.evaluate import Progress, evaluate
-from jaxknn.experiments.knn import SearchOptions, predict_plan, prepare
+from jaxknn.experiments.knn import SearchOptions, predict_plan, prepare, prepare_robot_major
 from jaxknn.experiments.summary import dataset_summary, plan_summary
 from jaxknn.experiments.sweep import SweepDetail, grid_from_ranges, run_sweep
 from jaxknn.experiments.tune import Progress as TuneProgress
@@ -129,13 +129,14 @@ def cmd_predict(args) -> Output:
 
 def _knn_prediction(args, plan):
     """(prediction, setting) of a plan by the k-NN against a history."""
-    path, swarm = labelled(Path(args.history), cached=True)
-    check_same_layout(plan, swarm.centers, geometry(swarm), f"history's ({path})")
-    options, prepare_swarm = _search(args)
-    prepared, setting = prepare_swarm(swarm), _setting(args)
+    path = Path(args.history)
+    history = history_cache.read_history(path)  # robot-major, as the search reads it
+    check_same_layout(plan, history.centers, geometry(history), f"history's ({path})")
+    options, setting = _search(args)[0], _setting(args)
+    dtype = jnp.float64 if args.float64 else jnp.float32
+    device_history, neighbours = prepare_robot_major(history, args.radius_factor, dtype)
     with tables.progress("prediction", plan.n_configs, args.quiet) as tick:
-        found = predict_plan(prepared.history, prepared.neighbours, plan.targets, setting,
-                             options, tick)  # fmt: skip
+        found = predict_plan(device_history, neighbours, plan.targets, setting, options, tick)
     return found, setting._asdict()
 
 

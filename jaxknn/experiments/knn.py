@@ -28,6 +28,7 @@ from jaxknn.search import (
     history_from_arrays,
     neighbour_arrays,
     over_configurations,
+    robot_major_history,
     search,
 )
 
@@ -47,6 +48,17 @@ def prepare(swarm, radius_factor: float = 1.5, dtype=jnp.float32) -> Prepared:
     nb = neighbourhoods(swarm.centers, swarm.pitch_mm, radius_factor)
     history = history_from_arrays(swarm.targets, swarm.converged, swarm.assigned, dtype)
     return Prepared(swarm, nb, neighbour_arrays(nb), history)
+
+
+def prepare_robot_major(
+    history, radius_factor: float = 1.5, dtype=jnp.float32
+) -> tuple[History, NeighbourArrays]:
+    """The device history and neighbourhood arrays of a robot-major history (a
+    :class:`jaxknn.io.history_cache.RobotMajor`: ``x``, ``y``, ``converged``, ``assigned``
+    (n, N), ``centers``, ``pitch_mm``), with no transposition on the way."""
+    nb = neighbourhoods(history.centers, history.pitch_mm, radius_factor)
+    arrays = (history.x, history.y, history.converged, history.assigned)
+    return robot_major_history(*arrays, dtype), neighbour_arrays(nb)
 
 
 class Fitted(NamedTuple):
@@ -71,10 +83,14 @@ class SearchOptions(NamedTuple):
 DEFAULT_SEARCH = SearchOptions()
 
 
+_training_weights = jax.jit(training_weights, static_argnums=2)
+
+
 def fit(history: History, neighbours: NeighbourArrays, train_mask: jax.Array) -> Fitted:
-    """The weights of the rows of ``train_mask``: all the k-NN learns."""
-    weights = training_weights(history, jnp.asarray(train_mask), history.x.dtype)
-    return Fitted(history, neighbours, weights, jnp.asarray(train_mask))
+    """The weights of the rows of ``train_mask``: all the k-NN learns (one compiled program)."""
+    train_mask = jnp.asarray(train_mask)
+    weights = _training_weights(history, train_mask, history.x.dtype)
+    return Fitted(history, neighbours, weights, train_mask)
 
 
 @partial(jax.jit, static_argnames=("k_max", "localised", "mesh"))
@@ -154,7 +170,7 @@ def predict_plan(
         n_history, n_plan, n_robots, options.chunk, history.x.dtype.itemsize
     )
     check_memory(f"the prediction of {n_plan} configurations", estimate, {"plan": None})
-    fitted = fit(history, neighbours, jnp.ones(history.x.shape[1], bool))
+    fitted = fit(history, neighbours, np.ones(history.x.shape[1], bool))
     values = gamma(fitted, setting, plan_targets, options, on_chunk)
     return Prediction(values, values > np.asarray(setting.q, values.dtype))
 

@@ -144,29 +144,45 @@ def slot_neighbours(centers: np.ndarray, pitch_mm: float, radius_mm: float):
     A neighbour at distance d and angle t (from +x) goes to ring r = 0, 1, 2 by d / pitch
     against ``RING_BANDS`` and to direction s = round((t - RING_ANGLES[r]) / 60 deg) mod 6;
     slot 6 r + s. Two neighbours in one slot (an irregular layout) keep the one nearest the
-    slot's ideal lattice point (the others are not in any slot). Returns
-    ``index (n, 18)`` int32 (padding repeats the robot) and ``mask (n, 18)`` bool.
+    slot's ideal lattice point (the lower index among equally near ones; the others are not in
+    any slot). Returns ``index (n, 18)`` int32 (padding repeats the robot) and ``mask (n, 18)``.
     """
     c = np.asarray(centers, np.float64)
     n = len(c)
+    robot, other = _pairs_within(c, radius_mm)
+    offset = c[other] - c[robot]
+    distance = np.hypot(offset[:, 0], offset[:, 1])
+    ring = np.searchsorted(np.array(RING_BANDS) * pitch_mm, distance, "right")
+    first_angle = np.array(RING_ANGLES)[ring]
+    angle = np.degrees(np.arctan2(offset[:, 1], offset[:, 0])) - first_angle
+    direction = np.round(angle / 60.0).astype(np.int64) % 6
+    slot = 6 * ring + direction
+    ideal_angle = np.radians(first_angle + 60.0 * direction)
+    ideal_radius = np.array([1.0, 3**0.5, 2.0])[ring] * pitch_mm
+    misfit = np.hypot(offset[:, 0] - ideal_radius * np.cos(ideal_angle),
+                      offset[:, 1] - ideal_radius * np.sin(ideal_angle))  # fmt: skip
+    order = np.lexsort((other, misfit, slot, robot))  # by robot, slot, misfit, then index
+    robot, slot, other = robot[order], slot[order], other[order]
+    first = np.ones(len(order), bool)
+    first[1:] = (robot[1:] != robot[:-1]) | (slot[1:] != slot[:-1])
     index = np.tile(np.arange(n, dtype=np.int32)[:, None], (1, REACH_RING_SLOTS))
     mask = np.zeros((n, REACH_RING_SLOTS), bool)
-    misfit = np.full((n, REACH_RING_SLOTS), np.inf)
-    ideal_radius = np.array([1.0, 3**0.5, 2.0]) * pitch_mm
-    for i in range(n):
-        offset = c - c[i]
-        distance = np.hypot(offset[:, 0], offset[:, 1])
-        for j in np.flatnonzero((distance < radius_mm) & (np.arange(n) != i)):
-            ring = int(np.searchsorted(np.array(RING_BANDS) * pitch_mm, distance[j], "right"))
-            angle = np.degrees(np.arctan2(offset[j, 1], offset[j, 0])) - RING_ANGLES[ring]
-            direction = int(np.round(angle / 60.0)) % 6
-            slot = 6 * ring + direction
-            ideal_angle = np.radians(RING_ANGLES[ring] + 60.0 * direction)
-            ideal = ideal_radius[ring] * np.array([np.cos(ideal_angle), np.sin(ideal_angle)])
-            error = float(np.hypot(*(offset[j] - ideal)))
-            if error < misfit[i, slot]:
-                index[i, slot], mask[i, slot], misfit[i, slot] = j, True, error
+    index[robot[first], slot[first]] = other[first]
+    mask[robot[first], slot[first]] = True
     return index, mask
+
+
+def _pairs_within(centers: np.ndarray, radius_mm: float, block_elements: int = 1 << 22):
+    """(i, j), i != j, of every two centres closer than ``radius_mm``, in blocks of rows."""
+    n, rows = len(centers), max(1, block_elements // max(len(centers), 1))
+    robots, others = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
+    for start in range(0, n, rows):
+        offset = centers[None, :, :] - centers[start : start + rows, None, :]
+        i, j = np.nonzero(np.hypot(offset[..., 0], offset[..., 1]) < radius_mm)
+        keep = i + start != j
+        robots.append(i[keep] + start)
+        others.append(j[keep])
+    return np.concatenate(robots), np.concatenate(others)
 
 
 def swarm_graph(

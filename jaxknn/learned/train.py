@@ -111,9 +111,12 @@ def _forward(params, graph: SwarmGraph, targets, parity, priority, assigned) -> 
 
 def logits_in_chunks(params, graph, data: Configurations, chunk: int = 32) -> np.ndarray:
     """Network logits (N, n) of many configurations, ``chunk`` at a time (``cv.run_in_chunks``:
-    one compiled shape, shared by every call with the same layout size)."""
-    if len(data.targets) == 0:
+    one compiled shape per layout size); fewer than ``chunk`` run as one chunk of the next power
+    of two (a plan of one configuration pays for one, not for ``chunk``)."""
+    count = len(data.targets)
+    if count == 0:
         return np.zeros((0, data.targets.shape[1]))
+    chunk = min(chunk, 1 << (count - 1).bit_length())
     return run_in_chunks(lambda *arrays: _forward(params, graph, *arrays), data[:4], chunk)
 
 
