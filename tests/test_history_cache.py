@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from jaxknn.cli import main
-from jaxknn.cli.learned import DEFAULT_EPOCHS
+from jaxknn.cli.parser import DEFAULT_EPOCHS
 from jaxknn.io import history_cache
 from jaxknn.io.dataset import read_swarm
 from jaxknn.learned import TrainConfig

@@ -4,5 +4,7 @@
 k-NN as a predictor; ``predict_plan``), ``evaluate`` (the paper's experiment at one setting),
 ``sweep`` (grids from one search), ``tune`` (optax against a grid on held-out rows),
 ``baselines`` (the reference predictors beside the k-NN), ``summary`` (what ``info`` and
-``predict`` say of a dataset or a plan), ``checks`` (the argument checks).
+``predict`` say of a dataset or a plan), ``learned`` (the learned predictor trained, scored on
+the k-NN's splits and predicting a plan), ``simulation`` (a dataset simulated from a plan or a
+swarm), ``checks`` (the argument checks).
 """

@@ -450,6 +450,21 @@ def read_meta(
         return _guarded(file, lambda: _read_meta_open(file, handle, name, shape, rows))
 
 
+def read_final_angles(path: str | Path, swarm: Swarm, config: int) -> np.ndarray:
+    """The joint angles (n, 2) that configuration ``config`` of the simulated file ``path``
+    (holding ``swarm``) ended in; a :class:`DatasetError` where ``meta/final_angles`` is
+    missing, of another shape or not finite."""
+    shape = (swarm.n_configs, swarm.n_robots, 2)
+    angles = read_meta(path, "meta/final_angles", shape, rows=config)
+    if angles is None:
+        problem = f"missing, or not numbers of shape {shape} (the file was not simulated by jaxknn)"
+        raise DatasetError(path, "/meta/final_angles", problem)
+    if not np.all(np.isfinite(angles)):
+        problem = f"non-finite angles in configuration {config}"
+        raise DatasetError(path, "/meta/final_angles", problem)
+    return angles
+
+
 def _read_meta_open(file, handle, name: str, shape: tuple, rows) -> np.ndarray | None:
     node = handle.get(name)
     if not isinstance(node, h5py.Dataset) or node.shape is None:

@@ -362,6 +362,12 @@ def print_written(payload: dict, quiet: bool, before: str = "", after: str = "")
         )
 
 
+def print_simulated(payload: dict, quiet: bool) -> None:
+    """What ``simulate`` wrote, in how long, and its convergence rate."""
+    rate = f"convergence rate {100 * payload['convergence_rate']:.2f} %"
+    print_written(payload, quiet, after=f" ({payload['seconds']:.1f} s); {rate}")
+
+
 def sweep_payload(result, points: int, iterations: int, test_size: int, plots: list) -> dict:
     """The JSON of ``jaxknn sweep`` from a :class:`jaxknn.experiments.sweep.SweepResult`."""
     summary = result.summary
