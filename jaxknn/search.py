@@ -72,24 +72,24 @@ def history_from_arrays(
 
 def robot_major_history(x, y, converged, assigned, dtype=jnp.float32) -> History:
     """Robot-major host arrays ``(n, N)`` (a cached history's, memory-mapped ones too) to a
-    History on the device: copied once, in ``dtype``."""
+    History on the device: copied once, in ``dtype`` (``device_put``: no conversion program)."""
     dtype = np.dtype(dtype)
     return History(
-        x=jnp.asarray(np.ascontiguousarray(x, dtype=dtype)),
-        y=jnp.asarray(np.ascontiguousarray(y, dtype=dtype)),
-        converged=jnp.asarray(np.ascontiguousarray(converged, dtype=bool)),
-        assigned=jnp.asarray(np.ascontiguousarray(assigned, dtype=bool)),
+        x=jax.device_put(np.ascontiguousarray(x, dtype=dtype)),
+        y=jax.device_put(np.ascontiguousarray(y, dtype=dtype)),
+        converged=jax.device_put(np.ascontiguousarray(converged, dtype=bool)),
+        assigned=jax.device_put(np.ascontiguousarray(assigned, dtype=bool)),
     )
 
 
 def neighbour_arrays(neighbourhoods: Neighbourhoods) -> NeighbourArrays:
     """Move the neighbourhood arrays of a layout to the device."""
     return NeighbourArrays(
-        index=jnp.asarray(np.asarray(neighbourhoods.index, np.int32)),
-        mask=jnp.asarray(np.asarray(neighbourhoods.mask, bool)),
-        reverse_slot=jnp.asarray(np.asarray(neighbourhoods.reverse_slot, np.int32)),
-        eta=jnp.asarray(np.asarray(neighbourhoods.eta, np.int32)),
-        total=jnp.asarray(np.asarray(neighbourhoods.total, bool)),
+        index=jax.device_put(np.asarray(neighbourhoods.index, np.int32)),
+        mask=jax.device_put(np.asarray(neighbourhoods.mask, bool)),
+        reverse_slot=jax.device_put(np.asarray(neighbourhoods.reverse_slot, np.int32)),
+        eta=jax.device_put(np.asarray(neighbourhoods.eta, np.int32)),
+        total=jax.device_put(np.asarray(neighbourhoods.total, bool)),
     )
 
 

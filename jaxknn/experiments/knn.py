@@ -88,7 +88,7 @@ _training_weights = jax.jit(training_weights, static_argnums=2)
 
 def fit(history: History, neighbours: NeighbourArrays, train_mask: jax.Array) -> Fitted:
     """The weights of the rows of ``train_mask``: all the k-NN learns (one compiled program)."""
-    train_mask = jnp.asarray(train_mask)
+    train_mask = jax.device_put(train_mask)
     weights = _training_weights(history, train_mask, history.x.dtype)
     return Fitted(history, neighbours, weights, train_mask)
 

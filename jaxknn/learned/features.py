@@ -203,13 +203,13 @@ def swarm_graph(
     reach = neighbour_arrays(centers, radius)[1].sum(axis=1)
     ring = neighbourhoods(centers, pitch_mm).neighbour_count
     return SwarmGraph(
-        centers=jnp.asarray(centers, dtype),
-        neighbour=jnp.asarray(neighbour[:, :slots], jnp.int32),
-        mask=jnp.asarray(mask[:, :slots]),
-        ring_count=jnp.asarray(ring, jnp.int32),
-        reach_count=jnp.asarray(reach, jnp.int32),
-        l1=jnp.asarray(l1, dtype),
-        l2=jnp.asarray(l2, dtype),
+        centers=jax.device_put(np.asarray(centers, dtype)),
+        neighbour=jax.device_put(np.asarray(neighbour[:, :slots], np.int32)),
+        mask=jax.device_put(np.asarray(mask[:, :slots])),
+        ring_count=jax.device_put(np.asarray(ring, np.int32)),
+        reach_count=jax.device_put(np.asarray(reach, np.int32)),
+        l1=jax.device_put(np.asarray(l1, dtype)),
+        l2=jax.device_put(np.asarray(l2, dtype)),
     )
 
 
