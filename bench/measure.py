@@ -482,13 +482,14 @@ def _command_inputs(swarm, folder):
     return plan, model
 
 
-def _evaluate_runs(data, folder, repeats, *extra):
+def _evaluate_runs(data, folder, repeats, *extra, env=None):
     walls, reported = [], []
     for r in range(repeats):
         out = folder / f"e{r}.json"
         walls.append(
             _timed_command(
-                [_jaxknn(), "evaluate", data, "--k", "64", "--quiet", "--json", str(out), *extra]
+                [_jaxknn(), "evaluate", data, "--k", "64", "--quiet", "--json", str(out), *extra],
+                env,
             )
         )
         reported.append(json.loads(out.read_text())["seconds"])
@@ -549,6 +550,7 @@ def whole_commands(dataset, folder, repeats):
     runs = {
         "evaluate": _evaluate_runs(data, folder, repeats),
         "evaluate_all": _evaluate_runs(data, folder, repeats, "--baselines", "all"),
+        "evaluate_xla": _evaluate_runs(data, folder, 1, env={"JAXKNN_NATIVE": "off"}),
     }
     runs["sweep"], runs["sweep_out"] = _sweep_runs(data, folder, repeats)
     runs["tune"] = Runs([_timed_command([_jaxknn(), "tune", data, "--k", "51", "--quiet"])])

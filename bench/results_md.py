@@ -297,6 +297,7 @@ def write_results(lines, path):
 COMMAND_LABELS = {
     "evaluate": "`jaxknn evaluate DATA --k 64` (default: `--baselines cheap`)",
     "evaluate_all": "`jaxknn evaluate DATA --k 64 --baselines all`",
+    "evaluate_xla": "`JAXKNN_NATIVE=off jaxknn evaluate DATA --k 64` (the XLA path, one run)",
     "sweep": "`jaxknn sweep DATA` issue 4's grid (2 259 264 points)",
     "sweep_out": "the same sweep with `--out FILE.h5` (mean / std arrays)",
     "tune": "`jaxknn tune DATA --k 51`",
@@ -329,6 +330,10 @@ def _command_findings(measured):
     return [
         f"- sweep / evaluate (whole commands): {_median(runs['sweep'].walls) / evaluate_wall:.2f};"
         f" with `--out`: {_median(runs['sweep_out'].walls) / evaluate_wall:.2f}.",
+        "- the XLA path (what an accelerator runs), whole evaluate: "
+        f"{_median(runs['evaluate_xla'].walls):.1f} s, its cross-validation "
+        f"{_median(runs['evaluate_xla'].reported):.1f} s (the issue's starting point: 40.6 s "
+        "for the same cross-validation, in the paper-scale table above, 2026-12-14).",
         "- `jaxknn predict --history DATA --plan PLAN --quiet` (one plan configuration, warm): "
         f"{_median(timings['predict']):.2f} s; `predict --model MODEL --plan PLAN --quiet`: "
         f'{_median(timings["model"]):.2f} s; `python -c "import jax"`: '
