@@ -1,5 +1,6 @@
-"""Process setup for JAX, before it runs: every CPU core as a host device, and the persistent
-compilation cache (the ``jaxknn`` command does both for the predictor's commands)."""
+"""Process setup for JAX, before it runs: every CPU core as a host device, the persistent
+compilation cache (the ``jaxknn`` command does both for the predictor's commands) and 64-bit
+types (``--float64``)."""
 
 from __future__ import annotations
 
@@ -32,3 +33,10 @@ def use_compilation_cache() -> None:
         folder = os.path.join(base, "jaxknn", "xla")
     jax.config.update("jax_compilation_cache_dir", folder)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+
+def use_float64() -> None:
+    """JAX's 64-bit types (``jax_enable_x64``), for the commands' ``--float64``."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)

@@ -18,6 +18,7 @@ from typing import Any
 from jaxknn import limits, runtime
 from jaxknn.cli.parser import EXIT_USAGE, UsageError, build_parser
 from jaxknn.io import guard
+from jaxknn.report import messages
 
 __all__ = ["EXIT_USAGE", "UsageError", "build_parser", "main"]
 PARALLEL_COMMANDS = ("evaluate", "predict", "sweep", "tune")  # a CPU's cores as devices
@@ -49,29 +50,6 @@ def flag_namer(args: argparse.Namespace):
     return name
 
 
-def _one_line_warning(command: str):
-    """A ``warnings.formatwarning`` of one line: ``jaxknn CMD: warning: message`` (formatting
-    only, so whoever records warnings still gets them)."""
-
-    def format_warning(message, category, filename, lineno, line=None) -> str:
-        return f"jaxknn {command}: warning: {' '.join(str(message).split())}\n"
-
-    return format_warning
-
-
-def _error_line(error: Exception, args: argparse.Namespace) -> str:
-    """One line for an error: a parameter of an experiment named by its flag, the path an OS
-    error names (no ``file:``), no line breaks."""
-    from jaxknn.experiments.checks import ExperimentError
-
-    text = error.render(flag_namer(args)) if isinstance(error, ExperimentError) else str(error)
-    if isinstance(error, OSError) and error.strerror:
-        text = error.strerror
-        if error.filename:
-            text = f"{error.filename}: {text}"
-    return " ".join(text.split()) or type(error).__name__
-
-
 def _run(args: argparse.Namespace) -> None:
     """Check every output path, then run the command and write its JSON."""
     from jaxknn.io.dataset import default_dataset_path
@@ -82,13 +60,11 @@ def _run(args: argparse.Namespace) -> None:
         raise UsageError(str(error)) from None
     output = _handler(args.command)(args)
     if args.json is not None:
-        from jaxknn.report.json_file import provenance, write_json
+        from jaxknn.report.json_file import write_results
 
         arguments = {k: v for k, v in vars(args).items() if k != "argv_text"}
-        block = provenance(args.command, arguments, getattr(args, "seed", None), output.datasets)
-        document = {"provenance": block, **output.payload}
         try:
-            write_json(args.json, document)
+            write_results(args.json, output.payload, arguments, output.datasets)
         except OSError as error:
             raise UsageError(f"{args.json}: cannot write JSON ({error.strerror})") from None
 
@@ -103,7 +79,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exit_:  # usage errors (one line, code 2), --help, --version
         return int(exit_.code or 0)
     default_format = warnings.formatwarning
-    warnings.formatwarning = _one_line_warning(args.command)
+    warnings.formatwarning = messages.warning_format(args.command)
     try:
         return _main(args)
     finally:
@@ -120,9 +96,7 @@ def _main(args: argparse.Namespace) -> int:
     if args.command in PARALLEL_COMMANDS:
         runtime.use_compilation_cache()
     if getattr(args, "float64", False):
-        import jax
-
-        jax.config.update("jax_enable_x64", True)
+        runtime.use_float64()
     refused = (DatasetError, UsageError, GridTooLarge, ExperimentError, limits.ResourceError)
     try:
         _run(args)
@@ -130,7 +104,8 @@ def _main(args: argparse.Namespace) -> int:
         sys.stderr.write(f"jaxknn {args.command}: interrupted\n")
         return 130
     except (ArithmeticError, MemoryError, OSError, RuntimeError, TypeError, ValueError) as error:
-        line = _error_line(error, args)  # OS errors: an output path, a vanished input
+        # OS errors: an output path, a vanished input
+        line = messages.error_line(error, flag_namer(args))
         if not isinstance(error, (*refused, OSError)):  # a failure that nothing checked for
             if os.environ.get("JAXKNN_DEBUG"):
                 raise
@@ -140,7 +115,3 @@ def _main(args: argparse.Namespace) -> int:
     finally:
         limits.set_limit(None)
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

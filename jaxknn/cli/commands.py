@@ -16,12 +16,12 @@ from jaxknn.experiments.checks import check_same_layout
 from jaxknn.experiments.cv import monte_carlo_splits
 from jaxknn.experiments.evaluate import Progress, evaluate
 from jaxknn.experiments.knn import SearchOptions, predict_plan, prepare, prepare_robot_major
-from jaxknn.experiments.summary import dataset_summary, plan_summary
+from jaxknn.experiments.summary import describe_dataset, plan_summary
 from jaxknn.experiments.sweep import SweepDetail, grid_from_ranges, run_sweep
 from jaxknn.experiments.tune import Progress as TuneProgress
 from jaxknn.experiments.tune import Protocol, heldout_tuning
 from jaxknn.io import history_cache
-from jaxknn.io.dataset import default_dataset_path, merge_swarms, read_meta, read_swarm, write_swarm
+from jaxknn.io.dataset import default_dataset_path, geometry, merge_swarms, read_swarm, write_swarm
 from jaxknn.io.sweep_file import write_sweep
 from jaxknn.layout import neighbourhoods
 from jaxknn.predict import Setting
@@ -29,7 +29,6 @@ from jaxknn.report import plots, tables
 from jaxknn.tune import TuneConfig
 
 MAX_JSON_POINTS = 200_000
-GEOMETRY = ("pitch_mm", "alpha_arm_mm", "beta_arm_mm")
 
 
 class Output(NamedTuple):
@@ -51,10 +50,6 @@ def labelled(path: Path, cached: bool = False):
     return path, read_swarm(path, require_labels=True)
 
 
-def geometry(swarm) -> dict:
-    return {name: getattr(swarm, name) for name in GEOMETRY}
-
-
 def _search(args):
     """(SearchOptions, prepare) of the search flags: the distance, chunk, precision, radius."""
     dtype = jnp.float64 if args.float64 else jnp.float32
@@ -73,10 +68,7 @@ def baseline_level(args) -> str:
 
 def cmd_info(args) -> Output:
     path = dataset_arg(args)
-    swarm = read_swarm(path)
-    nb = neighbourhoods(swarm.centers, swarm.pitch_mm, args.radius_factor)
-    clearance = read_meta(path, "meta/min_distance", (None,))
-    payload = dataset_summary(swarm, nb.neighbour_count, clearance)
+    payload = describe_dataset(path, args.radius_factor)
     tables.print_info(path, payload, quiet=args.quiet)
     return Output({"dataset": payload}, {"data": path})
 

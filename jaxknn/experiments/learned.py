@@ -22,8 +22,8 @@ from jaxknn import __version__
 from jaxknn.experiments.checks import ExperimentError, check_same_layout
 from jaxknn.experiments.cv import Splits
 from jaxknn.experiments.evaluate import learned_comparison
-from jaxknn.io.dataset import Swarm, file_sha256
-from jaxknn.io.model_file import GEOMETRY, read_model, write_model
+from jaxknn.io.dataset import Swarm, file_sha256, geometry
+from jaxknn.io.model_file import read_model, write_model
 from jaxknn.learned import TrainConfig, Trained, learned_predictor, predict_swarm
 from jaxknn.predict import Prediction, Predictor
 
@@ -94,8 +94,7 @@ def train_model(
         "data_name": data.name,
         "epochs": epochs,
     }
-    geometry = {name: getattr(swarm, name) for name in GEOMETRY}
-    write_model(output, trained, swarm.centers, geometry, provenance)
+    write_model(output, trained, swarm.centers, geometry(swarm), provenance)
     return Training(trained, seconds)
 
 

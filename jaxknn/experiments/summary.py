@@ -3,7 +3,12 @@ and, for a jaxknn-simulated file, the controller's closest approaches."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
+
+from jaxknn.io.dataset import read_meta, read_swarm
+from jaxknn.layout import neighbourhoods
 
 FIBRE_CLEARANCE_MM = 4.0  # MOONS MINDIST: fibres no closer than this (simulator.md)
 
@@ -54,6 +59,15 @@ def dataset_summary(swarm, neighbour_count: np.ndarray, closest: np.ndarray | No
         }
     payload["clearance"] = clearance(closest)
     return payload
+
+
+def describe_dataset(path: str | Path, radius_factor: float) -> dict:
+    """:func:`dataset_summary` of the file ``path``, with neighbourhoods of ``radius_factor``
+    pitches and the closest approaches of its ``meta/min_distance`` (where it has them)."""
+    swarm = read_swarm(path)
+    nb = neighbourhoods(swarm.centers, swarm.pitch_mm, radius_factor)
+    closest = read_meta(path, "meta/min_distance", (None,))
+    return dataset_summary(swarm, nb.neighbour_count, closest)
 
 
 def plan_summary(plan, prediction, neighbour_count, min_priority=None, min_rate=None) -> dict:

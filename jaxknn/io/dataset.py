@@ -24,7 +24,8 @@ from jaxknn.io.atomic import atomic_output
 from jaxknn.layout import duplicate_center
 
 SCHEMA = "jaxknn.swarm/1"
-REQUIRED_ATTRIBUTES = ("schema", "pitch_mm", "alpha_arm_mm", "beta_arm_mm")
+GEOMETRY = ("pitch_mm", "alpha_arm_mm", "beta_arm_mm")  # a layout's geometry (mm), by name
+REQUIRED_ATTRIBUTES = ("schema", *GEOMETRY)
 MAX_COORDINATE_MM = 1e6  # no focal plane is a kilometre across; float32 holds this exactly enough
 MAX_LINKS = 100_000  # links walked to prove a file self-contained
 SEED_RANGE = (-(2**63), 2**64)
@@ -93,6 +94,11 @@ class Swarm:
             priority=self.priority[index],
             assigned=self.assigned[index],
         )
+
+
+def geometry(layout) -> dict[str, float]:
+    """The :data:`GEOMETRY` of a swarm (or of anything with those attributes), by name."""
+    return {name: getattr(layout, name) for name in GEOMETRY}
 
 
 def default_dataset_path() -> Path:

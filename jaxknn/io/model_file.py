@@ -31,6 +31,7 @@ import numpy as np
 
 from jaxknn.io.atomic import atomic_output
 from jaxknn.io.dataset import (
+    GEOMETRY,
     DatasetError,
     _attribute_number,
     _attribute_text,
@@ -42,7 +43,6 @@ from jaxknn.learned.model import ModelSpec, init
 from jaxknn.learned.train import Calibration, Trained
 
 MODEL_SCHEMA = "jaxknn.model/1"
-GEOMETRY = ("pitch_mm", "alpha_arm_mm", "beta_arm_mm")
 
 
 class ModelFile(NamedTuple):

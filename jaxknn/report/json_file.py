@@ -62,3 +62,10 @@ def provenance(command: str, arguments: dict, seed: Any, datasets: dict[str, Pat
             for role, path in datasets.items()
         },  # fmt: skip
     }
+
+
+def write_results(path: Path, payload: dict, arguments: dict, datasets: dict[str, Path]) -> None:
+    """A command's JSON: its ``provenance`` block (``arguments`` hold the command and any
+    seed), then its ``payload``, written atomically."""
+    block = provenance(arguments["command"], arguments, arguments.get("seed"), datasets)
+    write_json(path, {"provenance": block, **payload})
