@@ -13,7 +13,6 @@ import os
 import sys
 import warnings
 from collections.abc import Sequence
-from typing import Any
 
 from jaxknn import limits, runtime
 from jaxknn.cli.parser import EXIT_USAGE, UsageError, build_parser
@@ -25,29 +24,9 @@ PARALLEL_COMMANDS = ("evaluate", "predict", "sweep", "tune")  # a CPU's cores as
 
 
 def _handler(command: str):
-    from jaxknn.cli import commands, files, learned
+    from jaxknn.cli import commands
 
-    modules = {"simulate": files, "show": files, "train": learned}
-    return getattr(modules.get(command, commands), f"cmd_{command}")
-
-
-FLAG_OF = {"kind": "params"}  # experiment parameters whose flag has another name
-
-
-def flag_namer(args: argparse.Namespace):
-    """How an :class:`~jaxknn.experiments.checks.ExperimentError` names a parameter here: as
-    its flag with the value given (``protocol.test_size`` as ``--test-size 48``); a parameter
-    without a flag as the API names it."""
-
-    def name(parameter: str, value: Any) -> str:
-        dest = parameter.rsplit(".", 1)[-1]
-        dest = FLAG_OF.get(dest, dest)
-        if not hasattr(args, dest):
-            return parameter if value is None else f"{parameter}={value!r}"
-        shown = value if getattr(args, dest) is None else getattr(args, dest)
-        return f"--{dest.replace('_', '-')}" + ("" if shown is None else f" {shown}")
-
-    return name
+    return getattr(commands, f"cmd_{command}")
 
 
 def _run(args: argparse.Namespace) -> None:
@@ -88,8 +67,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _main(args: argparse.Namespace) -> int:
     """Run a parsed command: refusals and failures are one line on stderr and exit code 2."""
-    from jaxknn.experiments.checks import ExperimentError
-    from jaxknn.experiments.sweep import GridTooLarge
+    from jaxknn.experiments.checks import ExperimentError, GridTooLarge
     from jaxknn.io.dataset import DatasetError
 
     limits.set_limit(getattr(args, "memory_limit", None))
@@ -105,7 +83,7 @@ def _main(args: argparse.Namespace) -> int:
         return 130
     except (ArithmeticError, MemoryError, OSError, RuntimeError, TypeError, ValueError) as error:
         # OS errors: an output path, a vanished input
-        line = messages.error_line(error, flag_namer(args))
+        line = messages.error_line(error, messages.flag_namer(args))
         if not isinstance(error, (*refused, OSError)):  # a failure that nothing checked for
             if os.environ.get("JAXKNN_DEBUG"):
                 raise

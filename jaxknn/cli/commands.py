@@ -1,7 +1,8 @@
 """The command handlers: each reads its inputs, runs an experiment of :mod:`jaxknn.experiments`
-(which checks its own arguments, see :func:`jaxknn.cli.flag_namer`), renders it
+(which checks its own arguments, see :func:`jaxknn.report.messages.flag_namer`), renders it
 (:mod:`jaxknn.report`) and returns its JSON payload with the datasets it read (for the
-provenance block). Imported once a command is parsed (``--help`` imports no JAX)."""
+provenance block). Imported once a command is parsed (``--help`` imports no JAX); what only one
+command needs is imported by that command (``predict`` stays quick)."""
 
 from __future__ import annotations
 
@@ -11,22 +12,16 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+from jaxknn import limits
 from jaxknn.cli.parser import UsageError
-from jaxknn.experiments.checks import check_same_layout
 from jaxknn.experiments.cv import monte_carlo_splits
-from jaxknn.experiments.evaluate import Progress, evaluate
-from jaxknn.experiments.knn import SearchOptions, predict_plan, prepare, prepare_robot_major
+from jaxknn.experiments.knn import SearchOptions, history_prediction, prepare
 from jaxknn.experiments.summary import describe_dataset, plan_summary
-from jaxknn.experiments.sweep import SweepDetail, grid_from_ranges, run_sweep
-from jaxknn.experiments.tune import Progress as TuneProgress
-from jaxknn.experiments.tune import Protocol, heldout_tuning
 from jaxknn.io import history_cache
-from jaxknn.io.dataset import default_dataset_path, geometry, merge_swarms, read_swarm, write_swarm
-from jaxknn.io.sweep_file import write_sweep
+from jaxknn.io.dataset import default_dataset_path, merge_swarms, read_swarm, write_swarm
 from jaxknn.layout import neighbourhoods
 from jaxknn.predict import Setting
-from jaxknn.report import plots, tables
-from jaxknn.tune import TuneConfig
+from jaxknn.report import tables
 
 MAX_JSON_POINTS = 200_000
 
@@ -74,6 +69,9 @@ def cmd_info(args) -> Output:
 
 
 def cmd_evaluate(args) -> Output:
+    from jaxknn.experiments.evaluate import Progress, evaluate
+    from jaxknn.report import plots
+
     knn_only = args.predictor == "knn" and args.plots is None  # targets and labels suffice
     path, swarm = labelled(dataset_arg(args), cached=knn_only)
     options, prepare_swarm = _search(args)
@@ -91,9 +89,12 @@ def cmd_evaluate(args) -> Output:
         written = plots.write_evaluation_plots(args.plots, swarm, found.knn.cv, payload)
         payload["plots"] = [str(p) for p in written]
     if args.predictor == "learned":
-        from jaxknn.cli.learned import evaluate_learned
+        from jaxknn.experiments import learned
 
-        payload["learned"] = evaluate_learned(args, swarm, splits, prepared.neighbourhoods)
+        nb, bar = prepared.neighbourhoods, _bar(args)
+        found = learned.evaluate_learned(swarm, splits, nb.neighbour_count, args.seed,
+                                         args.epochs, bar)  # fmt: skip
+        payload["learned"] = found
         if args.plots is not None:
             payload["plots"].append(str(plots.calibration_plot(args.plots, payload)))
     tables.print_evaluation(path, swarm, payload, quiet=args.quiet)
@@ -104,11 +105,16 @@ def cmd_predict(args) -> Output:
     plan_path = Path(args.plan)
     plan = read_swarm(plan_path)
     if args.model is not None:
-        from jaxknn.cli.learned import model_prediction
+        from jaxknn.experiments.learned import model_prediction
 
-        (prediction, setting), source = model_prediction(args, plan), {"model": Path(args.model)}
+        (prediction, setting), source = model_prediction(args.model, plan), {"model": args.model}
     else:
-        (prediction, setting), source = _knn_prediction(args, plan), {"history": Path(args.history)}
+        setting, source = _setting(args), {"history": Path(args.history)}
+        dtype = jnp.float64 if args.float64 else jnp.float32
+        with tables.progress("prediction", plan.n_configs, args.quiet) as tick:
+            prediction = history_prediction(Path(args.history), plan, setting, _search(args)[0],
+                                            args.radius_factor, dtype, tick)  # fmt: skip
+        setting = setting._asdict()
     nb = neighbourhoods(plan.centers, plan.pitch_mm, args.radius_factor)
     summary = plan_summary(plan, prediction, nb.neighbour_count, args.min_priority, args.min_rate)
     payload = {"setting": setting, **summary}
@@ -119,20 +125,11 @@ def cmd_predict(args) -> Output:
     return Output(payload, {**source, "plan": plan_path})
 
 
-def _knn_prediction(args, plan):
-    """(prediction, setting) of a plan by the k-NN against a history."""
-    path = Path(args.history)
-    history = history_cache.read_history(path)  # robot-major, as the search reads it
-    check_same_layout(plan, history.centers, geometry(history), f"history's ({path})")
-    options, setting = _search(args)[0], _setting(args)
-    dtype = jnp.float64 if args.float64 else jnp.float32
-    device_history, neighbours = prepare_robot_major(history, args.radius_factor, dtype)
-    with tables.progress("prediction", plan.n_configs, args.quiet) as tick:
-        found = predict_plan(device_history, neighbours, plan.targets, setting, options, tick)
-    return found, setting._asdict()
-
-
 def cmd_sweep(args) -> Output:
+    from jaxknn.experiments.sweep import SweepDetail, grid_from_ranges, run_sweep
+    from jaxknn.io.sweep_file import write_sweep
+    from jaxknn.report import plots
+
     if args.alpha_equals_beta and args.beta is not None:
         raise UsageError("--alpha-equals-beta sweeps beta with alpha: drop --beta")
     grid = grid_from_ranges(args.k, args.alpha, args.beta, args.q, args.alpha_equals_beta)
@@ -162,6 +159,9 @@ def cmd_sweep(args) -> Output:
 
 
 def cmd_tune(args) -> Output:
+    from jaxknn.experiments.tune import Progress, Protocol, heldout_tuning
+    from jaxknn.tune import TuneConfig
+
     path, swarm = labelled(dataset_arg(args))
     options, prepare_swarm = _search(args)
     config = TuneConfig(args.params, args.objective, args.tpr_floor, args.steps, args.learning_rate)
@@ -170,7 +170,7 @@ def cmd_tune(args) -> Output:
     bars = tables.progress_bars(args.iterations * args.test_size, args.quiet, *names)
     with bars as (search, grid):
         result = heldout_tuning(swarm, args.k, config, protocol, prepare=prepare_swarm,
-                                options=options, progress=TuneProgress(search, grid))  # fmt: skip
+                                options=options, progress=Progress(search, grid))  # fmt: skip
     payload = result.as_json()
     tables.print_tune(path, payload, quiet=args.quiet)
     return Output(payload, {"data": path})
@@ -184,3 +184,77 @@ def cmd_merge(args) -> Output:
                "robots": merged.n_robots}  # fmt: skip
     tables.print_written(payload, args.quiet, before=f"merged {len(paths)} files, ")
     return Output(payload, {f"input_{i}": p for i, p in enumerate(paths)})
+
+
+def _bar(args):
+    """A progress bar over one fit's checks of the learned predictor, by the fit's name."""
+    return lambda name: tables.progress(name, 1, args.quiet, unit="checks")
+
+
+def cmd_train(args) -> Output:
+    from jaxknn.experiments import learned
+
+    path, swarm = labelled(dataset_arg(args))
+    done = learned.train_model(args.output, path, swarm, args.seed, args.epochs, _bar(args))
+    payload = tables.training_payload(args.output, done.trained, done.seconds)
+    tables.print_training(args.output, swarm, done.trained.record, payload, quiet=args.quiet)
+    return Output(payload, {"data": path})
+
+
+def _swarm(args):
+    """What ``simulate`` runs: ``--plan``, or ``--swarm`` with ``--configs``."""
+    from jaxknn.experiments.simulation import plan_input, random_input
+
+    if args.plan is not None:
+        if args.swarm is not None or args.configs is not None:
+            raise UsageError("--plan simulates the plan's own targets: drop --swarm / --configs")
+        return plan_input(args.plan)
+    if args.configs is None or args.swarm is None:
+        raise UsageError("give --swarm and --configs (or --plan PLAN.h5)")
+    return random_input(args.swarm, args.geometry, args.configs, args.seed)
+
+
+def cmd_simulate(args) -> Output:
+    """A dataset (see :mod:`jaxknn.experiments.simulation`)."""
+    from jaxknn.experiments.simulation import simulate_dataset
+
+    layered_sequential = args.order == "sequential" and not args.no_priority_layer
+    if args.precision == "float64" and not layered_sequential:
+        raise UsageError("--precision float64 needs the sequential order with the priority layer")
+    if args.engine == "native" and not (layered_sequential and args.precision != "float32"):
+        raise UsageError("--engine native runs the sequential order, priority layer, in float64")
+    swarm = _swarm(args)
+    robots = len(swarm.centers)
+    estimate = limits.simulation_bytes(min(args.chunk, swarm.count), robots)
+    limits.check(f"--chunk {args.chunk} of {robots} robots: the simulation", estimate)
+    options = dict(chunk=args.chunk, command="jaxknn " + " ".join(args.argv_text),
+                   priority_layer=not args.no_priority_layer, order=args.order,
+                   precision=args.precision, engine=args.engine)  # fmt: skip
+    try:
+        with tables.progress("simulating", swarm.count, args.quiet) as tick:
+            done = simulate_dataset(args.output, swarm, **options, on_chunk=tick)
+    except KeyboardInterrupt:
+        raise UsageError(f"interrupted; {args.output}.partial keeps the finished chunks: rerun "
+                         "the same command to resume") from None  # fmt: skip
+    payload = done.as_json()
+    tables.print_simulated(payload, args.quiet)
+    plan = {} if args.plan is None else {"plan": args.plan}
+    return Output(payload, {**plan, "output": done.output})
+
+
+def cmd_show(args) -> Output:
+    """A focal-plane figure of one configuration."""
+    from jaxknn.io.dataset import read_final_angles
+    from jaxknn.report.figures import image_format, save_as, show_figure
+
+    try:
+        kind = image_format(args.output)
+    except ValueError as error:
+        raise UsageError(f"{args.output}: -o: {error}") from None
+    path, swarm = labelled(dataset_arg(args))
+    i = args.config
+    if not 0 <= i < swarm.n_configs:
+        raise UsageError(f"--config {i}: the file has configurations 0..{swarm.n_configs - 1}")
+    final_angles = read_final_angles(path, swarm, i)
+    save_as(show_figure(swarm, i, final_angles, path.name), args.output, args.dpi, kind)
+    return Output({"output": str(args.output), "config": i}, {"data": path})

@@ -45,6 +45,10 @@ class ExperimentError(ValueError):
         return f"{named}: {self.problem}" if named else self.problem
 
 
+class GridTooLarge(ValueError):
+    """A sweep grid whose histogram would not fit 32-bit segment indices."""
+
+
 def check_positive_int(name: str, value: Any) -> None:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
         raise ExperimentError(name, value, "expected a positive integer")

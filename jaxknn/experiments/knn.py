@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from functools import partial
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
@@ -17,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxknn import limits
-from jaxknn.experiments.checks import check_k, check_memory
+from jaxknn.experiments.checks import check_k, check_memory, check_same_layout
 from jaxknn.experiments.cv import DEFAULT_CHUNK, run_in_chunks
 from jaxknn.layout import Neighbourhoods, neighbourhoods
 from jaxknn.parallel import job_mesh, over_jobs, replicate, round_to_devices
@@ -173,6 +174,27 @@ def predict_plan(
     fitted = fit(history, neighbours, np.ones(history.x.shape[1], bool))
     values = gamma(fitted, setting, plan_targets, options, on_chunk)
     return Prediction(values, values > np.asarray(setting.q, values.dtype))
+
+
+def history_prediction(
+    path: Path,
+    plan,
+    setting: Setting,
+    options: SearchOptions = DEFAULT_SEARCH,
+    radius_factor: float = 1.5,
+    dtype=jnp.float32,
+    on_chunk: Callable[[int, int], None] | None = None,
+) -> Prediction:
+    """(Gamma, y) of a plan (a Swarm) against the labelled history file ``path``, read
+    robot-major through :mod:`jaxknn.io.history_cache`; another layout or geometry is refused
+    in one line."""
+    from jaxknn.io import history_cache
+    from jaxknn.io.dataset import geometry
+
+    history = history_cache.read_history(path)
+    check_same_layout(plan, history.centers, geometry(history), f"history's ({path})")
+    device_history, neighbours = prepare_robot_major(history, radius_factor, dtype)
+    return predict_plan(device_history, neighbours, plan.targets, setting, options, on_chunk)
 
 
 class Jobs(NamedTuple):

@@ -29,6 +29,7 @@ from jaxknn.compat import enable_x64
 from jaxknn.experiments.baselines import compute_baselines
 from jaxknn.experiments.checks import (
     ExperimentError,
+    GridTooLarge,
     check_choice,
     check_memory,
     check_unit_interval,
@@ -48,10 +49,6 @@ from jaxknn.options import BaselineLevel
 from jaxknn.parallel import job_mesh, over_jobs, replicate, round_to_devices
 from jaxknn.predict import Setting, robot_probability, robot_view, training_weights
 from jaxknn.search import History, NeighbourArrays, over_configurations, search
-
-
-class GridTooLarge(ValueError):
-    """A grid whose histogram would not fit 32-bit segment indices."""
 
 
 def parse_range(text: str, integer: bool = False) -> list:

@@ -1,5 +1,5 @@
 """The command's one-line messages: an error as ``jaxknn CMD: error: ...``'s text, a warning as
-``jaxknn CMD: warning: ...`` (line breaks and runs of spaces folded)."""
+``jaxknn CMD: warning: ...`` (line breaks and runs of spaces folded); a parameter by its flag."""
 
 from __future__ import annotations
 
@@ -34,3 +34,23 @@ def warning_format(command: str):
         return f"jaxknn {command}: warning: {one_line(str(message))}\n"
 
     return format_warning
+
+
+FLAG_OF = {"kind": "params"}  # experiment parameters whose flag has another name
+
+
+def flag_namer(args):
+    """How an :class:`~jaxknn.experiments.checks.ExperimentError` names a parameter on the
+    command line (``args``: the parsed flags): as its flag with the value given
+    (``protocol.test_size`` as ``--test-size 48``); a parameter without a flag as the API
+    names it."""
+
+    def name(parameter: str, value: Any) -> str:
+        dest = parameter.rsplit(".", 1)[-1]
+        dest = FLAG_OF.get(dest, dest)
+        if not hasattr(args, dest):
+            return parameter if value is None else f"{parameter}={value!r}"
+        shown = value if getattr(args, dest) is None else getattr(args, dest)
+        return f"--{dest.replace('_', '-')}" + ("" if shown is None else f" {shown}")
+
+    return name
