@@ -157,12 +157,9 @@ def neighbourhoods(
     for p, others in enumerate(adjacency):
         index[p, 1 : 1 + len(others)] = others
         mask[p, 1 : 1 + len(others)] = True
-    reverse_slot = np.zeros((n, width), dtype=np.int32)
-    for j in range(n):
-        for m in range(width):
-            if mask[j, m]:
-                p = index[j, m]
-                reverse_slot[j, m] = int(np.flatnonzero((index[p] == j) & mask[p])[0])
+    # reverse_slot[j, m]: the first slot of nu(p), p = index[j, m], that holds j
+    holds_j = (index[index] == np.arange(n)[:, None, None]) & mask[index]  # (n, width, width)
+    reverse_slot = np.where(mask, np.argmax(holds_j, axis=-1), 0).astype(np.int32)
     count = mask.sum(axis=1).astype(np.int32) - 1
     return Neighbourhoods(
         index=index,

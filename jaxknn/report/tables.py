@@ -1,24 +1,18 @@
-"""Rich tables and progress bars of the commands (rendering only: every number comes computed)."""
+"""Rich tables and progress bars of the commands (rendering only: every number comes computed).
+rich is imported on first use, so a ``--quiet`` command never loads it."""
 
 from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
-
-from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
-from rich.table import Table
+from typing import TYPE_CHECKING, Any
 
 from jaxknn.metrics import RATE_NAMES
+
+if TYPE_CHECKING:
+    from rich.console import Console
+    from rich.table import Table
 
 _CONSOLE: Console | None = None
 
@@ -26,8 +20,16 @@ _CONSOLE: Console | None = None
 def console() -> Console:
     global _CONSOLE
     if _CONSOLE is None:
+        from rich.console import Console
+
         _CONSOLE = Console()
     return _CONSOLE
+
+
+def _table(**settings) -> Table:
+    from rich.table import Table
+
+    return Table(**settings)
 
 
 class _Bars:
@@ -39,6 +41,15 @@ class _Bars:
 
     def tick(self, description: str, done: int, total: int) -> None:
         if description != self.description:
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
             self.close()
             columns = (
                 TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
@@ -100,7 +111,7 @@ def _fmt(value: Any, percent: bool = True) -> str:
 def print_info(path: Path, info: dict, quiet: bool) -> None:
     if quiet:
         return
-    table = Table(title=f"{path}", show_header=False)
+    table = _table(title=f"{path}", show_header=False)
     table.add_row("robots", str(info["robots"]))
     table.add_row("configurations", str(info["configurations"]))
     table.add_row("kind", "plan (no labels)" if info["plan"] else "labelled history")
@@ -123,7 +134,7 @@ def print_info(path: Path, info: dict, quiet: bool) -> None:
             f"{clearance['closest_approach_median_mm']:.2f} mm)",
         )
     console().print(table)
-    groups = Table(title="by neighbour count")
+    groups = _table(title="by neighbour count")
     groups.add_column("neighbours", justify="right")
     groups.add_column("robots", justify="right")
     if "convergence_rate" in info:
@@ -137,7 +148,7 @@ def print_info(path: Path, info: dict, quiet: bool) -> None:
 
 
 def confusion_table(pooled: dict, title: str) -> Table:
-    table = Table(title=title)
+    table = _table(title=title)
     table.add_column("")
     table.add_column("predicted converged", justify="right")
     table.add_column("predicted not", justify="right")
@@ -147,7 +158,7 @@ def confusion_table(pooled: dict, title: str) -> Table:
 
 
 def rates_table(metrics: dict) -> Table:
-    table = Table(title="rates (pooled; mean ± std over iterations)")
+    table = _table(title="rates (pooled; mean ± std over iterations)")
     table.add_column("metric")
     table.add_column("pooled", justify="right")
     table.add_column("mean ± std", justify="right")
@@ -159,7 +170,7 @@ def rates_table(metrics: dict) -> Table:
 
 
 def neighbour_table(metrics: dict) -> Table:
-    table = Table(title="by neighbour count (pooled; robot mean)")
+    table = _table(title="by neighbour count (pooled; robot mean)")
     for column in ("neighbours", "robots", "TPR", "TNR", "balanced acc.", "robot-mean bal. acc."):
         table.add_column(column, justify="right")
     for count, group in metrics["by_neighbour_count"].items():
@@ -187,7 +198,7 @@ def baseline_rows(baselines: dict) -> list[tuple[str, dict]]:
 
 
 def baseline_table(metrics: dict, baselines: dict) -> Table:
-    table = Table(title="the method beside baselines on the same splits (pooled)")
+    table = _table(title="the method beside baselines on the same splits (pooled)")
     for column in ("predictor", "TPR", "TNR", "balanced acc.", "precision", "F1"):
         table.add_column(column, justify="right")
     rows = [("this method", metrics), *baseline_rows(baselines)]
@@ -232,7 +243,7 @@ MIN_RATE_SHOWN = 0.7  # the min-rate decision's accuracy over plans in the compa
 def comparison_table(payload: dict) -> Table:
     """The learned predictor beside the k-NN and the baselines, pooled over the same splits."""
     learned = payload["learned"]
-    table = Table(title=f"predictors on the same {learned['iterations']} splits (pooled)")
+    table = _table(title=f"predictors on the same {learned['iterations']} splits (pooled)")
     columns = ("predictor", "TPR", "TNR", "balanced acc.", "F1", "rate MAE", "ECE",
                f"rate >= {MIN_RATE_SHOWN:g} right")  # fmt: skip
     for column in columns:
@@ -257,7 +268,7 @@ def comparison_table(payload: dict) -> Table:
 def print_prediction(path: Path, payload: dict, min_rate: float | None, quiet: bool) -> None:
     if quiet:
         return
-    table = Table(title=f"{path}: predicted convergence per configuration")
+    table = _table(title=f"{path}: predicted convergence per configuration")
     table.add_column("configuration", justify="right")
     table.add_column("predicted rate", justify="right")
     table.add_column("expected rate", justify="right")
@@ -284,7 +295,7 @@ def print_sweep(path: Path, payload: dict, tpr_floor: float, quiet: bool) -> Non
         f"[bold]{path}[/]: {payload['points']} grid points, {payload['iterations']} iterations × "
         f"{payload['test_size']} test configurations ({payload['seconds']:.2f} s)"
     )
-    table = Table(title="best settings (pooled over iterations)")
+    table = _table(title="best settings (pooled over iterations)")
     for column in ("objective", "k", "alpha", "beta", "q", "TPR", "TNR", "balanced acc.", "F1"):
         table.add_column(column, justify="right")
     labels = {
@@ -312,7 +323,7 @@ def print_sweep(path: Path, payload: dict, tpr_floor: float, quiet: bool) -> Non
     console().print(table)
     if not payload["baselines"]:
         return
-    base = Table(title="baselines on the same splits (pooled)")
+    base = _table(title="baselines on the same splits (pooled)")
     for column in ("baseline", "TPR", "TNR", "balanced acc.", "F1"):
         base.add_column(column, justify="right")
     for label, block in baseline_rows(payload["baselines"]):
@@ -329,7 +340,7 @@ def print_tune(path: Path, payload: dict, quiet: bool) -> None:
         f"k={payload['k']} on {payload['tuning_configurations']} configurations; scored on "
         f"{payload['heldout_configurations']} held-out configurations"
     )
-    table = Table(title="held-out split (never seen by tuning or the grid choice)")
+    table = _table(title="held-out split (never seen by tuning or the grid choice)")
     for column in ("chosen by", "values", "TPR", "TNR", "balanced acc.", "F1"):
         table.add_column(column, justify="right")
     rows = [("grid (best on tuning splits)", payload["grid_best"])]
