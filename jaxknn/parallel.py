@@ -44,17 +44,11 @@ def round_to_devices(chunk: int, mesh: Mesh | None) -> int:
     return -(-chunk // device_count(mesh)) * device_count(mesh)
 
 
-def over_jobs(function: Callable, mesh: Mesh | None, summed: bool = False) -> Callable:
+def over_jobs(function: Callable, mesh: Mesh | None) -> Callable:
     """``function(shared, per_job)`` with two pytrees: ``shared`` replicated on every device,
     the leading (job) axis of every leaf of ``per_job`` split over the mesh; outputs are split
-    the same way, or summed over devices with ``summed``."""
+    the same way."""
     if mesh is None:
         return function
-
-    def local(shared, per_job):
-        out = function(shared, per_job)
-        return jax.lax.psum(out, JOBS) if summed else out
-
-    out_spec = PartitionSpec() if summed else PartitionSpec(JOBS)
     specs = (PartitionSpec(), PartitionSpec(JOBS))  # a prefix of each pytree: all its leaves
-    return shard_map(local, mesh=mesh, in_specs=specs, out_specs=out_spec)
+    return shard_map(function, mesh=mesh, in_specs=specs, out_specs=PartitionSpec(JOBS))

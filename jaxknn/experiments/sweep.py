@@ -23,6 +23,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import NamedSharding, PartitionSpec
 
 from jaxknn import limits, native
 from jaxknn.compat import enable_x64
@@ -46,7 +47,7 @@ from jaxknn.metrics import (
     roc_auc,
 )
 from jaxknn.options import BaselineLevel
-from jaxknn.parallel import job_mesh, over_jobs, replicate, round_to_devices
+from jaxknn.parallel import JOBS, device_count, job_mesh, over_jobs, replicate, round_to_devices
 from jaxknn.predict import Setting, robot_probability, robot_view, training_weights
 from jaxknn.search import History, NeighbourArrays, over_configurations, search
 
@@ -227,12 +228,16 @@ class SweepStatic(NamedTuple):
 
 @partial(jax.jit, static_argnames=("static",), donate_argnames=("accumulator",))
 def _sweep_chunk(accumulator: tuple, shared: SweepShared, jobs: SweepJobs, static: SweepStatic):
-    """Add the histograms of a chunk of one split's jobs to ``accumulator[.][split]`` (only
-    that split's slice is touched); the chunk's jobs are split over ``static.mesh``."""
-    run = over_jobs(partial(_chunk_histograms, static=static), static.mesh, summed=True)
-    histograms = run(shared, jobs)
-    split = shared.split
-    return tuple(acc.at[split].add(h) for acc, h in zip(accumulator, histograms, strict=True))
+    """Add the histograms of a chunk of one split's jobs to ``accumulator[.][device, split]``:
+    the chunk's jobs are split over ``static.mesh`` and each device adds its share to its own
+    row (no collective per chunk; the rows are summed once, at the end)."""
+
+    def local(shared: SweepShared, per_device: tuple) -> tuple:
+        own, jobs = per_device  # own: this device's rows (1, I, ...) of each part
+        histograms = _chunk_histograms(shared, jobs, static)
+        return tuple(acc.at[0, shared.split].add(h) for acc, h in zip(own, histograms, strict=True))
+
+    return over_jobs(local, static.mesh)(shared, (accumulator, jobs))
 
 
 def _chunk_histograms(shared: SweepShared, jobs: SweepJobs, static: SweepStatic) -> tuple:
@@ -325,9 +330,9 @@ def _class_codes(truth, counted, robots, group_of_robot):
     return np.where(counted[:, robots], code, -1).astype(np.int32)
 
 
-def _accumulator(grid: Grid, groups: Groups, iterations: int) -> tuple:
-    """Zero histograms (I, K, C, G, 2, Q+1) of the two parts; refused where their segment
-    indices would overflow 32 bits."""
+def _accumulator(grid: Grid, groups: Groups, iterations: int, mesh) -> tuple:
+    """Zero histograms (D, I, K, C, G, 2, Q+1) of the two parts, a row on each of the mesh's D
+    devices; refused where their segment indices would overflow 32 bits."""
     g_total, g_partial = groups.total_onehot.shape[1], groups.partial_onehot.shape[1]
     n_k, n_q = len(grid.k), len(grid.q)
     cells = iterations * n_k * max(len(grid.alpha), len(grid.beta)) * 2 * (n_q + 1)
@@ -336,9 +341,13 @@ def _accumulator(grid: Grid, groups: Groups, iterations: int) -> tuple:
             f"the grid is too large for one pass ({cells} histogram cells per group, over 2^31): "
             "split it, e.g. into ranges of q"
         )
-    return (
-        jnp.zeros((iterations, n_k, len(grid.alpha), g_total, 2, n_q + 1), jnp.int32),
-        jnp.zeros((iterations, n_k, len(grid.beta), g_partial, 2, n_q + 1), jnp.int32),
+    shapes = ((len(grid.alpha), g_total), (len(grid.beta), g_partial))
+    sharding = None if mesh is None else NamedSharding(mesh, PartitionSpec(JOBS))
+    return tuple(
+        jax.device_put(
+            np.zeros((device_count(mesh), iterations, n_k, c, g, 2, n_q + 1), np.int32), sharding
+        )
+        for c, g in shapes
     )
 
 
@@ -363,13 +372,13 @@ def sweep_counts(
     test_rows = np.asarray(splits.test_rows)
     iterations, test_size = test_rows.shape
     flat_rows = test_rows.reshape(-1)
-    accumulator = _accumulator(grid, groups, iterations)
     truth, counted = data.converged[flat_rows], data.assigned[flat_rows]
     codes = tuple(
         _class_codes(truth, counted, robots, onehot.argmax(axis=1))
         for robots, onehot in _parts(groups)
     )
     mesh = job_mesh(options.devices)
+    accumulator = _accumulator(grid, groups, iterations, mesh)
     weights = jax.vmap(lambda mask: training_weights(history, mask, dtype))(splits.train_mask)
     device_grid = Grid(
         jnp.asarray(grid.k, jnp.int32), *(jnp.asarray(values, dtype) for values in grid[1:4])
@@ -392,10 +401,10 @@ def sweep_counts(
         for start in range(0, test_size, chunk):
             slot = np.arange(start, start + chunk)
             take = split * test_size + np.minimum(slot, test_size - 1)
-            jobs = SweepJobs(
-                jnp.asarray(data.targets[flat_rows[take]], dtype),
-                tuple(jnp.asarray(c[take]) for c in codes),
-                jnp.asarray(slot < test_size),
+            jobs = SweepJobs(  # device_put: no conversion program per array
+                jax.device_put(np.asarray(data.targets[flat_rows[take]], dtype)),
+                tuple(jax.device_put(c[take]) for c in codes),
+                jax.device_put(slot < test_size),
             )
             accumulator = _sweep_chunk(accumulator, at_split, jobs, static)
             done += min(chunk, test_size - start)
@@ -435,7 +444,7 @@ def _counts_from_histograms(accumulator: tuple, groups: Groups, data, test_rows)
         suffix = np.cumsum(per_bin[..., ::-1], axis=-1)[..., ::-1]  # sum over bins >= b
         return np.moveaxis(suffix[..., 1:], -1, -2)
 
-    hist_total, hist_partial = (np.asarray(a) for a in accumulator)
+    hist_total, hist_partial = (np.asarray(a).sum(axis=0) for a in accumulator)  # over devices
     test_truth = data.converged[test_rows] & data.assigned[test_rows]  # (I, S, n)
     negative = ~data.converged[test_rows] & data.assigned[test_rows]
 
