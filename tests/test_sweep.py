@@ -300,9 +300,10 @@ def test_sweep_reports_baselines_on_the_same_splits(tmp_path):
         assert group["robots"] > 0
 
 
-def test_best_records_without_grid_spread_arrays_are_the_same(tmp_path):
+def _foreign_counts(tmp_path, grid, seed: int, iterations: int):
+    """(sweep counts, groups) of ``grid`` on a small foreign file, 80 training rows, 9 tests."""
     from jaxknn.experiments.cv import make_splits, split_keys
-    from jaxknn.experiments.sweep import Grid, make_groups, sweep_counts, sweep_summary
+    from jaxknn.experiments.sweep import make_groups, sweep_counts
     from jaxknn.io.dataset import read_swarm
     from jaxknn.layout import neighbourhoods
     from jaxknn.search import history_from_arrays, neighbour_arrays
@@ -312,11 +313,17 @@ def test_best_records_without_grid_spread_arrays_are_the_same(tmp_path):
     swarm = read_swarm(data)
     nb = neighbourhoods(swarm.centers, swarm.pitch_mm)
     history = history_from_arrays(swarm.targets, swarm.converged, swarm.assigned)
+    groups = make_groups(nb.neighbour_count, nb.total)
+    splits = make_splits(split_keys(seed, iterations), 80, 9)
+    return sweep_counts(history, neighbour_arrays(nb), groups, swarm, splits, grid), groups
+
+
+def test_best_records_without_grid_spread_arrays_are_the_same(tmp_path):
+    from jaxknn.experiments.sweep import Grid, sweep_summary
+
     grid = Grid(np.arange(1, 8), np.array([0.8, 1.0, 1.2]), np.array([0.9, 1.1]),
                 np.array([0.4, 0.5, 0.6]))  # fmt: skip
-    groups = make_groups(nb.neighbour_count, nb.total)
-    counts = sweep_counts(history, neighbour_arrays(nb), groups, swarm,
-                          make_splits(split_keys(0, 4), 80, 9), grid)  # fmt: skip
+    counts, groups = _foreign_counts(tmp_path, grid, seed=0, iterations=4)
     full = sweep_summary(counts, grid, groups, 0.8, records=False, spread=True)
     lean = sweep_summary(counts, grid, groups, 0.8, records=False, spread=False)
     assert "mean" not in lean.arrays
@@ -332,24 +339,13 @@ def test_sweep_file_holds_the_summary_arrays_exactly(tmp_path):
     """Every array of the summary (pooled, mean, std, each group's) reads back from the file
     equal, NaN where undefined, in the grid's shape; the groups' metrics equal the rates of
     their own counts (they are computed on one part's grid and broadcast)."""
-    from jaxknn.experiments.cv import make_splits, split_keys
-    from jaxknn.experiments.sweep import Grid, make_groups, sweep_counts, sweep_summary
-    from jaxknn.io.dataset import read_swarm
+    from jaxknn.experiments.sweep import Grid, sweep_summary
     from jaxknn.io.sweep_file import write_sweep
-    from jaxknn.layout import neighbourhoods
     from jaxknn.metrics import rates
-    from jaxknn.search import history_from_arrays, neighbour_arrays
 
-    data = tmp_path / "d.h5"
-    write_foreign(data)
-    swarm = read_swarm(data)
-    nb = neighbourhoods(swarm.centers, swarm.pitch_mm)
-    history = history_from_arrays(swarm.targets, swarm.converged, swarm.assigned)
     grid = Grid(np.arange(1, 5), np.array([0.8, 1.0, 1.2]), np.array([0.9, 1.1]),
                 np.array([0.4, 0.6]))  # fmt: skip
-    groups = make_groups(nb.neighbour_count, nb.total)
-    counts = sweep_counts(history, neighbour_arrays(nb), groups, swarm,
-                          make_splits(split_keys(1, 3), 80, 9), grid)  # fmt: skip
+    counts, groups = _foreign_counts(tmp_path, grid, seed=1, iterations=3)
     summary = sweep_summary(counts, grid, groups, 0.8, records=False, spread=True)
     write_sweep(tmp_path / "s.h5", summary)
     expected = {f"{part}/{m}": a for part in ("pooled", "mean", "std")
