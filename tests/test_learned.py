@@ -182,6 +182,14 @@ def test_training_is_bit_identical_from_a_seed(small_model):
     assert small_model.record["history"] == again.record["history"]
 
 
+def test_a_configuration_is_predicted_the_same_in_a_plan_of_any_size(small_model):
+    plan = _embedded(slice(40, 80))
+    whole, _ = predict_swarm(small_model, plan)
+    for size in (1, 3, 33):
+        part, _ = predict_swarm(small_model, plan.rows(np.arange(size)))
+        np.testing.assert_array_equal(part, whole[:size])
+
+
 def test_model_file_round_trips(tmp_path, small_model):
     swarm = _embedded(slice(0, 40))
     path = tmp_path / "m.h5"

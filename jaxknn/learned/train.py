@@ -111,12 +111,11 @@ def _forward(params, graph: SwarmGraph, targets, parity, priority, assigned) -> 
 
 def logits_in_chunks(params, graph, data: Configurations, chunk: int = 32) -> np.ndarray:
     """Network logits (N, n) of many configurations, ``chunk`` at a time (``cv.run_in_chunks``:
-    one compiled shape per layout size); fewer than ``chunk`` run as one chunk of the next power
-    of two (a plan of one configuration pays for one, not for ``chunk``)."""
-    count = len(data.targets)
-    if count == 0:
+    one compiled shape per layout size). The chunk stays fixed even for a smaller plan: XLA's
+    rounding depends on the batch shape (up to 6e-7 in Gamma, measured), and a configuration's
+    Gamma must not depend on the size of the plan it came in."""
+    if len(data.targets) == 0:
         return np.zeros((0, data.targets.shape[1]))
-    chunk = min(chunk, 1 << (count - 1).bit_length())
     return run_in_chunks(lambda *arrays: _forward(params, graph, *arrays), data[:4], chunk)
 
 
