@@ -138,7 +138,7 @@ def cmd_sweep(args) -> Output:
         raise UsageError(f"--json: the grid has {points} points; JSON records are written "
                          f"for at most {MAX_JSON_POINTS} (use --out FILE.h5 for larger "
                          "grids)")  # fmt: skip
-    path, swarm = labelled(dataset_arg(args))
+    path, swarm = labelled(dataset_arg(args), cached=True)  # the k-NN's arrays only
     options, prepare_swarm = _search(args)
     splits = monte_carlo_splits(args.seed, swarm.n_configs, args.iterations, args.test_size)
     detail = SweepDetail(records=args.json is not None,
@@ -162,7 +162,7 @@ def cmd_tune(args) -> Output:
     from jaxknn.experiments.tune import Progress, Protocol, heldout_tuning
     from jaxknn.tune import TuneConfig
 
-    path, swarm = labelled(dataset_arg(args))
+    path, swarm = labelled(dataset_arg(args), cached=True)  # the k-NN's arrays only
     options, prepare_swarm = _search(args)
     config = TuneConfig(args.params, args.objective, args.tpr_floor, args.steps, args.learning_rate)
     protocol = Protocol(args.holdout, args.iterations, args.test_size, args.seed)
