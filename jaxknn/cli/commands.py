@@ -45,11 +45,14 @@ def labelled(path: Path, cached: bool = False):
     return path, read_swarm(path, require_labels=True)
 
 
+def _dtype(args):
+    return jnp.float64 if args.float64 else jnp.float32
+
+
 def _search(args):
     """(SearchOptions, prepare) of the search flags: the distance, chunk, precision, radius."""
-    dtype = jnp.float64 if args.float64 else jnp.float32
     options = SearchOptions(localised=not args.global_distance, chunk=args.chunk)
-    return options, lambda swarm: prepare(swarm, args.radius_factor, dtype)
+    return options, lambda swarm: prepare(swarm, args.radius_factor, _dtype(args))
 
 
 def _setting(args) -> Setting:
@@ -110,10 +113,9 @@ def cmd_predict(args) -> Output:
         (prediction, setting), source = model_prediction(args.model, plan), {"model": args.model}
     else:
         setting, source = _setting(args), {"history": Path(args.history)}
-        dtype = jnp.float64 if args.float64 else jnp.float32
         with tables.progress("prediction", plan.n_configs, args.quiet) as tick:
             prediction = history_prediction(Path(args.history), plan, setting, _search(args)[0],
-                                            args.radius_factor, dtype, tick)  # fmt: skip
+                                            args.radius_factor, _dtype(args), tick)  # fmt: skip
         setting = setting._asdict()
     nb = neighbourhoods(plan.centers, plan.pitch_mm, args.radius_factor)
     summary = plan_summary(plan, prediction, nb.neighbour_count, args.min_priority, args.min_rate)

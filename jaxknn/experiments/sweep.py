@@ -23,7 +23,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import NamedSharding, PartitionSpec
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxknn import limits, native
 from jaxknn.compat import enable_x64
@@ -330,7 +330,7 @@ def _class_codes(truth, counted, robots, group_of_robot):
     return np.where(counted[:, robots], code, -1).astype(np.int32)
 
 
-def _accumulator(grid: Grid, groups: Groups, iterations: int, mesh) -> tuple:
+def _accumulator(grid: Grid, groups: Groups, iterations: int, mesh: Mesh | None) -> tuple:
     """Zero histograms (D, I, K, C, G, 2, Q+1) of the two parts, a row on each of the mesh's D
     devices; refused where their segment indices would overflow 32 bits."""
     g_total, g_partial = groups.total_onehot.shape[1], groups.partial_onehot.shape[1]
