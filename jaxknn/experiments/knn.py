@@ -20,6 +20,7 @@ import numpy as np
 from jaxknn import limits
 from jaxknn.experiments.checks import check_k, check_memory, check_same_layout
 from jaxknn.experiments.cv import DEFAULT_CHUNK, run_in_chunks
+from jaxknn.io.program_cache import stored_call
 from jaxknn.layout import Neighbourhoods, neighbourhoods
 from jaxknn.parallel import job_mesh, over_jobs, replicate, round_to_devices
 from jaxknn.predict import Prediction, Predictor, Setting, probability, training_weights
@@ -84,13 +85,15 @@ class SearchOptions(NamedTuple):
 DEFAULT_SEARCH = SearchOptions()
 
 
-_training_weights = jax.jit(training_weights, static_argnums=2)
+_training_weights = jax.jit(training_weights, static_argnames="dtype")
 
 
 def fit(history: History, neighbours: NeighbourArrays, train_mask: jax.Array) -> Fitted:
     """The weights of the rows of ``train_mask``: all the k-NN learns (one compiled program)."""
     train_mask = jax.device_put(train_mask)
-    weights = _training_weights(history, train_mask, history.x.dtype)
+    weights = stored_call(
+        _training_weights, "knn.training_weights", history, train_mask, dtype=history.x.dtype
+    )
     return Fitted(history, neighbours, weights, train_mask)
 
 
@@ -131,9 +134,8 @@ def gamma(
     k_max = int(np.max(setting.k))
 
     def chunk_fn(targets: np.ndarray) -> jax.Array:
-        return _gamma_chunk(
-            *shared, np.asarray(targets, dtype), k_max=k_max, localised=options.localised, mesh=mesh
-        )
+        return stored_call(_gamma_chunk, "knn.gamma_chunk", *shared, np.asarray(targets, dtype),
+                           k_max=k_max, localised=options.localised, mesh=mesh)  # fmt: skip
 
     chunk = round_to_devices(min(options.chunk, len(test_targets)), mesh)
     return run_in_chunks(chunk_fn, (test_targets,), chunk, on_chunk)

@@ -21,18 +21,23 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from functools import partial
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from jaxknn.experiments.cv import holdout_rows, run_in_chunks
+from jaxknn.io.program_cache import stored_call
 from jaxknn.learned.features import EDGE_FEATURES, NODE_FEATURES, SwarmGraph, features
 from jaxknn.learned.model import ModelSpec, apply, init, with_scaling
 from jaxknn.metrics import confusion_counts, rates
 
+if TYPE_CHECKING:
+    import optax
+
+PREDICT_CHUNK = 8  # configurations per inference program (see logits_in_chunks)
+VALIDATION_CHUNK = 32  # as when the models were first trained: a seed gives the same model
 VALIDATION_STREAM = 2**31 - 2  # fold_in index of the validation split
 
 
@@ -93,8 +98,16 @@ def balanced_loss(params, graph, batch: Configurations, rate) -> jax.Array:
     """Class-balanced cross-entropy of one minibatch (module docstring)."""
     logits = apply(params, features(graph, *batch[:4]))
     w = balanced_weights(batch.converged, batch.assigned, rate)
-    bce = optax.sigmoid_binary_cross_entropy(logits, batch.converged.astype(logits.dtype))
+    bce = _cross_entropy(logits, batch.converged.astype(logits.dtype))
     return jnp.sum(w * bce) / jnp.maximum(jnp.sum(w), 1e-12)
+
+
+def _cross_entropy(logits, labels):
+    """optax's sigmoid binary cross-entropy (optax is imported by training only: a prediction
+    does not pay its 0.05-0.09 s import)."""
+    import optax
+
+    return optax.sigmoid_binary_cross_entropy(logits, labels)
 
 
 def validation_rows(seed: int, n_configs: int, fraction: float) -> np.ndarray:
@@ -109,14 +122,20 @@ def _forward(params, graph: SwarmGraph, targets, parity, priority, assigned) -> 
     return apply(params, features(graph, targets, parity, priority, assigned))
 
 
-def logits_in_chunks(params, graph, data: Configurations, chunk: int = 32) -> np.ndarray:
+def logits_in_chunks(params, graph, data: Configurations, chunk: int = PREDICT_CHUNK) -> np.ndarray:
     """Network logits (N, n) of many configurations, ``chunk`` at a time (``cv.run_in_chunks``:
-    one compiled shape per layout size). The chunk stays fixed even for a smaller plan: XLA's
-    rounding depends on the batch shape (up to 6e-7 in Gamma, measured), and a configuration's
-    Gamma must not depend on the size of the plan it came in."""
+    one compiled shape per layout size, its program kept by :mod:`jaxknn.io.program_cache`).
+    The chunk stays fixed even for a smaller plan: XLA's rounding depends on the batch shape
+    (up to 6e-7 in Gamma, measured), and a configuration's Gamma must not depend on the size
+    of the plan it came in. 8 is the fastest per configuration on 487 robots (1.6 ms against
+    3.4 ms at 32 and 1, measured on 2 cores), and a one-configuration plan pays for 8."""
     if len(data.targets) == 0:
         return np.zeros((0, data.targets.shape[1]))
-    return run_in_chunks(lambda *arrays: _forward(params, graph, *arrays), data[:4], chunk)
+
+    def forward(*arrays):
+        return stored_call(_forward, "learned.forward", params, graph, *arrays)
+
+    return run_in_chunks(forward, data[:4], chunk)
 
 
 def _platt_nll(a: float, b: float, z: np.ndarray, y: np.ndarray) -> float:
@@ -188,6 +207,8 @@ def schedule_for(config: TrainConfig, n_rows: int, n_robots: int) -> Schedule:
 
 def _optimiser(config: TrainConfig, total_steps: int) -> optax.GradientTransformation:
     """AdamW with a linear warm-up (at most 200 steps) and a cosine decay to zero."""
+    import optax
+
     warmup = min(200, total_steps // 2)
     schedule = optax.warmup_cosine_decay_schedule(0.0, config.learning_rate, warmup, total_steps)
     return optax.adamw(schedule, weight_decay=config.weight_decay)
@@ -246,6 +267,8 @@ def _step(trainable, opt_state, scaling, graph, batch, rate, config, total_steps
 
     loss, grads = jax.value_and_grad(loss_of)(trainable)
     updates, opt_state = _optimiser(config, total_steps).update(grads, opt_state, trainable)
+    import optax
+
     return optax.apply_updates(trainable, updates), opt_state, loss
 
 
@@ -282,10 +305,10 @@ def _fit(params, graph, train_data, val_data, rate, key, config, plan: Schedule,
 
 def _validate(params, graph, val_data: Configurations, rate: float) -> dict:
     """Balanced loss and balanced accuracy (at logit > 0) on the validation split."""
-    logits = logits_in_chunks(params, graph, val_data)
+    logits = logits_in_chunks(params, graph, val_data, VALIDATION_CHUNK)
     truth, counted = val_data.converged.astype(bool), val_data.assigned.astype(bool)
     w = np.asarray(balanced_weights(truth, counted, rate))
-    bce = np.asarray(optax.sigmoid_binary_cross_entropy(logits, truth.astype(np.float32)))
+    bce = np.asarray(_cross_entropy(logits, truth.astype(np.float32)))
     return {
         "validation_loss": float(np.sum(w * bce) / max(np.sum(w), 1e-12)),
         "validation_balanced_accuracy": rates(**confusion_counts(logits > 0, truth, counted))[
@@ -298,7 +321,7 @@ def calibrate(params, graph, val_data: Configurations, prior: float) -> Calibrat
     """Platt scaling on the validation split; the threshold keeps the decision z > 0. Without
     a usable fit (a <= 0), only the balanced loss's shift of the log-odds is undone:
     (1, logit(prior))."""
-    logits = logits_in_chunks(params, graph, val_data)
+    logits = logits_in_chunks(params, graph, val_data, VALIDATION_CHUNK)
     truth, counted = val_data.converged.astype(bool), val_data.assigned.astype(bool)
     a, b = fit_platt(logits, truth, counted, prior) if counted.any() else (0.0, 0.0)
     if not (np.isfinite(a) and np.isfinite(b) and a > 0):
@@ -306,7 +329,7 @@ def calibrate(params, graph, val_data: Configurations, prior: float) -> Calibrat
     return Calibration(a, b, float(1.0 / (1.0 + np.exp(-b))))
 
 
-def gamma(trained: Trained, graph: SwarmGraph, data: Configurations, chunk: int = 32):
+def gamma(trained: Trained, graph: SwarmGraph, data: Configurations, chunk: int = PREDICT_CHUNK):
     """Calibrated probabilities Gamma (N, n) and decisions y (N, n) for configurations."""
     logits = logits_in_chunks(trained.params, graph, data, chunk)
     c = trained.calibration

@@ -1,0 +1,198 @@
+"""Compiled programs kept across processes, so that a warm command does not trace again.
+
+JAX's persistent compilation cache skips compiling, but it finds its entry by tracing and
+lowering the function first: 0.1-0.3 s per program, most of what a warm ``jaxknn predict`` adds
+to starting Python. This cache keeps the compiled executable itself
+(``jax.experimental.serialize_executable``) under a key of everything the program is made of:
+
+    key = sha256(the program's name and static arguments; the arguments' tree and each leaf's
+                 type and sharding; jax's and jaxlib's versions; the devices; JAX's settings;
+                 XLA_FLAGS; whether the native kernels are registered; the jaxknn source)
+
+so a changed input, setting, version or line of jaxknn gives another key, never a stale
+program. Entries live in ``programs/`` inside JAX's cache folder (``jax_compilation_cache_dir``),
+only while that cache is on, and only in a folder owned by this user and not writable by others
+(an entry is machine code, in the format of ``serialize_executable``: a pickle of JAX's wrapper
+around XLA's serialized executable, so each file is read only if it is this user's own, as the
+native kernel library is). A program over several devices runs as a plain ``jax.jit`` call;
+one whose output tree protobuf cannot hold (a custom node) is kept in memory only. A file is
+``MAGIC``, the output tree's length (8 bytes, little-endian) and protobuf, then the serialized
+executable.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from collections.abc import Callable
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+from jax.experimental import serialize_executable
+from jax.experimental.compilation_cache.compilation_cache import reset_cache
+
+MAGIC = b"jaxknn-program/1\n"
+
+_loaded: dict[str, Callable] = {}
+
+
+def stored_call(jitted, name: str, *args, **static) -> Any:
+    """``jitted(*args, **static)``, its compiled program loaded from (or saved to) the cache
+    where one can be used; ``name`` names the program (e.g. its module and function)."""
+    key = program_key(name, args, static)
+    if key is None:
+        return jitted(*args, **static)
+    program = _loaded.get(key)
+    if program is None:
+        program = _loaded[key] = _program(jitted, _folder() / f"{key}.program", args, static)
+    return program(*args)
+
+
+def program_key(name: str, args: tuple, static: dict) -> str | None:
+    """The key of a program for these arguments; None where the cache is not used."""
+    if _folder() is None:
+        return None
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    described = [_leaf(leaf) for leaf in leaves]
+    if any(d is None for d in described):
+        return None
+    settings = sorted((name, repr(value)) for name, value in jax.config.values.items())
+    text = repr((name, sorted(static.items()), str(tree), described, settings, _environment()))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _leaf(leaf) -> tuple | None:
+    """A leaf's type, and its sharding on one device; None for anything else."""
+    if isinstance(leaf, jax.Array):
+        if len(leaf.sharding.device_set) != 1:
+            return None
+        return str(jax.typeof(leaf)), str(leaf.sharding)
+    if isinstance(leaf, np.ndarray):
+        return leaf.shape, leaf.dtype.str
+    return None
+
+
+@cache
+def _environment() -> str:
+    """What every key of one process shares: versions, devices, flags, kernels, source."""
+    import jaxlib
+
+    from jaxknn import native
+
+    devices = [(d.platform, d.device_kind, d.id) for d in jax.devices()]
+    flags = os.environ.get("XLA_FLAGS", "")
+    return repr((jax.__version__, jaxlib.__version__, devices, flags, native.available(),
+                 _source_hash()))  # fmt: skip
+
+
+@cache
+def _source_hash() -> str:
+    """sha256 of every Python and C++ file of the jaxknn package, by path."""
+    package = Path(__file__).resolve().parent.parent
+    digest = hashlib.sha256()
+    for path in sorted(package.rglob("*")):
+        if path.suffix in (".py", ".cc"):
+            digest.update(str(path.relative_to(package)).encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()
+
+
+def _folder() -> Path | None:
+    """``programs/`` in JAX's cache folder; None while that cache is off or not trusted."""
+    base = jax.config.jax_compilation_cache_dir
+    return None if base is None else _trusted(str(base))
+
+
+@cache
+def _trusted(base: str) -> Path | None:
+    from jaxknn.native import untrusted_folder
+
+    folder = Path(base) / "programs"
+    try:
+        folder.mkdir(parents=True, exist_ok=True, mode=0o700)
+    except OSError:
+        return None
+    return None if untrusted_folder(folder) is not None else folder
+
+
+def _program(jitted, path: Path, args: tuple, static: dict) -> Callable:
+    """The stored program at ``path``, or the function compiled now (and stored)."""
+    loaded = _read(path, args)
+    if loaded is not None:
+        return loaded
+    compiled = _fresh_compile(jitted, args, static)
+    _write(path, compiled)
+    return compiled
+
+
+def _fresh_compile(jitted, args: tuple, static: dict):
+    """The program compiled now, with JAX's persistent cache set aside: on the CPU an
+    executable loaded from that cache serializes without its code (on loading: "Function ...
+    not found"), so only a fresh compile is stored."""
+    enabled = jax.config.jax_enable_compilation_cache
+    reset_cache()  # JAX decides once per process whether its cache is used
+    jax.config.update("jax_enable_compilation_cache", False)
+    try:
+        return jitted.lower(*args, **static).compile()
+    finally:
+        jax.config.update("jax_enable_compilation_cache", enabled)
+        reset_cache()
+
+
+def _read(path: Path, args: tuple) -> Callable | None:
+    """The program stored at ``path``; None where there is none, it is not this user's own
+    file, or it cannot be loaded."""
+    from jaxknn.native import untrusted_library
+
+    if not path.exists() or untrusted_library(path) is not None:
+        return None
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
+    if not data.startswith(MAGIC):
+        return None
+    start = len(MAGIC) + 8
+    size = int.from_bytes(data[len(MAGIC) : start], "little")
+    try:
+        out_tree = jax.tree_util.PyTreeDef.deserialize_using_proto(
+            jax.tree_util.default_registry, data[start : start + size]
+        )
+        in_tree = jax.tree_util.tree_structure((args, {}))
+        return serialize_executable.deserialize_and_load(
+            data[start + size :], in_tree, out_tree, execution_devices=[_device(args)]
+        )
+    except Exception:  # a damaged or foreign entry: compile again and replace it
+        return None
+
+
+def _device(args: tuple) -> jax.Device:
+    """The one device the arguments are on (the default device for host arrays)."""
+    for leaf in jax.tree_util.tree_leaves(args):
+        if isinstance(leaf, jax.Array):
+            return next(iter(leaf.sharding.device_set))
+    return jax.devices()[0]
+
+
+def _write(path: Path, compiled) -> None:
+    """Store a compiled program atomically (a temporary file, then a rename); nothing where it
+    cannot be serialized (XLA's CPU sort comparators cannot, e.g. ``top_k``), its output tree
+    has a custom node, or the folder cannot be written: it is then kept in memory only."""
+    try:
+        blob, _, out_tree = serialize_executable.serialize(compiled)
+        tree = out_tree.serialize_using_proto()
+    except Exception:
+        return
+    try:
+        handle, partial = tempfile.mkstemp(dir=path.parent, suffix=".partial")
+    except OSError:
+        return
+    try:
+        with os.fdopen(handle, "wb") as file:
+            file.write(MAGIC + len(tree).to_bytes(8, "little") + tree + blob)
+        os.replace(partial, path)
+    except OSError:
+        Path(partial).unlink(missing_ok=True)
