@@ -195,8 +195,8 @@ def swarm_graph(
 ) -> SwarmGraph:
     """The graph of a layout: the neighbours in the first ``slots`` lattice slots (6: the
     first ring) of those within the simulator's interaction radius."""
-    from jaxknn.simulator.controller import interaction_slots as neighbour_arrays
-    from jaxknn.simulator.controller import neighbour_radius
+    from jaxknn.simulator.constants import neighbour_radius
+    from jaxknn.simulator.context import interaction_slots as neighbour_arrays
 
     radius = neighbour_radius(l1, l2)
     neighbour, mask = slot_neighbours(centers, pitch_mm, radius)
