@@ -362,3 +362,24 @@ def test_sweep_file_holds_the_summary_arrays_exactly(tmp_path):
         for name, array in expected.items():
             assert f[name].shape == grid.shape, name
             np.testing.assert_array_equal(f[name][()], np.asarray(array), err_msg=name)
+
+
+@pytest.mark.parametrize("axes", [(2,), (1,), (0, 2), ()])
+def test_repeated_chunks_read_back_as_the_broadcast_array(tmp_path, monkeypatch, axes):
+    """A broadcast view written by compressing each distinct chunk once reads back equal
+    (NaN included) through HDF5's own filters, with edge chunks along every axis chunked."""
+    from jaxknn.io import sweep_file
+
+    shape = (5, 4, 3, 5)
+    monkeypatch.setattr(sweep_file, "REPEATS", 2)  # 4 and 3 copies: edge chunks along them
+    row = np.prod([2 if axis in axes else n for axis, n in enumerate(shape)][1:]) * 8
+    monkeypatch.setattr(sweep_file, "CHUNK_BYTES", int(2 * row))  # 2 of 5 k: an edge chunk
+    base_shape = tuple(1 if axis in axes else n for axis, n in enumerate(shape))
+    base = np.random.default_rng(2).uniform(size=base_shape)
+    base.flat[::7] = np.nan
+    view = np.broadcast_to(base, shape)
+    with h5py.File(tmp_path / "r.h5", "w") as f:
+        sweep_file._write_repeated(f, "a", view)
+    with h5py.File(tmp_path / "r.h5") as f:
+        assert (f["a"].compression, f["a"].shuffle) == ("gzip", True)
+        np.testing.assert_array_equal(f["a"][()], view)

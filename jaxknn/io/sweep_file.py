@@ -9,11 +9,15 @@ Storage is chosen by what compresses: integer counts and the neighbour-count gro
 (constant along the other part's corrector) are gzip-compressed (level 1, byte shuffle); the
 float64 rates, means and standard deviations over the whole grid are stored contiguous, since
 gzip shrinks them by only ~1.5x at ~5x the writing time (measured on issue 4's grid of 2.26 M
-points).
+points). A group's array is constant along the other part's corrector: it is chunked 8 deep
+along that axis, so its chunks repeat, and each distinct chunk is shuffled and deflated once,
+here, and written to every place it repeats (the bytes HDF5's filters would write).
 """
 
 from __future__ import annotations
 
+import itertools
+import zlib
 from pathlib import Path
 
 import h5py
@@ -23,6 +27,8 @@ from jaxknn.io.atomic import atomic_output
 
 SCHEMA = "jaxknn.sweep/1"
 GZIP_LEVEL = 1
+CHUNK_BYTES = 1 << 20  # the most a repeated chunk holds (HDF5's default chunk cache)
+REPEATS = 8  # copies of a constant axis in one chunk
 
 
 def write_sweep(path: Path, summary) -> None:
@@ -45,7 +51,7 @@ def _write_open(handle: h5py.File, summary) -> None:
             count
         ]
         for metric, array in group.items():
-            _write_array(handle, f"by_neighbour_count/{count}/{metric}", array, compress=True)
+            _write_repeated(handle, f"by_neighbour_count/{count}/{metric}", array)
 
 
 def _write_array(handle: h5py.File, name: str, array: np.ndarray, compress: bool) -> None:
@@ -56,3 +62,37 @@ def _write_array(handle: h5py.File, name: str, array: np.ndarray, compress: bool
     else:
         gzip = {"compression": "gzip", "compression_opts": GZIP_LEVEL, "shuffle": True}
         handle.create_dataset(name, data=array, chunks=True, **gzip)
+
+
+def _write_repeated(handle: h5py.File, name: str, array: np.ndarray) -> None:
+    """An array constant along its zero-stride axes (a broadcast view), gzip-compressed with
+    byte shuffle in chunks ``REPEATS`` deep along those axes (deflate finds the copies inside a
+    chunk); each distinct chunk is compressed once and written wherever it repeats
+    (``write_direct_chunk``; an edge chunk's padding is never read). Others: ``_write_array``."""
+    repeated = [axis for axis, stride in enumerate(array.strides) if stride == 0]
+    if not repeated or array.ndim == 0 or array.size == 0:
+        _write_array(handle, name, array, compress=True)
+        return
+    chunk = [min(REPEATS, n) if axis in repeated else n for axis, n in enumerate(array.shape)]
+    if 0 not in repeated:
+        row = int(np.prod(chunk[1:])) * array.itemsize
+        chunk[0] = max(1, min(array.shape[0], CHUNK_BYTES // row))
+    gzip = {"compression": "gzip", "compression_opts": GZIP_LEVEL, "shuffle": True}
+    dataset = handle.create_dataset(name, array.shape, array.dtype, chunks=tuple(chunk), **gzip)
+    copies = [range(0, array.shape[a], chunk[a]) for a in repeated if a > 0]
+    for start in range(0, array.shape[0], chunk[0]):
+        block = np.zeros(chunk, array.dtype)  # an edge chunk is stored whole, padded
+        part = array[(slice(start, start + chunk[0]), *(slice(0, c) for c in chunk[1:]))]
+        block[: len(part)] = part
+        data = zlib.compress(_shuffled(block), GZIP_LEVEL)
+        for place in itertools.product(*copies):
+            offset = [start, *[0] * (array.ndim - 1)]
+            for axis, at in zip((a for a in repeated if a > 0), place, strict=True):
+                offset[axis] = at
+            dataset.id.write_direct_chunk(tuple(offset), data)
+
+
+def _shuffled(block: np.ndarray) -> bytes:
+    """HDF5's shuffle filter: byte j of every element, then byte j + 1, ..."""
+    raw = np.frombuffer(np.ascontiguousarray(block).tobytes(), np.uint8)
+    return raw.reshape(-1, block.itemsize).T.tobytes()
