@@ -30,7 +30,7 @@ from jaxknn.learned import (
     swarm_graph,
 )
 from jaxknn.learned.features import point_segment_distance, segment_distance, slot_neighbours
-from jaxknn.learned.model import ModelSpec
+from jaxknn.learned.model import ModelSpec, parameter_shapes
 
 L1, L2, PITCH = MOONS.alpha_arm_mm, MOONS.beta_arm_mm, MOONS.pitch_mm
 QUICK = TrainConfig(epochs=3, patience=3)
@@ -171,6 +171,20 @@ def small_model():
 def _geometry(swarm: Swarm) -> dict:
     return {"pitch_mm": swarm.pitch_mm, "alpha_arm_mm": swarm.alpha_arm_mm,
             "beta_arm_mm": swarm.beta_arm_mm}  # fmt: skip
+
+
+@pytest.mark.parametrize("spec", [ModelSpec(9, 7), ModelSpec(5, 3, slots=4, width=16, rounds=3),
+                                  ModelSpec(2, 1, width=8, rounds=0)])  # fmt: skip
+def test_parameter_shapes_are_init_s(spec):
+    """The shapes a model file is checked against are those init makes, in the same tree."""
+    traced = jax.eval_shape(lambda: init(jax.random.key(0), spec))
+    listed = parameter_shapes(spec)
+    is_shape = lambda node: isinstance(node, tuple)  # noqa: E731
+    assert jax.tree_util.tree_structure(listed, is_leaf=is_shape) == (
+        jax.tree_util.tree_structure(traced)
+    )
+    shapes = jax.tree_util.tree_leaves(listed, is_leaf=is_shape)
+    assert shapes == [leaf.shape for leaf in jax.tree_util.tree_leaves(traced)]
 
 
 def test_training_is_bit_identical_from_a_seed(small_model):

@@ -39,7 +39,7 @@ from jaxknn.io.dataset import (
     open_swarm_file,
 )
 from jaxknn.learned.features import EDGE_FEATURES, FEATURE_VERSION, NODE_FEATURES
-from jaxknn.learned.model import ModelSpec, init
+from jaxknn.learned.model import ModelSpec, parameter_shapes
 from jaxknn.learned.train import Calibration, Trained
 
 MODEL_SCHEMA = "jaxknn.model/1"
@@ -191,12 +191,17 @@ def _read_open(file: Path, handle: h5py.File) -> ModelFile:
     return ModelFile(trained, centers, geometry, provenance)
 
 
+def _is_shape(node) -> bool:
+    return isinstance(node, tuple)
+
+
 def _read_params(file: Path, handle: h5py.File, spec: ModelSpec) -> dict:
-    """The parameter pytree, each array checked against the shape ``init(spec)`` gives."""
+    """The parameter pytree, each array checked against the shape ``init(spec)`` gives
+    (``parameter_shapes``)."""
     import jax
 
-    template = jax.eval_shape(lambda: init(jax.random.key(0), spec))
-    expected = _flatten(jax.tree_util.tree_map(lambda s: np.zeros(s.shape), template))
+    template = parameter_shapes(spec)
+    expected = _flatten(jax.tree_util.tree_map(np.zeros, template, is_leaf=_is_shape))
     values = {}
     for name, zeros in expected.items():
         where = f"params/{name}"
@@ -213,4 +218,6 @@ def _read_params(file: Path, handle: h5py.File, spec: ModelSpec) -> dict:
             raise DatasetError(file, f"/{where}", "a standardisation scale must be > 0")
         values[name] = array
     leaves = [values[name] for name in expected]
-    return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(template), leaves)
+    return jax.tree_util.tree_unflatten(
+        jax.tree_util.tree_structure(template, is_leaf=_is_shape), leaves
+    )

@@ -68,6 +68,28 @@ def init(key: jax.Array, spec: ModelSpec) -> dict:
     }
 
 
+def parameter_shapes(spec: ModelSpec) -> dict:
+    """The shape of every parameter :func:`init` makes, in its tree, without tracing it (a
+    model file is checked against these; tested equal to ``jax.eval_shape`` of ``init``)."""
+    w, nodes, edges = spec.width, spec.node_features, spec.edge_features
+
+    def dense(fan_in: int, fan_out: int) -> dict:
+        return {"w": (fan_in, fan_out), "b": (fan_out,)}
+
+    one_round = {
+        "slot": (spec.slots, w),
+        "message": [dense(2 * w + edges, w), dense(w, w)],
+        "update": [dense(3 * w, w)],
+    }
+    return {
+        "scaling": {name: (nodes,) for name in ("node_mean", "node_std")}
+        | {name: (edges,) for name in ("edge_mean", "edge_std")},
+        "input": [dense(nodes, w), dense(w, w)],
+        "rounds": [one_round] * spec.rounds,
+        "output": [dense(w, w), dense(w, 1)],
+    }
+
+
 def with_scaling(params: dict, x: Features) -> dict:
     """The same parameters with standardisation statistics from features ``x`` (absent
     neighbours excluded); a feature without spread keeps scale 1."""
