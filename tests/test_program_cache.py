@@ -150,3 +150,15 @@ def test_a_program_runs_in_another_process(tmp_path):
     stored = run("stored")  # stores the program
     assert len(list((tmp_path / "programs").glob("*.program"))) == 1
     assert run("stored") == stored == plain  # loaded from the file, and run
+
+
+def test_only_the_most_recently_used_entries_are_kept(cache_dir, monkeypatch):
+    monkeypatch.setattr(program_cache, "MAX_ENTRIES", 2)
+    for n in (10, 11, 12):
+        program_cache.stored_call(_top, "test.top", *_inputs(n), k=5)
+        entries = list((cache_dir / "programs").glob("*.program"))
+        for age, entry in enumerate(sorted(entries, key=lambda e: e.stat().st_mtime)):
+            os.utime(entry, (1000 + age, 1000 + age))  # distinct times, in order
+    kept = {e.name for e in (cache_dir / "programs").glob("*.program")}
+    keys = [program_cache.program_key("test.top", _inputs(n), {"k": 5}) for n in (10, 11, 12)]
+    assert kept == {f"{keys[1]}.program", f"{keys[2]}.program"}

@@ -36,6 +36,7 @@ from jax.experimental import serialize_executable
 from jax.experimental.compilation_cache.compilation_cache import reset_cache
 
 MAGIC = b"jaxknn-program/1\n"
+MAX_ENTRIES = 64  # beyond this many files, writing one removes the least recently used
 
 _loaded: dict[str, Callable] = {}
 
@@ -162,11 +163,16 @@ def _read(path: Path, args: tuple) -> Callable | None:
             jax.tree_util.default_registry, data[start : start + size]
         )
         in_tree = jax.tree_util.tree_structure((args, {}))
-        return serialize_executable.deserialize_and_load(
+        program = serialize_executable.deserialize_and_load(
             data[start + size :], in_tree, out_tree, execution_devices=[_device(args)]
         )
     except Exception:  # a damaged or foreign entry: compile again and replace it
         return None
+    try:
+        os.utime(path)  # used now: kept by _prune
+    except OSError:
+        pass
+    return program
 
 
 def _device(args: tuple) -> jax.Device:
@@ -196,3 +202,18 @@ def _write(path: Path, compiled) -> None:
         os.replace(partial, path)
     except OSError:
         Path(partial).unlink(missing_ok=True)
+        return
+    _prune(path.parent)
+
+
+def _prune(folder: Path) -> None:
+    """Keep the ``MAX_ENTRIES`` most recently used entries (by mtime, which a load renews; a
+    new jaxknn or jax leaves the old keys unused); a file already gone is skipped."""
+    entries = []
+    for entry in folder.glob("*.program"):
+        try:
+            entries.append((entry.stat().st_mtime, entry))
+        except OSError:
+            continue
+    for _, entry in sorted(entries, reverse=True)[MAX_ENTRIES:]:
+        entry.unlink(missing_ok=True)
