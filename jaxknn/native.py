@@ -66,7 +66,8 @@ def build_dir() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "jaxknn" / "native"
 
 
-def _cpu_signature() -> str:
+def cpu_signature() -> str:
+    """The CPU's feature flags: what ``-march=native`` and XLA's CPU code are built for."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith(("flags", "Features")):
@@ -88,7 +89,7 @@ def source_key(source: Path = SOURCE) -> str:
     key = hashlib.sha256()
     for part in (source.read_bytes(), _headers(), " ".join(FLAGS).encode()):
         key.update(part)
-    key.update(_cpu_signature().encode())
+    key.update(cpu_signature().encode())
     return key.hexdigest()[:16]
 
 

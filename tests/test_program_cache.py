@@ -162,3 +162,49 @@ def test_only_the_most_recently_used_entries_are_kept(cache_dir, monkeypatch):
     kept = {e.name for e in (cache_dir / "programs").glob("*.program")}
     keys = [program_cache.program_key("test.top", _inputs(n), {"k": 5}) for n in (10, 11, 12)]
     assert kept == {f"{keys[1]}.program", f"{keys[2]}.program"}
+
+
+def test_no_key_for_what_a_stored_program_cannot_stand_for(cache_dir):
+    """A mesh (a program over devices), a tracer, disabled jit: a plain call, and the same
+    results inside jit."""
+    x, mask = _inputs()
+    mesh = jax.sharding.Mesh(np.array(jax.devices()[:1]), ("jobs",))
+    assert program_cache.program_key("test.top", (x, mask), {"k": 5, "mesh": mesh}) is None
+    with jax.disable_jit():
+        assert program_cache.program_key("test.top", (x, mask), {"k": 5}) is None
+
+    @jax.jit
+    def outer(x, mask):  # the arguments are tracers here
+        return program_cache.stored_call(_top, "test.top", x, mask, k=5)[0]
+
+    np.testing.assert_array_equal(np.asarray(outer(x, mask)), np.asarray(_top(x, mask, k=5)[0]))
+    assert not list((cache_dir / "programs").glob("*.program"))
+
+
+def test_an_entry_that_fails_to_run_or_was_altered_is_replaced(cache_dir, monkeypatch):
+    x, mask = _inputs()
+    expected = np.asarray(_top(x, mask, k=5)[0])
+    program_cache.stored_call(_top, "test.top", x, mask, k=5)
+    (entry,) = (cache_dir / "programs").glob("*.program")
+    data = bytearray(entry.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # one byte changed: the checksum refuses it
+    entry.write_bytes(bytes(data))
+    program_cache._loaded.clear()
+    compiled = []
+    fresh = program_cache._fresh_compile
+    monkeypatch.setattr(program_cache, "_fresh_compile", lambda *a: compiled.append(1) or fresh(*a))
+    np.testing.assert_array_equal(
+        np.asarray(program_cache.stored_call(_top, "test.top", x, mask, k=5)[0]), expected
+    )
+    assert compiled == [1]
+
+    def broken(*_):
+        raise jax.errors.JaxRuntimeError("NOT_FOUND: Function convert_reduce_fusion not found")
+
+    program_cache._loaded.clear()
+    monkeypatch.setattr(program_cache, "_read", lambda path, args: broken)
+    np.testing.assert_array_equal(
+        np.asarray(program_cache.stored_call(_top, "test.top", x, mask, k=5)[0]), expected
+    )
+    assert compiled == [1, 1]
+    assert entry.exists()  # removed, then written again

@@ -135,7 +135,8 @@ def gamma(
 
     def chunk_fn(targets: np.ndarray) -> jax.Array:
         return stored_call(_gamma_chunk, "knn.gamma_chunk", *shared, np.asarray(targets, dtype),
-                           k_max=k_max, localised=options.localised, mesh=mesh)  # fmt: skip
+                           kernels=True, k_max=k_max, localised=options.localised,
+                           mesh=mesh)  # fmt: skip
 
     chunk = round_to_devices(min(options.chunk, len(test_targets)), mesh)
     return run_in_chunks(chunk_fn, (test_targets,), chunk, on_chunk)

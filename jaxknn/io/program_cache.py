@@ -6,8 +6,9 @@ to starting Python. This cache keeps the compiled executable itself
 (``jax.experimental.serialize_executable``) under a key of everything the program is made of:
 
     key = sha256(the program's name and static arguments; the arguments' tree and each leaf's
-                 type and sharding; jax's and jaxlib's versions; the devices; JAX's settings;
-                 XLA_FLAGS; whether the native kernels are registered; the jaxknn source)
+                 type and sharding; jax's and jaxlib's versions; the devices and the CPU's
+                 features; JAX's settings; XLA_FLAGS; whether the native kernels are
+                 registered, for a program that may call them; the jaxknn source)
 
 so a changed input, setting, version or line of jaxknn gives another key, never a stale
 program. Entries live in ``programs/`` inside JAX's cache folder (``jax_compilation_cache_dir``),
@@ -16,8 +17,8 @@ only while that cache is on, and only in a folder owned by this user and not wri
 around XLA's serialized executable, so each file is read only if it is this user's own, as the
 native kernel library is). A program over several devices runs as a plain ``jax.jit`` call;
 one whose output tree protobuf cannot hold (a custom node) is kept in memory only. A file is
-``MAGIC``, the output tree's length (8 bytes, little-endian) and protobuf, then the serialized
-executable.
+``MAGIC``, the sha256 of the rest, the output tree's length (8 bytes, little-endian) and
+protobuf, then the serialized executable.
 """
 
 from __future__ import annotations
@@ -35,39 +36,64 @@ import numpy as np
 from jax.experimental import serialize_executable
 from jax.experimental.compilation_cache.compilation_cache import reset_cache
 
-MAGIC = b"jaxknn-program/1\n"
+MAGIC = b"jaxknn-program/2\n"
 MAX_ENTRIES = 64  # beyond this many files, writing one removes the least recently used
+PLAIN = (type(None), bool, int, float, str, np.dtype, type)  # static arguments a key can name
 
 _loaded: dict[str, Callable] = {}
 
 
-def stored_call(jitted, name: str, *args, **static) -> Any:
+def stored_call(jitted, name: str, *args, kernels: bool = False, **static) -> Any:
     """``jitted(*args, **static)``, its compiled program loaded from (or saved to) the cache
-    where one can be used; ``name`` names the program (e.g. its module and function)."""
-    key = program_key(name, args, static)
+    where one can be used; ``name`` names the program (e.g. its module and function),
+    ``kernels`` says it may call the native kernels (their state is then in the key, and they
+    are registered before a stored program runs). A stored program that fails on its first run
+    is removed and compiled again."""
+    key = program_key(name, args, static, kernels)
     if key is None:
         return jitted(*args, **static)
-    program = _loaded.get(key)
-    if program is None:
-        program = _loaded[key] = _program(jitted, _folder() / f"{key}.program", args, static)
+    if key in _loaded:
+        return _loaded[key](*args)
+    path = _folder() / f"{key}.program"
+    stored = _read(path, args)
+    if stored is not None:
+        try:
+            result = jax.block_until_ready(stored(*args))
+        except Exception:  # a broken entry (e.g. code missing from it): replace it
+            path.unlink(missing_ok=True)
+        else:
+            _loaded[key] = stored
+            return result
+    program = _loaded[key] = _fresh_compile(jitted, args, static)
+    _write(path, program)
     return program(*args)
 
 
-def program_key(name: str, args: tuple, static: dict) -> str | None:
-    """The key of a program for these arguments; None where the cache is not used."""
-    if _folder() is None:
+def program_key(name: str, args: tuple, static: dict, kernels: bool = False) -> str | None:
+    """The key of a program for these arguments; None where the cache is not used: it is off,
+    jit is disabled, a mesh is set, or an argument is not an array on one device (a tracer,
+    a Python scalar) or a static one not a plain value (a Mesh: a program over devices)."""
+    if _folder() is None or jax.config.jax_disable_jit:
+        return None
+    if not jax.sharding.get_abstract_mesh().empty:
+        return None
+    if not all(isinstance(value, PLAIN) for value in static.values()):
         return None
     leaves, tree = jax.tree_util.tree_flatten(args)
     described = [_leaf(leaf) for leaf in leaves]
     if any(d is None for d in described):
         return None
     settings = sorted((name, repr(value)) for name, value in jax.config.values.items())
-    text = repr((name, sorted(static.items()), str(tree), described, settings, _environment()))
+    native = _kernels() if kernels else None
+    text = repr((name, sorted(static.items()), str(tree), described, settings, native,
+                 _environment()))  # fmt: skip
     return hashlib.sha256(text.encode()).hexdigest()
 
 
 def _leaf(leaf) -> tuple | None:
     """A leaf's type, and its sharding on one device; None for anything else."""
+    if isinstance(leaf, jax.core.Tracer):
+        return None
     if isinstance(leaf, jax.Array):
         if len(leaf.sharding.device_set) != 1:
             return None
@@ -78,15 +104,24 @@ def _leaf(leaf) -> tuple | None:
 
 
 @cache
+def _kernels() -> tuple[bool, bool]:
+    """Whether the native kernels are registered (registering them) and the CPU is the only
+    backend: what decides whether a traced search calls them."""
+    from jaxknn import native
+
+    return native.available(), native.only_cpus()
+
+
+@cache
 def _environment() -> str:
-    """What every key of one process shares: versions, devices, flags, kernels, source."""
+    """What every key of one process shares: versions, devices, CPU, flags, source."""
     import jaxlib
 
-    from jaxknn import native
+    from jaxknn.native import cpu_signature
 
     devices = [(d.platform, d.device_kind, d.id) for d in jax.devices()]
     flags = os.environ.get("XLA_FLAGS", "")
-    return repr((jax.__version__, jaxlib.__version__, devices, flags, native.available(),
+    return repr((jax.__version__, jaxlib.__version__, devices, cpu_signature(), flags,
                  _source_hash()))  # fmt: skip
 
 
@@ -119,16 +154,6 @@ def _trusted(base: str) -> Path | None:
     return None if untrusted_folder(folder) is not None else folder
 
 
-def _program(jitted, path: Path, args: tuple, static: dict) -> Callable:
-    """The stored program at ``path``, or the function compiled now (and stored)."""
-    loaded = _read(path, args)
-    if loaded is not None:
-        return loaded
-    compiled = _fresh_compile(jitted, args, static)
-    _write(path, compiled)
-    return compiled
-
-
 def _fresh_compile(jitted, args: tuple, static: dict):
     """The program compiled now, with JAX's persistent cache set aside: on the CPU an
     executable loaded from that cache serializes without its code (on loading: "Function ...
@@ -154,17 +179,18 @@ def _read(path: Path, args: tuple) -> Callable | None:
         data = path.read_bytes()
     except OSError:
         return None
-    if not data.startswith(MAGIC):
-        return None
-    start = len(MAGIC) + 8
-    size = int.from_bytes(data[len(MAGIC) : start], "little")
+    head = len(MAGIC) + 32
+    payload = data[head:]
+    if not data.startswith(MAGIC) or data[len(MAGIC) : head] != hashlib.sha256(payload).digest():
+        return None  # another format, or damaged
+    size = int.from_bytes(payload[:8], "little")
     try:
         out_tree = jax.tree_util.PyTreeDef.deserialize_using_proto(
-            jax.tree_util.default_registry, data[start : start + size]
+            jax.tree_util.default_registry, payload[8 : 8 + size]
         )
         in_tree = jax.tree_util.tree_structure((args, {}))
         program = serialize_executable.deserialize_and_load(
-            data[start + size :], in_tree, out_tree, execution_devices=[_device(args)]
+            payload[8 + size :], in_tree, out_tree, execution_devices=[_device(args)]
         )
     except Exception:  # a damaged or foreign entry: compile again and replace it
         return None
@@ -198,7 +224,8 @@ def _write(path: Path, compiled) -> None:
         return
     try:
         with os.fdopen(handle, "wb") as file:
-            file.write(MAGIC + len(tree).to_bytes(8, "little") + tree + blob)
+            payload = len(tree).to_bytes(8, "little") + tree + blob
+            file.write(MAGIC + hashlib.sha256(payload).digest() + payload)
         os.replace(partial, path)
     except OSError:
         Path(partial).unlink(missing_ok=True)
