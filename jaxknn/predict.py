@@ -88,12 +88,14 @@ def slot_mean(per_slot: jax.Array, mask: jax.Array, eta: jax.Array) -> jax.Array
     (``[j, m]`` is what the neighbourhood ``index[j, m]`` says of j), ``mask (n, M)``, ``eta (n,)``.
 
     The sum runs slot by slot so that every batch shape rounds alike (sweeps equal evaluations
-    exactly).
+    exactly), and the division by eta is a true division in every batch shape: divided by a
+    broadcast eta, XLA multiplies by 1/eta in a batch (3 * (1/5) > 0.6 = 3 / 5, measured), so
+    eta is first made an array of the sum's own shape.
     """
     summed = per_slot[..., 0]
     for slot in range(1, per_slot.shape[-1]):
         summed = summed + jnp.where(mask[:, slot], per_slot[..., slot], 0.0)
-    return summed / eta.astype(per_slot.dtype)
+    return summed / (eta.astype(per_slot.dtype) + 0.0 * summed)
 
 
 def localise(gamma_hat: jax.Array, neighbours: NeighbourArrays) -> jax.Array:

@@ -61,3 +61,26 @@ def test_alpha_beta_by_own_status_hexagon():
     neighbours = neighbour_arrays(neighbourhoods(centers, 1.0))
     gamma, _ = predict_plan(history, neighbours, centers[None], Setting(2, 3.0, 1.0, 0.4))
     np.testing.assert_array_equal(gamma, [[0.25] + [0.5] * 6])
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_a_tie_at_q_is_divided_exactly_in_every_batch(dtype):
+    """Slots giving Gamma_hat 0, 0, 1, 1, 1 (eta 5): Gamma = 3 / 5, which rounds to the q = 0.6
+    of a grid, so y = 0. One configuration or a batch of them (vmap), the division by eta is a
+    true one: multiplying by 1/5 gives 3 * (1/5) > 0.6 and y = 1 in a batch (XLA did that)."""
+    import jax
+
+    from jaxknn.predict import robot_probability
+
+    hits = jnp.asarray([[0, 0, 1, 1, 1, 1, 1]], jnp.int32)  # the last two slots are masked
+    valid = jnp.ones((1, 7), jnp.int32)
+    mask = jnp.asarray([[True] * 5 + [False] * 2])
+    eta, w = jnp.asarray([5], jnp.int32), jnp.asarray([0.8], dtype)
+    one = robot_probability(hits, valid, w, mask, eta)
+    batch = jax.jit(jax.vmap(lambda h: robot_probability(h, valid, w, mask, eta)))(
+        jnp.stack([hits] * 3)
+    )
+    q = jnp.asarray(0.6, dtype)
+    for gamma in (one[0], *batch[:, 0]):
+        assert gamma == jnp.asarray(3.0, dtype) / jnp.asarray(5.0, dtype)
+        assert not gamma > q

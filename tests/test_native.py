@@ -289,15 +289,17 @@ def test_the_cache_is_created_private_and_reused_without_a_compiler(monkeypatch,
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
-def test_sweep_grid_counts_equal_the_xla_grid(dtype):
+@pytest.mark.parametrize("size, groups", [(19, 3), (160, 1)])  # few / many robots per code
+def test_sweep_grid_counts_equal_the_xla_grid(dtype, size, groups):
     """The kernel's Gamma, bins and counts of a sweep equal the XLA path's (robot_probability,
-    threshold_bins, segment_sum) integer for integer, on random counts with ties at every q."""
+    threshold_bins, segment_sum) integer for integer, on random counts with ties at every q;
+    codes of few robots are counted by bins, of many by reductions (kLongBlock)."""
     from jaxknn.experiments.sweep import Grid, RobotCounts, _grid_bins, _histogram
 
     if not native.available():
         pytest.skip("no C++ compiler")
     rng = np.random.default_rng(7)
-    centers = layout("holes", 19, rng)
+    centers = layout("holes", size, rng)
     nb = neighbourhoods(centers, PITCH)
     neighbours = neighbour_arrays(nb)
     jobs, n, m_slots, k_max = 3, len(centers), nb.index.shape[1], 12
@@ -309,7 +311,6 @@ def test_sweep_grid_counts_equal_the_xla_grid(dtype):
     correctors = np.array([0.8, 0.9, 1.0, 1.13], dtype)
     grid_k = np.array([1, 2, 5, 12], np.int32)
     q = np.array([0.0, 0.25, 0.5, 0.6, 0.75, 1.0], dtype)  # Gamma often lands on these
-    groups = 3
     code = rng.integers(-1, 2 * groups, (jobs, len(robots))).astype(np.int32)
     real = np.array([True, True, False])
     kernel = native.sweep_grid(

@@ -9,6 +9,12 @@ strings must be equal; floats equal to 1e-12 relative (a refactoring may regroup
 change a result). ``history.h5`` is the first 600 configurations of the embedded dataset of
 f7e2907 (the embedded dataset itself may be re-made); ``plan.h5`` is a 5-configuration plan on
 its layout, made there by ``jaxknn simulate --swarm 116 --configs 5 --seed 3``.
+
+Rewritten since, on purpose (``--write tests/data/golden --only NAME ...``): ``evaluate``,
+``evaluate_global``, ``predict``, ``tune`` and ``tune_robot`` at 2026-12-16, when Gamma's
+division by eta became a true division in a batch (XLA had multiplied by 1/eta there, so a
+sweep's Gamma and an evaluation's differed by an ulp and at ties, 3/5 against q = 0.6): the
+floats moved by at most 9e-7 relative (float32), no count, decision or integer changed.
 """
 
 from __future__ import annotations
@@ -182,10 +188,10 @@ def test_comparison_sees_a_changed_number():
     assert _unversioned("generator", before[:-1] + ", float64, native engine)") != before
 
 
-def _write(folder: Path) -> None:
+def _write(folder: Path, only: list[str] | None = None) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     work = folder / "_work"
-    for name in COMMANDS:
+    for name in only or COMMANDS:
         work.mkdir(exist_ok=True)
         result = run(name, work)
         (folder / f"{name}.json").write_text(json.dumps(result, indent=1) + "\n")
@@ -197,5 +203,7 @@ def _write(folder: Path) -> None:
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--write", type=Path, required=True, help="folder of the golden files")
-    _write(parser.parse_args().write)
+    parser.add_argument("--only", nargs="+", choices=sorted(COMMANDS), help="these commands")
+    arguments = parser.parse_args()
+    _write(arguments.write, arguments.only)
     sys.exit(0)

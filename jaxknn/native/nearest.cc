@@ -362,10 +362,12 @@ inline T fused_denominator(T c1, T w, T c0) {
 template <typename T>
 class SweepJob {
  public:
+  static constexpr int64_t kLongBlock = 48;  // robots per code above which reductions pay
+
   SweepJob(int64_t n_slots, int64_t m, int64_t n_codes, int64_t n_q)
       : n_slots_(n_slots), m_(m), n_codes_(n_codes), n_q_(n_q), robot_(m), first_(n_codes + 1),
         c1_(n_slots * m), c0_(n_slots * m), use_(n_slots * m), eta_(m), weight_(m), w_(m),
-        gamma_(m), above_(n_q) {}
+        gamma_(m), above_(n_q), bin_(m) {}
 
   void order(const int32_t* codes, const int32_t* robots, const int32_t* eta,
              const bool* slot_mask, const T* weights) {
@@ -432,7 +434,19 @@ class SweepJob {
     return den > 0 ? value : T(0);
   }
 
-  __attribute__((noinline)) void count(const T* q, int32_t* cells) {
+  // Codes of many robots: one vector reduction per (code, q_i); of few (short loops): each
+  // robot's bin in one pass over all robots per q_i, then counted. The same counts.
+  void count(const T* q, int32_t* cells) {
+    int64_t codes = 0;
+    for (int64_t code = 0; code < n_codes_; ++code) codes += first_[code + 1] > first_[code];
+    if (counted_ >= kLongBlock * codes) {
+      count_by_reduction(q, cells);
+    } else {
+      count_by_bins(q, cells);
+    }
+  }
+
+  __attribute__((noinline)) void count_by_reduction(const T* q, int32_t* cells) {
     const int64_t n_bins = n_q_ + 1, n_q = n_q_;
     const T* __restrict g = gamma_.data();
     int32_t* __restrict above = above_.data();
@@ -455,13 +469,28 @@ class SweepJob {
     }
   }
 
+  __attribute__((noinline)) void count_by_bins(const T* q, int32_t* cells) {
+    const int64_t n_bins = n_q_ + 1, n_q = n_q_, count = counted_;
+    const T* __restrict g = gamma_.data();
+    int32_t* __restrict bin = bin_.data();
+    for (int64_t j = 0; j < count; ++j) bin[j] = 0;
+    for (int64_t i = 0; i < n_q; ++i) {  // bin = #{i : q_i < Gamma}, one vector pass per q_i
+      const T threshold = q[i];
+      for (int64_t j = 0; j < count; ++j) bin[j] += threshold < g[j] ? 1 : 0;
+    }
+    for (int64_t code = 0; code < n_codes_; ++code) {
+      int32_t* cell = cells + code * n_bins;
+      for (int64_t j = first_[code]; j < first_[code + 1]; ++j) ++cell[bin[j]];
+    }
+  }
+
  private:
   int64_t n_slots_, m_, n_codes_, n_q_, counted_ = 0;
   std::vector<int64_t> robot_, first_;
   std::vector<T> c1_, c0_;
   std::vector<unsigned char> use_;
   std::vector<T> eta_, weight_, w_, gamma_;
-  std::vector<int32_t> above_;
+  std::vector<int32_t> above_, bin_;
 };
 
 template <ffi::DataType D>
