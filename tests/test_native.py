@@ -289,11 +289,12 @@ def test_the_cache_is_created_private_and_reused_without_a_compiler(monkeypatch,
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
-@pytest.mark.parametrize("size, groups", [(19, 3), (160, 1)])  # few / many robots per code
-def test_sweep_grid_counts_equal_the_xla_grid(dtype, size, groups):
+@pytest.mark.parametrize("size, groups, lowest", [(19, 3, -1), (300, 1, 0)])
+def test_sweep_grid_counts_equal_the_xla_grid(dtype, size, groups, lowest):
     """The kernel's Gamma, bins and counts of a sweep equal the XLA path's (robot_probability,
     threshold_bins, segment_sum) integer for integer, on random counts with ties at every q;
-    codes of few robots are counted by bins, of many by reductions (kLongBlock)."""
+    codes of few robots are counted by bins, of many (here about 105 each) by reductions
+    (kLongBlock 48); code -1, not counted, in the small case."""
     from jaxknn.experiments.sweep import Grid, RobotCounts, _grid_bins, _histogram
 
     if not native.available():
@@ -311,7 +312,7 @@ def test_sweep_grid_counts_equal_the_xla_grid(dtype, size, groups):
     correctors = np.array([0.8, 0.9, 1.0, 1.13], dtype)
     grid_k = np.array([1, 2, 5, 12], np.int32)
     q = np.array([0.0, 0.25, 0.5, 0.6, 0.75, 1.0], dtype)  # Gamma often lands on these
-    code = rng.integers(-1, 2 * groups, (jobs, len(robots))).astype(np.int32)
+    code = rng.integers(lowest, 2 * groups, (jobs, len(robots))).astype(np.int32)
     real = np.array([True, True, False])
     kernel = native.sweep_grid(
         *(jnp.asarray(a) for a in (hits, valid, np.broadcast_to(weights, (jobs, n)))),

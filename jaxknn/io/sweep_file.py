@@ -27,7 +27,7 @@ from jaxknn.io.atomic import atomic_output
 
 SCHEMA = "jaxknn.sweep/1"
 GZIP_LEVEL = 1
-CHUNK_BYTES = 1 << 20  # the most a repeated chunk holds (HDF5's default chunk cache)
+CHUNK_BYTES = 1 << 20  # k rows per repeated chunk: at most this many bytes, or one row
 REPEATS = 8  # copies of a constant axis in one chunk
 
 
@@ -69,7 +69,8 @@ def _write_repeated(handle: h5py.File, name: str, array: np.ndarray) -> None:
     byte shuffle in chunks ``REPEATS`` deep along those axes (deflate finds the copies inside a
     chunk); each distinct chunk is compressed once and written wherever it repeats
     (``write_direct_chunk``; an edge chunk's padding is never read). Others: ``_write_array``."""
-    repeated = [axis for axis, stride in enumerate(array.strides) if stride == 0]
+    shape = array.shape
+    repeated = [a for a, stride in enumerate(array.strides) if stride == 0 and shape[a] > 1]
     if not repeated or array.ndim == 0 or array.size == 0:
         _write_array(handle, name, array, compress=True)
         return
