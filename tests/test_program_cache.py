@@ -29,6 +29,8 @@ def _top(x: jax.Array, mask: jax.Array, k: int) -> tuple[jax.Array, jax.Array]:
 @pytest.fixture
 def cache_dir(tmp_path):
     """JAX's persistent cache (and so the program cache) on in ``tmp_path`` for one test."""
+    if not program_cache.supported():
+        pytest.skip("this jax cannot load a program onto chosen devices")
     jax.config.update("jax_compilation_cache_dir", str(tmp_path))
     program_cache._loaded.clear()
     yield tmp_path
@@ -76,7 +78,7 @@ def test_every_change_gives_another_key(cache_dir):
         assert program_cache.program_key("test.top", (x, mask), {"k": 5}) != key
 
 
-def test_off_with_jax_s_cache_and_for_other_leaves(tmp_path):
+def test_off_with_jax_s_cache_and_for_other_leaves(tmp_path, monkeypatch):
     x, mask = _inputs()
     assert jax.config.jax_compilation_cache_dir is None  # tests run with the cache off
     assert program_cache.program_key("test.top", (x, mask), {"k": 5}) is None
@@ -87,6 +89,8 @@ def test_off_with_jax_s_cache_and_for_other_leaves(tmp_path):
     jax.config.update("jax_compilation_cache_dir", str(tmp_path))
     try:
         assert program_cache.program_key("test.top", (x, 3.0), {}) is None  # a Python scalar
+        monkeypatch.setattr(program_cache, "supported", lambda: False)  # jax 0.6.0
+        assert program_cache.program_key("test.top", (x, mask), {"k": 5}) is None
     finally:
         jax.config.update("jax_compilation_cache_dir", None)
         reset_cache()
@@ -139,6 +143,8 @@ def test_a_program_runs_in_another_process(tmp_path):
     """JAX's cache already holding the program (a plain call first) must not leave a stored
     executable without its code: on the CPU one re-serialized from JAX's cache failed to run in
     the next process ("Function ... not found")."""
+    if not program_cache.supported():
+        pytest.skip("this jax cannot load a program onto chosen devices")
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
     def run(mode: str) -> list:

@@ -24,6 +24,7 @@ protobuf, then the serialized executable.
 from __future__ import annotations
 
 import hashlib
+import inspect
 import os
 import tempfile
 from collections.abc import Callable
@@ -137,9 +138,18 @@ def _source_hash() -> str:
 
 
 def _folder() -> Path | None:
-    """``programs/`` in JAX's cache folder; None while that cache is off or not trusted."""
+    """``programs/`` in JAX's cache folder; None while that cache is off or not trusted, or
+    where this jax cannot load a program onto chosen devices (:func:`supported`)."""
     base = jax.config.jax_compilation_cache_dir
-    return None if base is None else _trusted(str(base))
+    return None if base is None or not supported() else _trusted(str(base))
+
+
+@cache
+def supported() -> bool:
+    """Whether this jax's ``deserialize_and_load`` takes ``execution_devices`` (jax 0.6.0 does
+    not, and loads onto every device: a one-device program then fails to run)."""
+    parameters = inspect.signature(serialize_executable.deserialize_and_load).parameters
+    return "execution_devices" in parameters
 
 
 @cache
