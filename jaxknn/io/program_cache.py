@@ -183,7 +183,7 @@ def _read(path: Path, args: tuple) -> Callable | None:
     file, or it cannot be loaded."""
     from jaxknn.native import untrusted_library
 
-    if not path.exists() or untrusted_library(path) is not None:
+    if untrusted_library(path) is not None:  # also where there is no file
         return None
     try:
         data = path.read_bytes()

@@ -104,10 +104,16 @@ def balanced_loss(params, graph, batch: Configurations, rate) -> jax.Array:
 
 def _cross_entropy(logits, labels):
     """optax's sigmoid binary cross-entropy (optax is imported by training only: a prediction
-    does not pay its 0.05-0.09 s import)."""
+    does not pay its 0.05-0.09 s import; so in ``_optimiser`` and ``_apply_updates``)."""
     import optax
 
     return optax.sigmoid_binary_cross_entropy(logits, labels)
+
+
+def _apply_updates(params, updates):
+    import optax
+
+    return optax.apply_updates(params, updates)
 
 
 def validation_rows(seed: int, n_configs: int, fraction: float) -> np.ndarray:
@@ -267,9 +273,7 @@ def _step(trainable, opt_state, scaling, graph, batch, rate, config, total_steps
 
     loss, grads = jax.value_and_grad(loss_of)(trainable)
     updates, opt_state = _optimiser(config, total_steps).update(grads, opt_state, trainable)
-    import optax
-
-    return optax.apply_updates(trainable, updates), opt_state, loss
+    return _apply_updates(trainable, updates), opt_state, loss
 
 
 def _fit(params, graph, train_data, val_data, rate, key, config, plan: Schedule, on_check):
