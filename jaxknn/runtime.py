@@ -1,11 +1,23 @@
-"""Process setup for JAX, before it runs: every CPU core as a host device, the persistent
-compilation cache (the ``jaxknn`` command does both for the predictor's commands) and 64-bit
-types (``--float64``)."""
+"""Process setup before NumPy and JAX run: NumPy's arrays on small pages, every CPU core as a
+host device, the persistent compilation cache (the ``jaxknn`` command does the last two for the
+predictor's commands) and 64-bit types (``--float64``)."""
 
 from __future__ import annotations
 
 import os
 import sys
+
+
+def use_small_pages() -> None:
+    """Ask NumPy not to advise huge pages for its large arrays (``NUMPY_MADVISE_HUGEPAGE=0``,
+    read when NumPy is imported), unless the user set that variable or NumPy is already running.
+
+    Where transparent huge pages are ``madvise``, each 2 MiB page NumPy asks for may be
+    compacted and zeroed on its first touch: on this project's virtual machines a fresh array
+    took 10 ms per MB that way against 0.4 ms on small pages (bench/RESULTS.md). The command's
+    large arrays are read and written once, so the TLB gain of huge pages cannot repay that."""
+    if "numpy" not in sys.modules:
+        os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
 
 
 def use_every_core() -> None:

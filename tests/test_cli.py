@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 
 import h5py
 import numpy as np
@@ -281,3 +284,25 @@ def test_refusals_are_one_line_and_exit_2(tmp_path, capsys, argv, needle):
     assert needle in err
     assert err.count("\n") == 1 and "Traceback" not in err
     assert not paths["out"].exists()
+
+
+HUGE_PAGES = """
+import sys
+from jaxknn.cli import main
+main(["info", "--quiet"])
+import numpy
+flags = getattr(numpy, "_core", None) or numpy.core
+print(flags.multiarray._get_madvise_hugepage())
+"""
+
+
+@pytest.mark.parametrize(("user_value", "advised"), [(None, "False"), ("1", "True")])
+def test_the_command_keeps_numpy_s_arrays_on_small_pages_unless_told(user_value, advised):
+    """``jaxknn`` sets NUMPY_MADVISE_HUGEPAGE=0 before NumPy starts; a value the user set wins."""
+    env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+    if user_value is not None:
+        env["NUMPY_MADVISE_HUGEPAGE"] = user_value
+    done = subprocess.run(
+        [sys.executable, "-c", HUGE_PAGES], env=env, capture_output=True, text=True, check=True
+    )
+    assert done.stdout.split()[-1] == advised

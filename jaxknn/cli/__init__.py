@@ -50,6 +50,7 @@ def _run(args: argparse.Namespace) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv_text = list(sys.argv[1:] if argv is None else argv)
+    runtime.use_small_pages()
     if any(command in argv_text for command in PARALLEL_COMMANDS):
         runtime.use_every_core()  # the simulator keeps one device (its batch is one program)
     try:
