@@ -9,12 +9,14 @@ every target inside its robot's reach) as two dicts, a test mutates one thing, a
 from __future__ import annotations
 
 import hashlib
+import os
 import warnings
 
 import h5py
 import numpy as np
 import pytest
 
+from jaxknn.io import atomic
 from jaxknn.io.dataset import (
     SCHEMA,
     DatasetError,
@@ -663,6 +665,31 @@ def test_write_replaces_existing_file(tmp_path):
     write_swarm(path, sample_swarm(n_configs=8, seed=9))
     assert read_swarm(path).n_configs == 8
     assert sorted(p.name for p in tmp_path.iterdir()) == ["again.h5"]
+
+
+def test_a_written_file_is_streamed_to_disk_before_its_rename(tmp_path, monkeypatch):
+    """Every STREAM_BYTES written go to disk (fsync) and out of the page cache, and the whole
+    file is on disk before ``NAME.partial`` becomes ``NAME``; the content is unchanged."""
+    swarm = sample_swarm(n_configs=40)
+    path = tmp_path / "streamed.h5"
+    monkeypatch.setattr(atomic, "STREAM_BYTES", swarm.targets.nbytes // 2)
+    synced, original_fsync = [], os.fsync
+
+    def recording_fsync(fd):
+        synced.append(os.readlink(f"/proc/self/fd/{fd}") if os.path.exists("/proc") else fd)
+        assert not path.exists()  # before the rename
+        original_fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", recording_fsync)
+    write_swarm(path, swarm)
+    # targets alone pass the threshold; the rest (bytes) only with the final sync
+    assert len(synced) == 2
+    if os.path.exists("/proc"):
+        assert set(synced) == {str(tmp_path / "streamed.h5.partial")}
+    back = read_swarm(path)
+    np.testing.assert_array_equal(back.targets, swarm.targets)
+    np.testing.assert_array_equal(back.assigned, swarm.assigned)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["streamed.h5"]
 
 
 @pytest.mark.parametrize("error", [RuntimeError, KeyboardInterrupt])

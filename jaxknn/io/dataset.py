@@ -20,7 +20,7 @@ import h5py
 import numpy as np
 
 from jaxknn import limits
-from jaxknn.io.atomic import atomic_output
+from jaxknn.io.atomic import atomic_hdf5
 from jaxknn.layout import duplicate_center
 
 SCHEMA = "jaxknn.swarm/1"
@@ -504,8 +504,9 @@ def _warn_unreachable(file: Path, swarm: Swarm) -> None:
 
 
 def write_swarm(path: str | Path, swarm: Swarm, extra_attrs: dict[str, Any] | None = None) -> None:
-    """Write ``swarm`` atomically: to ``NAME.partial``, then rename over ``NAME``."""
-    with atomic_output(path) as partial, h5py.File(partial, "w") as handle:
+    """Write ``swarm`` atomically: to ``NAME.partial``, streamed to disk, then renamed over
+    ``NAME``."""
+    with atomic_hdf5(path) as (handle, wrote):
         write_header(handle, swarm, extra_attrs)
         n_configs, n = swarm.targets.shape[:2]
         arrays = {
@@ -518,6 +519,7 @@ def write_swarm(path: str | Path, swarm: Swarm, extra_attrs: dict[str, Any] | No
             arrays["converged"] = swarm.converged.astype(bool)
         for name, values in arrays.items():
             create_config_dataset(handle, name, values.shape, values.dtype)[...] = values
+            wrote(values.nbytes)
 
 
 def write_header(h5: h5py.File, swarm: Swarm, extra_attrs: dict[str, Any] | None = None) -> None:

@@ -29,7 +29,7 @@ from typing import Any, NamedTuple
 import h5py
 import numpy as np
 
-from jaxknn.io.atomic import atomic_output
+from jaxknn.io.atomic import atomic_hdf5
 from jaxknn.io.dataset import (
     GEOMETRY,
     DatasetError,
@@ -92,7 +92,7 @@ def write_model(
         **{name: float(geometry[name]) for name in GEOMETRY},
         **{k: v for k, v in provenance.items() if v is not None},
     }
-    with atomic_output(path) as partial, h5py.File(partial, "w") as handle:
+    with atomic_hdf5(path) as (handle, _):
         handle.attrs.update(attrs)
         handle["layout/centers"] = np.asarray(centers, np.float64)
         handle["features/node"] = np.array(NODE_FEATURES, dtype=h5py.string_dtype())

@@ -19,7 +19,7 @@ from typing import Any, NamedTuple
 import h5py
 import numpy as np
 
-from jaxknn.io.atomic import partial_path
+from jaxknn.io.atomic import partial_path, sync_file
 from jaxknn.io.dataset import Swarm, create_config_dataset, write_header
 
 __all__ = ["PartialFileMismatchError", "SwarmHeader", "SwarmRows", "SwarmWriter"]
@@ -175,6 +175,7 @@ class SwarmWriter:
     def finish(self) -> Path:
         """Close and rename ``NAME.partial`` to ``NAME``; returns ``NAME``."""
         self.close()
+        sync_file(partial_path(self.path))
         os.replace(partial_path(self.path), self.path)
         return self.path
 

@@ -18,12 +18,13 @@ from __future__ import annotations
 
 import itertools
 import zlib
+from collections.abc import Callable
 from pathlib import Path
 
 import h5py
 import numpy as np
 
-from jaxknn.io.atomic import atomic_output
+from jaxknn.io.atomic import atomic_hdf5
 
 SCHEMA = "jaxknn.sweep/1"
 GZIP_LEVEL = 1
@@ -33,12 +34,12 @@ REPEATS = 8  # copies of a constant axis in one chunk
 
 def write_sweep(path: Path, summary) -> None:
     """Write a :class:`jaxknn.experiments.sweep.SweepSummary` atomically (NAME.partial, then
-    rename)."""
-    with atomic_output(path) as partial, h5py.File(partial, "w") as handle:
-        _write_open(handle, summary)
+    rename), streamed to disk as it grows."""
+    with atomic_hdf5(path) as (handle, wrote):
+        _write_open(handle, summary, wrote)
 
 
-def _write_open(handle: h5py.File, summary) -> None:
+def _write_open(handle: h5py.File, summary, wrote: Callable[[int], None]) -> None:
     handle.attrs["schema"] = SCHEMA
     handle.attrs["axes"] = list(summary.axes)
     for name, values in summary.axes.items():
@@ -46,12 +47,13 @@ def _write_open(handle: h5py.File, summary) -> None:
     for part in ("pooled", "mean", "std"):
         for metric, array in summary.arrays[part].items():
             _write_array(handle, f"{part}/{metric}", array, compress=array.dtype.kind in "iu")
+            wrote(array.nbytes)
     for count, group in summary.by_neighbour_count.items():
         handle.require_group(f"by_neighbour_count/{count}").attrs["robots"] = summary.group_sizes[
             count
         ]
         for metric, array in group.items():
-            _write_repeated(handle, f"by_neighbour_count/{count}/{metric}", array)
+            wrote(_write_repeated(handle, f"by_neighbour_count/{count}/{metric}", array))
 
 
 def _write_array(handle: h5py.File, name: str, array: np.ndarray, compress: bool) -> None:
@@ -64,16 +66,17 @@ def _write_array(handle: h5py.File, name: str, array: np.ndarray, compress: bool
         handle.create_dataset(name, data=array, chunks=True, **gzip)
 
 
-def _write_repeated(handle: h5py.File, name: str, array: np.ndarray) -> None:
+def _write_repeated(handle: h5py.File, name: str, array: np.ndarray) -> int:
     """An array constant along its zero-stride axes (a broadcast view), gzip-compressed with
     byte shuffle in chunks ``REPEATS`` deep along those axes (deflate finds the copies inside a
     chunk); each distinct chunk is compressed once and written wherever it repeats
-    (``write_direct_chunk``; an edge chunk's padding is never read). Others: ``_write_array``."""
+    (``write_direct_chunk``; an edge chunk's padding is never read). Others: ``_write_array``.
+    Returns the bytes written (at most the array's)."""
     shape = array.shape
     repeated = [a for a, stride in enumerate(array.strides) if stride == 0 and shape[a] > 1]
     if not repeated or array.ndim == 0 or array.size == 0:
         _write_array(handle, name, array, compress=True)
-        return
+        return array.nbytes
     chunk = [min(REPEATS, n) if axis in repeated else n for axis, n in enumerate(array.shape)]
     if 0 not in repeated:
         row = int(np.prod(chunk[1:])) * array.itemsize
@@ -81,6 +84,7 @@ def _write_repeated(handle: h5py.File, name: str, array: np.ndarray) -> None:
     gzip = {"compression": "gzip", "compression_opts": GZIP_LEVEL, "shuffle": True}
     dataset = handle.create_dataset(name, array.shape, array.dtype, chunks=tuple(chunk), **gzip)
     copies = [range(0, array.shape[a], chunk[a]) for a in repeated if a > 0]
+    written = 0
     for start in range(0, array.shape[0], chunk[0]):
         block = np.zeros(chunk, array.dtype)  # an edge chunk is stored whole, padded
         part = array[(slice(start, start + chunk[0]), *(slice(0, c) for c in chunk[1:]))]
@@ -91,6 +95,8 @@ def _write_repeated(handle: h5py.File, name: str, array: np.ndarray) -> None:
             for axis, at in zip((a for a in repeated if a > 0), place, strict=True):
                 offset[axis] = at
             dataset.id.write_direct_chunk(tuple(offset), data)
+            written += len(data)
+    return written
 
 
 def _shuffled(block: np.ndarray) -> bytes:
