@@ -9,15 +9,20 @@ import sys
 
 
 def use_small_pages() -> None:
-    """Ask NumPy not to advise huge pages for its large arrays (``NUMPY_MADVISE_HUGEPAGE=0``,
-    read when NumPy is imported), unless the user set that variable or NumPy is already running.
+    """Ask NumPy not to advise huge pages for its large arrays (as ``NUMPY_MADVISE_HUGEPAGE=0``
+    would), unless the user set that variable.
 
     Where transparent huge pages are ``madvise``, each 2 MiB page NumPy asks for may be
     compacted and zeroed on its first touch: on this project's virtual machines a fresh array
     took 10 ms per MB that way against 0.4 ms on small pages (bench/RESULTS.md). The command's
     large arrays are read and written once, so the TLB gain of huge pages cannot repay that."""
-    if "numpy" not in sys.modules:
-        os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
+    if "NUMPY_MADVISE_HUGEPAGE" in os.environ:
+        return
+    os.environ["NUMPY_MADVISE_HUGEPAGE"] = "0"  # read when NumPy is imported
+    numpy = sys.modules.get("numpy")
+    if numpy is not None:  # already imported (numpy.core before NumPy 2)
+        core = getattr(numpy, "_core", None) or numpy.core
+        core.multiarray._set_madvise_hugepage(False)
 
 
 def use_every_core() -> None:
