@@ -13,9 +13,10 @@ def use_small_pages() -> None:
     would), unless the user set that variable.
 
     Where transparent huge pages are ``madvise``, each 2 MiB page NumPy asks for may be
-    compacted and zeroed on its first touch: on this project's virtual machines a fresh array
-    took 10 ms per MB that way against 0.4 ms on small pages (bench/RESULTS.md). The command's
-    large arrays are read and written once, so the TLB gain of huge pages cannot repay that."""
+    compacted and zeroed on its first touch: on this project's virtual machines a fresh 400 MB
+    array took 4.4 s that way against 0.18 s on small pages (``python bench/fresh_memory.py``,
+    in bench/RESULTS.md). The command's large arrays are read and written once, so the TLB
+    gain of huge pages cannot repay that."""
     if "NUMPY_MADVISE_HUGEPAGE" in os.environ:
         return
     os.environ["NUMPY_MADVISE_HUGEPAGE"] = "0"  # read when NumPy is imported

@@ -8,8 +8,8 @@ an error the partial file is removed and ``NAME`` is untouched. ``guard`` checks
 Large HDF5 outputs (:func:`atomic_hdf5`) are streamed: every ``STREAM_BYTES`` written, their
 pages are sent to disk and dropped from the page cache, so a 0.6 GB sweep file needs 32 MiB of
 fresh cache memory, not 0.6 GB of it. On this project's virtual machines fresh page-cache
-memory is what writing costs: 540 MB took 5-6 s to write into the cache after a pause, and
-0.6-0.7 s streamed to disk (bench/RESULTS.md).
+memory is what writing costs: 400 MB of HDF5 took 4.5 s into the cache (then fsync) after a
+pause, and 0.26 s streamed (``python bench/fresh_memory.py``, in bench/RESULTS.md).
 """
 
 from __future__ import annotations

@@ -1,0 +1,99 @@
+"""What fresh memory costs on this machine: NumPy's huge-page advice, and the page cache.
+
+    python bench/fresh_memory.py [--mb 400] [--pause 5] [--repeats 3]
+
+Each measurement runs in a new process after ``--pause`` seconds of quiet (long enough here
+for the guest to hand its free memory back to the host), and prints a markdown table:
+(a) allocating and first touching an ``--mb`` float64 NumPy array with NumPy's huge-page advice
+on and off (``NUMPY_MADVISE_HUGEPAGE``, what ``jaxknn`` turns off); (b) writing ``--mb`` of
+HDF5 arrays into the page cache and fsyncing at the end, against ``jaxknn.io.atomic.atomic_hdf5``
+(streamed to disk every 32 MiB). The medians of ``--repeats`` runs, in seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+TOUCH = """
+import time, numpy as np
+start = time.perf_counter()
+np.ones({mb} << 17)  # float64: 2**17 per MB
+print(time.perf_counter() - start)
+"""
+
+WRITE = """
+import os, sys, time, numpy as np, h5py
+sys.path.insert(0, {root!r})
+from jaxknn.io.atomic import atomic_hdf5, sync_file
+block = np.random.default_rng(0).random(1 << 21)  # 16 MiB
+path = {path!r}
+start = time.perf_counter()
+if {streamed}:
+    with atomic_hdf5(path) as (handle, wrote):
+        for i in range({mb} // 16):
+            handle[f"a{{i}}"] = block
+            wrote(block.nbytes)
+else:
+    with h5py.File(path, "w") as handle:
+        for i in range({mb} // 16):
+            handle[f"a{{i}}"] = block
+    sync_file(path)
+print(time.perf_counter() - start)
+os.remove(path)
+"""
+
+
+def _seconds(code: str, env: dict, pause: float) -> float:
+    time.sleep(pause)
+    done = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    return float(done.stdout.split()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--mb", type=int, default=400)
+    parser.add_argument("--pause", type=float, default=5.0)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    base = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+    cases = {}
+    with tempfile.TemporaryDirectory() as scratch:
+        path = str(Path(scratch) / "w.h5")
+        for _ in range(args.repeats):  # interleaved: a change of load hits every case alike
+            for advice in ("1", "0"):
+                env = {**base, "NUMPY_MADVISE_HUGEPAGE": advice}
+                key = f"first touch of a {args.mb} MB array, huge-page advice {advice}"
+                cases.setdefault(key, []).append(
+                    _seconds(TOUCH.format(mb=args.mb), env, args.pause)
+                )
+            for streamed in (False, True):
+                code = WRITE.format(root=str(ROOT), path=path, mb=args.mb, streamed=streamed)
+                how = "streamed (atomic_hdf5)" if streamed else "into the page cache, then fsync"
+                key = f"write {args.mb // 16 * 16} MB of HDF5 {how}"
+                cases.setdefault(key, []).append(_seconds(code, base, args.pause))
+    print(
+        f"`python bench/fresh_memory.py --mb {args.mb} --pause {args.pause:g} --repeats "
+        f"{args.repeats}` on {platform.machine()}, {os.cpu_count()} cores, "
+        f"{time.strftime('%Y-%m-%d %H:%M')}; each run a new process after a {args.pause:g} s "
+        "pause.\n"
+    )
+    print("| case | median (s) | runs (s) |\n| --- | --- | --- |")
+    for key, runs in cases.items():
+        listed = ", ".join(f"{r:.2f}" for r in runs)
+        print(f"| {key} | {statistics.median(runs):.2f} | {listed} |")
+
+
+if __name__ == "__main__":
+    main()
