@@ -6,8 +6,9 @@ Each measurement runs in a new process after ``--pause`` seconds of quiet (long 
 for the guest to hand its free memory back to the host), and prints a markdown table:
 (a) allocating and first touching an ``--mb`` float64 NumPy array with NumPy's huge-page advice
 on and off (``NUMPY_MADVISE_HUGEPAGE``, what ``jaxknn`` turns off); (b) writing ``--mb`` of
-HDF5 arrays into the page cache and fsyncing at the end, against ``jaxknn.io.atomic.atomic_hdf5``
-(streamed to disk every 32 MiB). The medians of ``--repeats`` runs, in seconds.
+HDF5 arrays into the page cache and fsyncing at the end, against
+``jaxknn.io.hdf5_output.atomic_hdf5`` (streamed to disk every 32 MiB). The medians of
+``--repeats`` runs, in seconds.
 """
 
 from __future__ import annotations
@@ -34,7 +35,8 @@ print(time.perf_counter() - start)
 WRITE = """
 import os, sys, time, numpy as np, h5py
 sys.path.insert(0, {root!r})
-from jaxknn.io.atomic import atomic_hdf5, sync_file
+from jaxknn.io.atomic import sync_file
+from jaxknn.io.hdf5_output import atomic_hdf5
 block = np.random.default_rng(0).random(1 << 21)  # 16 MiB
 path = {path!r}
 start = time.perf_counter()

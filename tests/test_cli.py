@@ -286,23 +286,26 @@ def test_refusals_are_one_line_and_exit_2(tmp_path, capsys, argv, needle):
     assert not paths["out"].exists()
 
 
-HUGE_PAGES = """
+PROCESS_SETUP = """
 import sys
 from jaxknn.cli import main
+before = "numpy" in sys.modules
 main(["info", "--quiet"])
 import numpy
 flags = getattr(numpy, "_core", None) or numpy.core
-print(flags.multiarray._get_madvise_hugepage())
+print(before, flags.multiarray._get_madvise_hugepage())
 """
 
 
-@pytest.mark.parametrize(("user_value", "advised"), [(None, "False"), ("1", "True")])
-def test_the_command_keeps_numpy_s_arrays_on_small_pages_unless_told(user_value, advised):
-    """``jaxknn`` sets NUMPY_MADVISE_HUGEPAGE=0 before NumPy starts; a value the user set wins."""
-    env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
-    if user_value is not None:
-        env["NUMPY_MADVISE_HUGEPAGE"] = user_value
+@pytest.mark.parametrize(
+    ("user_values", "expected"),
+    [({}, "False False"), ({"NUMPY_MADVISE_HUGEPAGE": "1"}, "False True")],
+)
+def test_the_command_sets_numpy_up_before_it_loads_unless_told(user_values, expected):
+    """``jaxknn`` loads NumPy only in ``main``, after asking for small pages
+    (NUMPY_MADVISE_HUGEPAGE=0); a value the user set wins."""
+    env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"} | user_values
     done = subprocess.run(
-        [sys.executable, "-c", HUGE_PAGES], env=env, capture_output=True, text=True, check=True
+        [sys.executable, "-c", PROCESS_SETUP], env=env, capture_output=True, text=True, check=True
     )
-    assert done.stdout.split()[-1] == advised
+    assert done.stdout.strip().splitlines()[-1] == expected

@@ -16,7 +16,7 @@ import h5py
 import numpy as np
 import pytest
 
-from jaxknn.io import atomic
+from jaxknn.io import hdf5_output
 from jaxknn.io.dataset import (
     SCHEMA,
     DatasetError,
@@ -672,7 +672,7 @@ def test_a_written_file_is_streamed_to_disk_before_its_rename(tmp_path, monkeypa
     file is on disk before ``NAME.partial`` becomes ``NAME``; the content is unchanged."""
     swarm = sample_swarm(n_configs=40)
     path = tmp_path / "streamed.h5"
-    monkeypatch.setattr(atomic, "STREAM_BYTES", swarm.targets.nbytes // 2)
+    monkeypatch.setattr(hdf5_output, "STREAM_BYTES", swarm.targets.nbytes // 2)
     synced, original_fsync = [], os.fsync
 
     def recording_fsync(fd):

@@ -20,7 +20,7 @@ import h5py
 import numpy as np
 
 from jaxknn import limits
-from jaxknn.io.atomic import atomic_hdf5
+from jaxknn.io.hdf5_output import atomic_hdf5
 from jaxknn.layout import duplicate_center
 
 SCHEMA = "jaxknn.swarm/1"

@@ -29,7 +29,6 @@ from typing import Any, NamedTuple
 import h5py
 import numpy as np
 
-from jaxknn.io.atomic import atomic_hdf5
 from jaxknn.io.dataset import (
     GEOMETRY,
     DatasetError,
@@ -38,6 +37,7 @@ from jaxknn.io.dataset import (
     _guarded,
     open_swarm_file,
 )
+from jaxknn.io.hdf5_output import atomic_hdf5
 from jaxknn.learned.features import EDGE_FEATURES, FEATURE_VERSION, NODE_FEATURES
 from jaxknn.learned.model import ModelSpec, parameter_shapes
 from jaxknn.learned.train import Calibration, Trained

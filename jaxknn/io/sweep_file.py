@@ -24,7 +24,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from jaxknn.io.atomic import atomic_hdf5
+from jaxknn.io.hdf5_output import atomic_hdf5
 
 SCHEMA = "jaxknn.sweep/1"
 GZIP_LEVEL = 1

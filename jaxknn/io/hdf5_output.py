@@ -1,0 +1,57 @@
+"""Atomic HDF5 outputs streamed to disk as they grow.
+
+Every ``STREAM_BYTES`` written, a file's pages are sent to disk and dropped from the page
+cache, so a 0.6 GB sweep file needs 32 MiB of fresh cache memory, not 0.6 GB of it. On this
+project's virtual machines fresh page-cache memory is what writing costs: 400 MB of HDF5 took
+4.5 s into the cache (then fsync) after a pause, and 0.26 s streamed (``python
+bench/fresh_memory.py``, in bench/RESULTS.md). The file is on disk before its rename
+(:func:`jaxknn.io.atomic.atomic_output`).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import h5py
+
+from jaxknn.io.atomic import atomic_output, to_disk
+
+STREAM_BYTES = 32 << 20
+
+
+class _PageStream:
+    """The pages of a file being written: to disk, then out of the page cache, once at least
+    ``STREAM_BYTES`` have been written since the last time (``flush`` first hands them to the
+    kernel)."""
+
+    def __init__(self, path: Path, flush: Callable[[], None]):
+        self._fd = os.open(path, os.O_RDONLY)
+        self._flush = flush
+        self._pending = 0
+
+    def wrote(self, nbytes: int) -> None:
+        self._pending += nbytes
+        if self._pending >= STREAM_BYTES:
+            self._flush()
+            to_disk(self._fd)
+            self._pending = 0
+
+    def close(self) -> None:
+        os.close(self._fd)
+
+
+@contextmanager
+def atomic_hdf5(path: str | os.PathLike) -> Iterator[tuple[h5py.File, Callable[[int], None]]]:
+    """``(handle, wrote)``: an HDF5 file written to ``NAME.partial`` and renamed to ``NAME``
+    when complete; call ``wrote(nbytes)`` after writing a large array, to stream the file's
+    pages to disk as it grows (see the module's docstring)."""
+    with atomic_output(path) as partial:
+        with h5py.File(partial, "w") as handle:
+            stream = _PageStream(partial, handle.flush)
+            try:
+                yield handle, stream.wrote
+            finally:
+                stream.close()
