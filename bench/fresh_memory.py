@@ -2,11 +2,11 @@
 
     python bench/fresh_memory.py [--mb 400] [--pause 5] [--repeats 3]
 
-Each measurement runs in a new process after ``--pause`` seconds of quiet (long enough here
-for the guest to hand its free memory back to the host), and prints a markdown table:
+Each measurement runs in a new process after ``--pause`` seconds of quiet (after which fresh
+memory is slow here, bench/RESULTS.md), and prints a markdown table:
 (a) allocating and first touching an ``--mb`` float64 NumPy array with NumPy's huge-page advice
 on and off (``NUMPY_MADVISE_HUGEPAGE``, what ``jaxknn`` turns off); (b) writing ``--mb`` of
-HDF5 arrays into the page cache and fsyncing at the end, against
+HDF5 arrays into the page cache (timed before and after an fsync at the end), against
 ``jaxknn.io.hdf5_output.atomic_hdf5`` (streamed to disk every 32 MiB). The medians of
 ``--repeats`` runs, in seconds.
 """
@@ -49,18 +49,21 @@ else:
     with h5py.File(path, "w") as handle:
         for i in range({mb} // 16):
             handle[f"a{{i}}"] = block
+    cached = time.perf_counter() - start
     sync_file(path)
+    print(cached)
 print(time.perf_counter() - start)
 os.remove(path)
 """
 
 
-def _seconds(code: str, env: dict, pause: float) -> float:
+def _seconds(code: str, env: dict, pause: float) -> list[float]:
+    """The times ``code`` prints, one per line, run in a new process after ``pause``."""
     time.sleep(pause)
-    done = subprocess.run(
-        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
-    )
-    return float(done.stdout.split()[-1])
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"bench/fresh_memory.py: a measurement failed:\n{done.stderr}")
+    return [float(line) for line in done.stdout.split()]
 
 
 def main() -> None:
@@ -77,14 +80,18 @@ def main() -> None:
             for advice in ("1", "0"):
                 env = {**base, "NUMPY_MADVISE_HUGEPAGE": advice}
                 key = f"first touch of a {args.mb} MB array, huge-page advice {advice}"
-                cases.setdefault(key, []).append(
+                cases.setdefault(key, []).extend(
                     _seconds(TOUCH.format(mb=args.mb), env, args.pause)
                 )
-            for streamed in (False, True):
-                code = WRITE.format(root=str(ROOT), path=path, mb=args.mb, streamed=streamed)
-                how = "streamed (atomic_hdf5)" if streamed else "into the page cache, then fsync"
-                key = f"write {args.mb // 16 * 16} MB of HDF5 {how}"
-                cases.setdefault(key, []).append(_seconds(code, base, args.pause))
+            size = f"write {args.mb // 16 * 16} MB of HDF5"
+            plain = WRITE.format(root=str(ROOT), path=path, mb=args.mb, streamed=False)
+            cached, synced = _seconds(plain, base, args.pause)
+            cases.setdefault(f"{size} into the page cache (no fsync)", []).append(cached)
+            cases.setdefault(f"{size} into the page cache, then fsync", []).append(synced)
+            streamed = WRITE.format(root=str(ROOT), path=path, mb=args.mb, streamed=True)
+            cases.setdefault(f"{size} streamed (atomic_hdf5)", []).extend(
+                _seconds(streamed, base, args.pause)
+            )
     print(
         f"`python bench/fresh_memory.py --mb {args.mb} --pause {args.pause:g} --repeats "
         f"{args.repeats}` on {platform.machine()}, {os.cpu_count()} cores, "

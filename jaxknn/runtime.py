@@ -4,26 +4,31 @@ predictor's commands) and 64-bit types (``--float64``)."""
 
 from __future__ import annotations
 
+import importlib
 import os
 import sys
 
 
 def use_small_pages() -> None:
     """Ask NumPy not to advise huge pages for its large arrays (as ``NUMPY_MADVISE_HUGEPAGE=0``
-    would), unless the user set that variable.
+    would), unless the user set that variable (``NUMPY_MADVISE_HUGEPAGE=1`` keeps NumPy's
+    default).
 
-    Where transparent huge pages are ``madvise``, each 2 MiB page NumPy asks for may be
-    compacted and zeroed on its first touch: on this project's virtual machines a fresh 400 MB
-    array took 4.4 s that way against 0.18 s on small pages (``python bench/fresh_memory.py``,
-    in bench/RESULTS.md). The command's large arrays are read and written once, so the TLB
-    gain of huge pages cannot repay that."""
+    Where transparent huge pages are ``madvise``, each 2 MiB page NumPy asks for must be found
+    and zeroed on its first touch. On the virtual machine this project is measured on, which
+    hands free memory back to its host, a fresh 400 MB array took 4.4 s that way against 0.18 s
+    on small pages (``python bench/fresh_memory.py``, in bench/RESULTS.md); the command's large
+    NumPy arrays are staging copies, read or written once, where huge pages gain little."""
     if "NUMPY_MADVISE_HUGEPAGE" in os.environ:
         return
     os.environ["NUMPY_MADVISE_HUGEPAGE"] = "0"  # read when NumPy is imported
-    numpy = sys.modules.get("numpy")
-    if numpy is not None:  # already imported (numpy.core before NumPy 2)
-        core = getattr(numpy, "_core", None) or numpy.core
-        core.multiarray._set_madvise_hugepage(False)
+    if "numpy" in sys.modules:  # already imported: its switch, if this NumPy has one
+        for name in ("numpy._core.multiarray", "numpy.core.multiarray"):  # NumPy 2, then 1
+            try:
+                importlib.import_module(name)._set_madvise_hugepage(False)
+                return
+            except (ImportError, AttributeError):
+                continue
 
 
 def use_every_core() -> None:

@@ -288,9 +288,11 @@ def test_refusals_are_one_line_and_exit_2(tmp_path, capsys, argv, needle):
 
 PROCESS_SETUP = """
 import sys
+if sys.argv[1] == "numpy first":
+    import numpy
 from jaxknn.cli import main
 before = "numpy" in sys.modules
-main(["info", "--quiet"])
+assert main(["info", "--quiet"]) == 0
 import numpy
 flags = getattr(numpy, "_core", None) or numpy.core
 print(before, flags.multiarray._get_madvise_hugepage())
@@ -298,14 +300,24 @@ print(before, flags.multiarray._get_madvise_hugepage())
 
 
 @pytest.mark.parametrize(
-    ("user_values", "expected"),
-    [({}, "False False"), ({"NUMPY_MADVISE_HUGEPAGE": "1"}, "False True")],
+    ("user_values", "order", "expected"),
+    [
+        ({}, "jaxknn first", "False False"),
+        ({}, "numpy first", "True False"),  # NumPy's own switch, turned after its import
+        ({"NUMPY_MADVISE_HUGEPAGE": "1"}, "jaxknn first", "False True"),
+    ],
 )
-def test_the_command_sets_numpy_up_before_it_loads_unless_told(user_values, expected):
+def test_the_command_sets_numpy_up_before_it_loads_unless_told(user_values, order, expected):
     """``jaxknn`` loads NumPy only in ``main``, after asking for small pages
-    (NUMPY_MADVISE_HUGEPAGE=0); a value the user set wins."""
+    (NUMPY_MADVISE_HUGEPAGE=0), or turns NumPy's switch where NumPy came first; a value the
+    user set wins."""
     env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"} | user_values
     done = subprocess.run(
-        [sys.executable, "-c", PROCESS_SETUP], env=env, capture_output=True, text=True, check=True
+        [sys.executable, "-c", PROCESS_SETUP, order],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=120,
     )
     assert done.stdout.strip().splitlines()[-1] == expected

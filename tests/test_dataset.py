@@ -667,6 +667,7 @@ def test_write_replaces_existing_file(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["again.h5"]
 
 
+@pytest.mark.skipif(not hasattr(os, "posix_fadvise"), reason="pages stay cached (macOS)")
 def test_a_written_file_is_streamed_to_disk_before_its_rename(tmp_path, monkeypatch):
     """Every STREAM_BYTES written go to disk (fsync) and out of the page cache, and the whole
     file is on disk before ``NAME.partial`` becomes ``NAME``; the content is unchanged."""
@@ -680,10 +681,15 @@ def test_a_written_file_is_streamed_to_disk_before_its_rename(tmp_path, monkeypa
         assert not path.exists()  # before the rename
         original_fsync(fd)
 
+    dropped = []
     monkeypatch.setattr(os, "fsync", recording_fsync)
+    monkeypatch.setattr(os, "posix_fadvise", lambda *args: dropped.append(args))
     write_swarm(path, swarm)
-    # targets alone pass the threshold; the rest (bytes) only with the final sync
+    # targets (float64, 2 per robot) alone pass half their bytes; parity, priority, assigned
+    # and converged (one byte per robot each: 4 / 16 of the targets' bytes) only with the
+    # final sync before the rename
     assert len(synced) == 2
+    assert len(dropped) == 2 and all(args[-1] == os.POSIX_FADV_DONTNEED for args in dropped)
     if os.path.exists("/proc"):
         assert set(synced) == {str(tmp_path / "streamed.h5.partial")}
     back = read_swarm(path)

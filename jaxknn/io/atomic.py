@@ -1,9 +1,10 @@
 """Atomic writes: a file appears whole under its name or not at all.
 
-Every writer writes ``NAME.partial`` next to ``NAME`` and renames it over ``NAME`` once the
-content is complete and on disk (``fsync``, then ``os.replace``, atomic on one file system); on
-an error the partial file is removed and ``NAME`` is untouched. ``guard`` checks these
-``.partial`` names before any work.
+A writer under :func:`atomic_output` writes ``NAME.partial`` next to ``NAME`` and renames it
+over ``NAME`` once the content is complete and on disk (``fsync``, then ``os.replace``, atomic
+on one file system); on an error the partial file is removed and ``NAME`` is untouched. The
+dataset, sweep and model files are written so; JSON results and figures are renamed into place
+without the ``fsync``. ``guard`` checks these ``.partial`` names before any work.
 
 HDF5 outputs stream their pages to disk as they grow: :mod:`jaxknn.io.hdf5_output`. This
 module imports no NumPy, so the command can set NumPy up before it loads (``runtime``).
@@ -51,8 +52,17 @@ def sync_file(path: str | os.PathLike) -> None:
 def to_disk(fd: int) -> None:
     """The open file ``fd`` on disk, and its pages dropped from the page cache."""
     os.fsync(fd)
-    if hasattr(os, "posix_fadvise"):  # not on macOS: the pages stay cached
-        os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+    if can_drop_pages():
+        try:
+            os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+        except OSError:  # advice only: the file is complete either way
+            pass
+
+
+def can_drop_pages() -> bool:
+    """Whether written pages can be dropped from the page cache (``posix_fadvise``; not on
+    macOS)."""
+    return hasattr(os, "posix_fadvise")
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:

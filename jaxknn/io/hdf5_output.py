@@ -1,11 +1,13 @@
 """Atomic HDF5 outputs streamed to disk as they grow.
 
-Every ``STREAM_BYTES`` written, a file's pages are sent to disk and dropped from the page
-cache, so a 0.6 GB sweep file needs 32 MiB of fresh cache memory, not 0.6 GB of it. On this
-project's virtual machines fresh page-cache memory is what writing costs: 400 MB of HDF5 took
-4.5 s into the cache (then fsync) after a pause, and 0.26 s streamed (``python
-bench/fresh_memory.py``, in bench/RESULTS.md). The file is on disk before its rename
-(:func:`jaxknn.io.atomic.atomic_output`).
+Every ``STREAM_BYTES`` written (where pages can be dropped: not on macOS), a file's pages are
+sent to disk and dropped from the page cache, so a 0.6 GB sweep file needs about 32 MiB of
+fresh cache memory (plus the largest array written at once), not 0.6 GB of it. On the virtual
+machine this project is measured on, fresh page-cache memory is slow after a pause: 400 MB of
+HDF5 took 4.5 s into the cache (then fsync) and 0.26 s streamed (``python
+bench/fresh_memory.py``, in bench/RESULTS.md). The price: the command waits for the disk
+(the file is on disk before its rename, :func:`jaxknn.io.atomic.atomic_output`), which on a
+slow or network disk can take longer than leaving the kernel to write it out later.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from pathlib import Path
 
 import h5py
 
-from jaxknn.io.atomic import atomic_output, to_disk
+from jaxknn.io.atomic import atomic_output, can_drop_pages, to_disk
 
 STREAM_BYTES = 32 << 20
 
@@ -34,7 +36,7 @@ class _PageStream:
 
     def wrote(self, nbytes: int) -> None:
         self._pending += nbytes
-        if self._pending >= STREAM_BYTES:
+        if self._pending >= STREAM_BYTES and can_drop_pages():
             self._flush()
             to_disk(self._fd)
             self._pending = 0

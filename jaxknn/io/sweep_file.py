@@ -71,7 +71,7 @@ def _write_repeated(handle: h5py.File, name: str, array: np.ndarray) -> int:
     byte shuffle in chunks ``REPEATS`` deep along those axes (deflate finds the copies inside a
     chunk); each distinct chunk is compressed once and written wherever it repeats
     (``write_direct_chunk``; an edge chunk's padding is never read). Others: ``_write_array``.
-    Returns the bytes written (at most the array's)."""
+    Returns an upper bound of the bytes written (the compressed chunks, else the array's)."""
     shape = array.shape
     repeated = [a for a, stride in enumerate(array.strides) if stride == 0 and shape[a] > 1]
     if not repeated or array.ndim == 0 or array.size == 0:
