@@ -2,9 +2,10 @@
 
 A writer under :func:`atomic_output` writes ``NAME.partial`` next to ``NAME`` and renames it
 over ``NAME`` once the content is complete and on disk (``fsync``, then ``os.replace``, atomic
-on one file system); on an error the partial file is removed and ``NAME`` is untouched. The
-dataset, sweep and model files are written so; JSON results and figures are renamed into place
-without the ``fsync``. ``guard`` checks these ``.partial`` names before any work.
+on one file system); on an error the partial file is removed and ``NAME`` is untouched. Every
+output is written so: datasets, sweep and model files, JSON results and figures (a simulation
+in progress renames itself, :mod:`jaxknn.io.swarm_writer`). ``guard`` checks these
+``.partial`` names before any work.
 
 HDF5 outputs stream their pages to disk as they grow: :mod:`jaxknn.io.hdf5_output`. This
 module imports no NumPy, so the command can set NumPy up before it loads (``runtime``).

@@ -175,8 +175,9 @@ class SwarmWriter:
     def finish(self) -> Path:
         """Close and rename ``NAME.partial`` to ``NAME``; returns ``NAME``."""
         self.close()
-        sync_file(partial_path(self.path))
-        os.replace(partial_path(self.path), self.path)
+        partial = partial_path(self.path)
+        sync_file(partial)
+        os.replace(partial, self.path)
         return self.path
 
     def __enter__(self) -> SwarmWriter:

@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from jaxknn.io.atomic import atomic_output
+
 __all__ = [
     "calibration_comparison_figure",
     "calibration_figure",
@@ -323,14 +325,9 @@ def calibration_comparison_figure(curves: dict, title: str):
 
 def save(fig, path) -> None:
     """Save a figure as PNG atomically and close it."""
-    from pathlib import Path
-
-    plt = _pyplot()
-    path = Path(path)
-    partial = path.with_name(path.name + ".partial")
-    fig.savefig(partial, dpi=110, format="png")
-    partial.replace(path)
-    plt.close(fig)
+    with atomic_output(path) as partial:
+        fig.savefig(partial, dpi=110, format="png")
+    _pyplot().close(fig)
 
 
 def show_figure(swarm, i: int, final_angles, name: str):
@@ -365,13 +362,5 @@ def image_format(output) -> str:
 
 def save_as(fig, output, dpi: int, kind: str) -> None:
     """Save a figure in format ``kind`` atomically (NAME.partial, then rename)."""
-    from pathlib import Path
-
-    output = Path(output)
-    partial = output.with_name(output.name + ".partial")
-    try:
+    with atomic_output(output) as partial:
         fig.savefig(partial, dpi=dpi, format=kind)
-        partial.replace(output)
-    except BaseException:
-        partial.unlink(missing_ok=True)
-        raise

@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from jaxknn.io.atomic import write_text_atomic
+
 
 def json_ready(value: Any) -> Any:
     """``value`` as plain JSON: paths as text, NumPy scalars as numbers, NaN and infinities
@@ -31,15 +33,10 @@ def json_ready(value: Any) -> Any:
 
 
 def write_json(path: Path, payload: dict) -> None:
-    """Write JSON atomically (NAME.partial, then rename); an OSError leaves nothing behind."""
-    partial = path.with_name(path.name + ".partial")
+    """Write JSON atomically (:func:`jaxknn.io.atomic.write_text_atomic`): an error leaves
+    nothing behind."""
     text = json.dumps(json_ready(payload), indent=2, allow_nan=False, default=str) + "\n"
-    try:
-        partial.write_text(text)
-        partial.replace(path)
-    except OSError:
-        partial.unlink(missing_ok=True)
-        raise
+    write_text_atomic(path, text)
 
 
 def provenance(command: str, arguments: dict, seed: Any, datasets: dict[str, Path]) -> dict:
