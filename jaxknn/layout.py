@@ -117,38 +117,65 @@ class Neighbourhoods(NamedTuple):
     total: np.ndarray
 
 
-def adjacency_lists(
-    centers: np.ndarray, radius_mm: float, *, margin: float = 1e-9
-) -> list[np.ndarray]:
-    """For each robot, the other robots whose centres are strictly closer than ``radius_mm``.
+def close_pairs(
+    centers: np.ndarray, radius_mm: float, *, margin: float = 1e-9, block: int = 1 << 20
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every (i, j), i != j, whose centres are strictly closer than ``radius_mm``, sorted by i
+    then j.
 
     "Closer" compares squared distances with ``radius_mm^2 (1 - margin)``. The default relative
     margin of 1e-9 makes a lattice distance equal to the radius (a factor of 1, sqrt(3) or 2)
     not adjacent despite rounding (the neighbourhoods of algorithm.md); the simulator's
     interaction lists use ``margin=0`` (its radius, ``2 (l1 + l2) + 7.5`` mm, is no lattice
-    distance). Computed in row blocks so memory stays ``O(block * n)`` for large swarms.
+    distance). Computed in blocks of rows of about ``block`` distances, so memory stays
+    ``O(block)`` for large swarms.
     """
     centers = np.asarray(centers, dtype=np.float64)
     n = len(centers)
-    lists: list[np.ndarray] = []
-    block = 1024
-    for start in range(0, n, block):
-        rows = centers[start : start + block]
-        distance2 = np.sum((rows[:, None, :] - centers[None, :, :]) ** 2, axis=-1)
-        close = distance2 < (radius_mm * radius_mm) * (1.0 - margin)
-        for offset, row in enumerate(close):
-            row[start + offset] = False
-            lists.append(np.flatnonzero(row))
-    return lists
+    rows = max(1, block // max(n, 1))
+    limit = (radius_mm * radius_mm) * (1.0 - margin)
+    x, y = centers[:, 0], centers[:, 1]
+    robots, others = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
+    for start in range(0, n, rows):
+        dx, dy = x[start : start + rows, None] - x, y[start : start + rows, None] - y
+        i, j = np.nonzero(dx * dx + dy * dy < limit)
+        apart = i + start != j
+        robots.append(i[apart] + start)
+        others.append(j[apart])
+    return np.concatenate(robots), np.concatenate(others)
+
+
+def adjacency_lists(
+    centers: np.ndarray, radius_mm: float, *, margin: float = 1e-9
+) -> list[np.ndarray]:
+    """For each robot, the other robots whose centres are strictly closer than ``radius_mm``
+    (ascending; :func:`close_pairs`, whose ``margin`` this takes)."""
+    if len(centers) == 0:
+        return []
+    robot, other = close_pairs(centers, radius_mm, margin=margin)
+    return np.split(other, np.searchsorted(robot, np.arange(1, len(centers))))
+
+
+def _radius(pitch_mm: float, radius_factor: float) -> float:
+    """The neighbourhood radius ``radius_factor * pitch_mm``; a bad factor is a ValueError."""
+    if not (np.isfinite(radius_factor) and radius_factor > 0):
+        raise ValueError(f"radius factor must be a finite number > 0, got {radius_factor!r}")
+    return radius_factor * pitch_mm
+
+
+def neighbour_counts(centers: np.ndarray, pitch_mm: float,
+                     radius_factor: float = DEFAULT_RADIUS_FACTOR) -> np.ndarray:  # fmt: skip
+    """|nu(p)| - 1 for every robot: ``neighbourhoods(...).neighbour_count`` without the
+    padded arrays."""
+    robot, _ = close_pairs(centers, _radius(pitch_mm, radius_factor))
+    return np.bincount(robot, minlength=len(centers)).astype(np.int32)
 
 
 def neighbourhoods(
     centers: np.ndarray, pitch_mm: float, radius_factor: float = DEFAULT_RADIUS_FACTOR
 ) -> Neighbourhoods:
     """Neighbourhoods nu(p) with radius ``radius_factor * pitch_mm`` as padded arrays."""
-    if not (np.isfinite(radius_factor) and radius_factor > 0):
-        raise ValueError(f"radius factor must be a finite number > 0, got {radius_factor!r}")
-    adjacency = adjacency_lists(centers, radius_factor * pitch_mm)
+    adjacency = adjacency_lists(centers, _radius(pitch_mm, radius_factor))
     n = len(adjacency)
     width = 1 + max((len(a) for a in adjacency), default=0)
     index = np.repeat(np.arange(n, dtype=np.int32)[:, None], width, axis=1)

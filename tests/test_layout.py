@@ -29,7 +29,10 @@ from jaxknn.layout import (
     MOONS,
     SDSS,
     Geometry,
+    adjacency_lists,
+    close_pairs,
     hex_lattice,
+    neighbour_counts,
     neighbourhoods,
     read_centers_csv,
 )
@@ -308,6 +311,46 @@ def test_dense_cluster_gives_more_than_six_neighbours():
 
 def test_float32_centres_accepted():
     check_invariants(hex_lattice(19).astype(np.float32), P)
+
+
+@pytest.mark.parametrize("block", [1, 7, 1 << 20])
+@pytest.mark.parametrize("margin", [0.0, 1e-9])
+def test_close_pairs_are_every_closer_pair_in_order(block, margin):
+    """close_pairs against the pairs of a full distance matrix, by one comparison of squared
+    distances, for row blocks of one robot, of a few, and of the whole layout."""
+    rng = np.random.default_rng(5)
+    centers = np.vstack([hex_lattice(61), hex_lattice(61)[:20] + rng.normal(0, 0.3 * P, (20, 2))])
+    radius = 2.3 * P
+    robot, other = close_pairs(centers, radius, margin=margin, block=block * len(centers))
+    distance2 = np.sum((centers[:, None, :] - centers[None]) ** 2, axis=-1)
+    close = distance2 < radius * radius * (1 - margin)
+    np.fill_diagonal(close, False)
+    expected_robot, expected_other = np.nonzero(close)
+    np.testing.assert_array_equal(robot, expected_robot)
+    np.testing.assert_array_equal(other, expected_other)
+    lists = adjacency_lists(centers, radius, margin=margin)
+    assert len(lists) == len(centers)
+    for p, members in enumerate(lists):
+        np.testing.assert_array_equal(members, np.flatnonzero(close[p]))
+
+
+def test_the_margin_keeps_a_lattice_distance_out():
+    """On hex_lattice(7) the ring robots are exactly 1 pitch from the centre: a radius of 1
+    pitch takes none with the default margin."""
+    assert close_pairs(hex_lattice(7), P)[0].size == 0
+    assert adjacency_lists(np.zeros((0, 2)), P) == []
+
+
+@pytest.mark.parametrize("factor", [1.0, 1.5, 1.8, 2.5])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_neighbour_counts_are_the_neighbourhoods_counts(factor, seed):
+    rng = np.random.default_rng(seed)
+    centers = hex_lattice(116) + rng.normal(0.0, 0.15 * P, size=(116, 2))
+    counts = neighbour_counts(centers, P, factor)
+    assert counts.dtype == np.int32
+    np.testing.assert_array_equal(counts, neighbourhoods(centers, P, factor).neighbour_count)
+    with pytest.raises(ValueError, match="radius factor"):
+        neighbour_counts(centers, P, 0.0)
 
 
 # --------------------------------------------------------------------------- read_centers_csv

@@ -69,7 +69,7 @@ def _slots_by_loop(centers: np.ndarray, pitch: float, radius: float):
     for i, j in itertools.permutations(range(len(centers)), 2):
         offset = centers[j] - centers[i]
         distance = np.hypot(*offset)
-        if distance >= radius:
+        if offset @ offset >= radius * radius:
             continue
         ring = int(
             np.searchsorted(np.array([1.5, 0.5 * (3**0.5 + 2.0)]) * pitch, distance, "right")
@@ -93,6 +93,23 @@ def test_slots_equal_the_robot_by_robot_definition(count, jitter):
     expected_index, expected_mask = _slots_by_loop(centers, PITCH, 2 * (L1 + L2) + 7.5)
     np.testing.assert_array_equal(mask, expected_mask)
     np.testing.assert_array_equal(index, expected_index)
+
+
+@pytest.mark.parametrize("jitter", [0.0, 3.0])
+def test_the_graph_counts_the_simulators_pairs_and_the_neighbourhoods(jitter):
+    """reach_count is the simulator's interaction list length, ring_count the neighbourhood's
+    neighbour count, and the slots those of slot_neighbours."""
+    from jaxknn.layout import neighbourhoods
+    from jaxknn.simulator.context import interaction_slots
+
+    centers = hex_lattice(91, PITCH) + jitter * np.random.default_rng(2).normal(size=(91, 2))
+    graph = swarm_graph(centers, PITCH, L1, L2, slots=18)
+    radius = 2 * (L1 + L2) + 7.5
+    np.testing.assert_array_equal(graph.reach_count, interaction_slots(centers, radius)[1].sum(1))
+    np.testing.assert_array_equal(graph.ring_count, neighbourhoods(centers, PITCH).neighbour_count)
+    index, mask = slot_neighbours(centers, PITCH, radius)
+    np.testing.assert_array_equal(graph.neighbour, index)
+    np.testing.assert_array_equal(graph.mask, mask)
 
 
 def _rotation(t: float) -> np.ndarray:

@@ -19,7 +19,7 @@ from jaxknn.experiments.knn import SearchOptions, history_prediction, prepare
 from jaxknn.experiments.summary import describe_dataset, plan_summary
 from jaxknn.io import history_cache
 from jaxknn.io.dataset import default_dataset_path, merge_swarms, read_swarm, write_swarm
-from jaxknn.layout import neighbourhoods
+from jaxknn.layout import neighbour_counts
 from jaxknn.predict import Setting
 from jaxknn.report import tables
 
@@ -117,8 +117,9 @@ def cmd_predict(args) -> Output:
             prediction = history_prediction(Path(args.history), plan, setting, _search(args)[0],
                                             args.radius_factor, _dtype(args), tick)  # fmt: skip
         setting = setting._asdict()
-    nb = neighbourhoods(plan.centers, plan.pitch_mm, args.radius_factor)
-    summary = plan_summary(plan, prediction, nb.neighbour_count, args.min_priority, args.min_rate)
+    counts = None if plan.is_plan else neighbour_counts(plan.centers, plan.pitch_mm,
+                                                        args.radius_factor)  # fmt: skip
+    summary = plan_summary(plan, prediction, counts, args.min_priority, args.min_rate)
     payload = {"setting": setting, **summary}
     if args.plot is not None:
         label = " (learned model)" if args.model is not None else f", k={args.k}"

@@ -73,7 +73,8 @@ def describe_dataset(path: str | Path, radius_factor: float) -> dict:
 def plan_summary(plan, prediction, neighbour_count, min_priority=None, min_rate=None) -> dict:
     """What ``jaxknn predict`` says of a plan's :class:`jaxknn.predict.Prediction`: Gamma and
     y per robot, the predicted and expected rates per configuration (robots of priority >=
-    ``min_priority`` only), whether each meets ``min_rate``, and metrics where it is labelled."""
+    ``min_priority`` only), whether each meets ``min_rate``, and metrics where it is labelled
+    (by ``neighbour_count`` (n,), which a plan without labels does not need: None)."""
     from jaxknn.metrics import metric_block, rate_summary
 
     gamma, decision = np.asarray(prediction.gamma), np.asarray(prediction.decision)

@@ -54,7 +54,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxknn import kinematics
-from jaxknn.layout import TOTAL_NEIGHBOUR_COUNT, neighbourhoods
+from jaxknn.layout import TOTAL_NEIGHBOUR_COUNT, close_pairs, neighbour_counts
 
 NODE_FEATURES = (
     "target_x",
@@ -145,11 +145,16 @@ def slot_neighbours(centers: np.ndarray, pitch_mm: float, radius_mm: float):
     against ``RING_BANDS`` and to direction s = round((t - RING_ANGLES[r]) / 60 deg) mod 6;
     slot 6 r + s. Two neighbours in one slot (an irregular layout) keep the one nearest the
     slot's ideal lattice point (the lower index among equally near ones; the others are not in
-    any slot). Returns ``index (n, 18)`` int32 (padding repeats the robot) and ``mask (n, 18)``.
+    any slot). "Within" is the simulator's interaction pairs (``layout.close_pairs`` with no
+    margin). Returns ``index (n, 18)`` int32 (padding repeats the robot) and ``mask (n, 18)``.
     """
     c = np.asarray(centers, np.float64)
+    return _slots(c, pitch_mm, *close_pairs(c, radius_mm, margin=0.0))
+
+
+def _slots(c: np.ndarray, pitch_mm: float, robot: np.ndarray, other: np.ndarray):
+    """``slot_neighbours`` of the pairs (robot, other) of centres ``c``."""
     n = len(c)
-    robot, other = _pairs_within(c, radius_mm)
     offset = c[other] - c[robot]
     distance = np.hypot(offset[:, 0], offset[:, 1])
     ring = np.searchsorted(np.array(RING_BANDS) * pitch_mm, distance, "right")
@@ -172,19 +177,6 @@ def slot_neighbours(centers: np.ndarray, pitch_mm: float, radius_mm: float):
     return index, mask
 
 
-def _pairs_within(centers: np.ndarray, radius_mm: float, block_elements: int = 1 << 22):
-    """(i, j), i != j, of every two centres closer than ``radius_mm``, in blocks of rows."""
-    n, rows = len(centers), max(1, block_elements // max(len(centers), 1))
-    robots, others = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
-    for start in range(0, n, rows):
-        offset = centers[None, :, :] - centers[start : start + rows, None, :]
-        i, j = np.nonzero(np.hypot(offset[..., 0], offset[..., 1]) < radius_mm)
-        keep = i + start != j
-        robots.append(i[keep] + start)
-        others.append(j[keep])
-    return np.concatenate(robots), np.concatenate(others)
-
-
 def swarm_graph(
     centers: np.ndarray,
     pitch_mm: float,
@@ -196,18 +188,16 @@ def swarm_graph(
     """The graph of a layout: the neighbours in the first ``slots`` lattice slots (6: the
     first ring) of those within the simulator's interaction radius."""
     from jaxknn.simulator.constants import neighbour_radius
-    from jaxknn.simulator.context import interaction_slots as neighbour_arrays
 
-    radius = neighbour_radius(l1, l2)
-    neighbour, mask = slot_neighbours(centers, pitch_mm, radius)
-    reach = neighbour_arrays(centers, radius)[1].sum(axis=1)
-    ring = neighbourhoods(centers, pitch_mm).neighbour_count
+    c = np.asarray(centers, np.float64)
+    robot, other = close_pairs(c, neighbour_radius(l1, l2), margin=0.0)
+    neighbour, mask = _slots(c, pitch_mm, robot, other)
     return SwarmGraph(
         centers=jax.device_put(np.asarray(centers, dtype)),
         neighbour=jax.device_put(np.asarray(neighbour[:, :slots], np.int32)),
         mask=jax.device_put(np.asarray(mask[:, :slots])),
-        ring_count=jax.device_put(np.asarray(ring, np.int32)),
-        reach_count=jax.device_put(np.asarray(reach, np.int32)),
+        ring_count=jax.device_put(neighbour_counts(c, pitch_mm)),
+        reach_count=jax.device_put(np.bincount(robot, minlength=len(c)).astype(np.int32)),
         l1=jax.device_put(np.asarray(l1, dtype)),
         l2=jax.device_put(np.asarray(l2, dtype)),
     )
