@@ -30,7 +30,7 @@ from jaxknn.learned import (
     swarm_graph,
 )
 from jaxknn.learned.features import point_segment_distance, segment_distance, slot_neighbours
-from jaxknn.learned.model import ModelSpec, parameter_shapes
+from jaxknn.learned.model import ModelSpec, parameter_shapes, with_scaling
 
 L1, L2, PITCH = MOONS.alpha_arm_mm, MOONS.beta_arm_mm, MOONS.pitch_mm
 QUICK = TrainConfig(epochs=3, patience=3)
@@ -177,6 +177,51 @@ def test_model_composes_with_jit_vmap_grad():
         lambda a: 0 if a.ndim > 2 else None, x),))  # fmt: skip
     assert one(jax.tree_util.tree_map(lambda a: a[:, None] if a.ndim > 2 else a, x)).shape == (
         4, 1, swarm.n_robots)  # fmt: skip
+
+
+def _gelu(x: np.ndarray) -> np.ndarray:
+    return 0.5 * x * (1 + np.tanh(np.sqrt(2 / np.pi) * (x + 0.044715 * x**3)))  # jax's default
+
+
+def _apply_by_formula(params, x) -> np.ndarray:
+    """The module docstring of jaxknn.learned.model in NumPy float64: each message from the
+    concatenation [h_i, h_j, e_is], as written there."""
+    p = jax.tree_util.tree_map(np.asarray, params)
+    nodes, edges = np.asarray(x.nodes), np.asarray(x.edges)
+    neighbour, present = np.asarray(x.neighbour), np.asarray(x.mask)[None, :, :, None]
+
+    def mlp(layers, v):
+        for layer in layers:
+            v = _gelu(v @ layer["w"] + layer["b"])
+        return v
+
+    s = p["scaling"]
+    h = mlp(p["input"], (nodes - s["node_mean"]) / s["node_std"])
+    e = (edges - s["edge_mean"]) / s["edge_std"]
+    for layer in p["rounds"]:
+        mine = np.broadcast_to(h[:, :, None], (*h.shape[:2], neighbour.shape[1], h.shape[-1]))
+        m = mlp(layer["message"], np.concatenate([mine, h[:, neighbour], e], -1)) + layer["slot"]
+        total = np.where(present, m, 0.0).sum(axis=2) / 6.0
+        largest = np.where(present, m, -np.inf).max(axis=2)
+        largest = np.where(np.isfinite(largest), largest, 0.0)
+        h = h + mlp(layer["update"], np.concatenate([h, total, largest], -1))
+    hidden, last = p["output"]
+    return (mlp([hidden], h) @ last["w"] + last["b"])[..., 0]
+
+
+def test_the_model_is_its_docstrings_formula():
+    """apply (which multiplies the node terms of the first message layer once per robot)
+    against the formula with the concatenated message input, in float64, on random
+    parameters with scaling and two rounds."""
+    swarm = _embedded(slice(0, 3))
+    x = features(graph_of(swarm), swarm.targets, swarm.parity, swarm.priority, swarm.assigned)
+    x = x._replace(nodes=x.nodes.astype(jnp.float64), edges=x.edges.astype(jnp.float64))
+    spec = ModelSpec(len(NODE_FEATURES), len(EDGE_FEATURES), width=16, rounds=2)
+    params = init(jax.random.key(4), spec)
+    params = jax.tree_util.tree_map(lambda a: a.astype(jnp.float64), with_scaling(params, x))
+    params["rounds"][0]["message"][0]["b"] = jnp.linspace(-1.0, 1.0, 16)
+    expected = _apply_by_formula(params, x)
+    np.testing.assert_allclose(np.asarray(apply(params, x)), expected, rtol=1e-10, atol=1e-12)
 
 
 @pytest.fixture(scope="module")

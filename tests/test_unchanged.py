@@ -15,6 +15,12 @@ Rewritten since, on purpose (``--write tests/data/golden --only NAME ...``): ``e
 division by eta became a true division in a batch (XLA had multiplied by 1/eta there, so a
 sweep's Gamma and an evaluation's differed by an ulp and at ties, 3/5 against q = 0.6): the
 floats moved by at most 9e-7 relative (float32), no count, decision or integer changed.
+``train`` and ``evaluate_learned`` at 2026-12-16 (session 9), when the network's first message
+layer multiplied its node terms once per robot (``h_i W_1 + (h W_2)_j``, not the concatenation
+times W) and the features wrote plane dot products out: the same formulas (tested against the
+concatenation in NumPy float64), rounded otherwise in float32. Training drifts from there: the
+final validation loss moved by 5e-5 relative, the threshold by 3e-5, and the 2-epoch
+evaluation's pooled counts over 5916 robots by a few (tp 3330 -> 3334, fp 308 -> 305).
 """
 
 from __future__ import annotations

@@ -212,11 +212,22 @@ def target_pose(graph: SwarmGraph, targets, parity, assigned) -> Pose:
     return Pose(a, b, kinematics.elbow(graph.centers, a, graph.l1), mid, tip)
 
 
+def _dot(u: jax.Array, v: jax.Array) -> jax.Array:
+    """u . v of plane vectors (..., 2), written out: elementwise work XLA fuses with its
+    neighbours (a reduction over the axis of 2 becomes a kernel of its own)."""
+    return u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1]
+
+
+def _length(v: jax.Array) -> jax.Array:
+    """|v| of plane vectors (..., 2)."""
+    return jnp.sqrt(_dot(v, v))
+
+
 def point_segment_distance(p: jax.Array, start: jax.Array, end: jax.Array) -> jax.Array:
     """|p - (start + s (end - start))| with s = clip(((p - start) . d) / |d|^2, 0, 1)."""
     d = end - start
-    s = jnp.clip(jnp.sum((p - start) * d, -1) / jnp.maximum(jnp.sum(d * d, -1), 1e-12), 0, 1)
-    return jnp.linalg.norm(p - start - s[..., None] * d, axis=-1)
+    s = jnp.clip(_dot(p - start, d) / jnp.maximum(_dot(d, d), 1e-12), 0, 1)
+    return _length(p - start - s[..., None] * d)
 
 
 def _cross(u: jax.Array, v: jax.Array) -> jax.Array:
@@ -244,7 +255,7 @@ def segment_distance(p0, p1, q0, q1) -> jax.Array:
 
 
 def _norm(v: jax.Array) -> jax.Array:
-    return jnp.linalg.norm(v, axis=-1, keepdims=True)
+    return _length(v)[..., None]
 
 
 def node_features(graph: SwarmGraph, pose: Pose, targets, parity, priority, assigned):
@@ -278,7 +289,7 @@ def edge_features(graph: SwarmGraph, pose: Pose, targets, parity, priority, assi
         return jnp.broadcast_to(x[:, None], other(x).shape)
 
     def dist(u, v):
-        return jnp.linalg.norm(u - v, axis=-1)
+        return _length(u - v)
 
     offset = (other(graph.centers) - mine(graph.centers)) / reach
     gap = (other(targets) - mine(targets)) / reach

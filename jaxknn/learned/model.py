@@ -113,10 +113,19 @@ def _mlp(layers: list[dict], x: jax.Array) -> jax.Array:
     return x
 
 
+def _first_message_layer(layer: dict, h: jax.Array, edges: jax.Array, x: Features) -> jax.Array:
+    """GELU([h_i, h_j, e_is] W + b) (B, n, K, W), as h_i W_1 + (h W_2)_j + e_is W_3 + b with
+    W = [W_1; W_2; W_3]: the node terms are multiplied once per robot, not once per slot."""
+    width = h.shape[-1]
+    w1, w2, w3 = layer["w"][:width], layer["w"][width : 2 * width], layer["w"][2 * width :]
+    own, other = (h @ w1)[:, :, None], (h @ w2)[:, x.neighbour]
+    return jax.nn.gelu(own + other + edges @ w3 + layer["b"])
+
+
 def _message_round(layer: dict, h: jax.Array, edges: jax.Array, x: Features) -> jax.Array:
     """h^{r+1} from h^r (B, n, W): messages from every present slot, mean-summed and maxed."""
-    mine = jnp.broadcast_to(h[:, :, None], (*h.shape[:2], x.mask.shape[1], h.shape[-1]))
-    message = _mlp(layer["message"], jnp.concatenate([mine, h[:, x.neighbour], edges], -1))
+    first, *rest = layer["message"]
+    message = _mlp(rest, _first_message_layer(first, h, edges, x))
     present = x.mask[None, :, :, None]
     message = jnp.where(present, message + layer["slot"], 0.0)
     largest = jnp.max(jnp.where(present, message, -jnp.inf), axis=2)
