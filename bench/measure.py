@@ -8,6 +8,8 @@ the repository root with paths relative to it, so what they print names no machi
 
 from __future__ import annotations
 
+import compileall
+import importlib.util
 import json
 import os
 import platform
@@ -538,11 +540,24 @@ def _numpy_opponent(swarm, configs=5):
     return times
 
 
+def compile_bytecode() -> Path:
+    """Compile the bytecode of the jaxknn package the ``jaxknn`` command imports, as the
+    README's ``pip install .`` does when it installs. An editable install has none, and where
+    ``PYTHONDONTWRITEBYTECODE`` is set (as on the project's machines) every process would compile
+    jaxknn's sources again (0.04-0.05 s of a warm ``predict``, measured in session 9)."""
+    spec = importlib.util.find_spec("jaxknn")
+    package = Path(next(iter(spec.submodule_search_locations)))
+    compileall.compile_dir(package, quiet=1)
+    return package
+
+
 def whole_commands(dataset, folder, repeats):
     """Whole ``jaxknn`` commands as a user runs them on ``dataset`` (wall time of the process,
-    from outside) beside the seconds they report, and the NumPy opponent, all in this one run."""
+    from outside) beside the seconds they report, and the NumPy opponent, all in this one run;
+    jaxknn's bytecode compiled first, as an installed package has it (:func:`compile_bytecode`)."""
     from jaxknn.io.dataset import read_swarm
 
+    compile_bytecode()
     swarm = read_swarm(dataset, require_labels=True)
     plan, model = _command_inputs(swarm, folder)
     load_before = load_average()
