@@ -540,7 +540,7 @@ def _numpy_opponent(swarm, configs=5):
     return times
 
 
-def compile_bytecode() -> Path:
+def compile_bytecode() -> None:
     """Compile the bytecode of the jaxknn package the ``jaxknn`` command imports, as the
     README's ``pip install .`` does when it installs. An editable install has none, and where
     ``PYTHONDONTWRITEBYTECODE`` is set (as on the project's machines) every process would compile
@@ -548,7 +548,6 @@ def compile_bytecode() -> Path:
     spec = importlib.util.find_spec("jaxknn")
     package = Path(next(iter(spec.submodule_search_locations)))
     compileall.compile_dir(package, quiet=1)
-    return package
 
 
 def whole_commands(dataset, folder, repeats):

@@ -127,8 +127,8 @@ def close_pairs(
     margin of 1e-9 makes a lattice distance equal to the radius (a factor of 1, sqrt(3) or 2)
     not adjacent despite rounding (the neighbourhoods of algorithm.md); the simulator's
     interaction lists use ``margin=0`` (its radius, ``2 (l1 + l2) + 7.5`` mm, is no lattice
-    distance). Computed in blocks of rows of about ``block`` distances, so memory stays
-    ``O(block)`` for large swarms.
+    distance). Computed in blocks of rows of about ``block`` distances (at least one row), so
+    memory stays ``O(max(block, n))`` for large swarms.
     """
     centers = np.asarray(centers, dtype=np.float64)
     n = len(centers)

@@ -334,10 +334,12 @@ def test_close_pairs_are_every_closer_pair_in_order(block, margin):
         np.testing.assert_array_equal(members, np.flatnonzero(close[p]))
 
 
-def test_the_margin_keeps_a_lattice_distance_out():
-    """On hex_lattice(7) the ring robots are exactly 1 pitch from the centre: a radius of 1
-    pitch takes none with the default margin."""
-    assert close_pairs(hex_lattice(7), P)[0].size == 0
+def test_the_margin_keeps_a_rounded_radius_out():
+    """Two centres 25 (1 - 2e-10) mm apart, radius 25 mm: d^2 = 625 (1 - 4e-10), inside the
+    radius but not inside 625 (1 - 1e-9), the default margin's bound."""
+    two = np.array([[0.0, 0.0], [25.0 * (1 - 2e-10), 0.0]])
+    np.testing.assert_array_equal(close_pairs(two, 25.0, margin=0.0)[0], [0, 1])
+    assert close_pairs(two, 25.0)[0].size == 0
     assert adjacency_lists(np.zeros((0, 2)), P) == []
 
 

@@ -69,7 +69,7 @@ def _slots_by_loop(centers: np.ndarray, pitch: float, radius: float):
     for i, j in itertools.permutations(range(len(centers)), 2):
         offset = centers[j] - centers[i]
         distance = np.hypot(*offset)
-        if offset @ offset >= radius * radius:
+        if offset[0] ** 2 + offset[1] ** 2 >= radius * radius:
             continue
         ring = int(
             np.searchsorted(np.array([1.5, 0.5 * (3**0.5 + 2.0)]) * pitch, distance, "right")

@@ -138,7 +138,9 @@ RING_BANDS = (1.5, 0.5 * (3**0.5 + 2.0))  # pitches: first ring below 1.5, secon
 RING_ANGLES = (0.0, 30.0, 0.0)  # degrees of each ring's first direction on a lattice
 
 
-def slot_neighbours(centers: np.ndarray, pitch_mm: float, radius_mm: float):
+def slot_neighbours(
+    centers: np.ndarray, pitch_mm: float, radius_mm: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Neighbours within ``radius_mm`` in lattice slots: 6 directions per ring, three rings.
 
     A neighbour at distance d and angle t (from +x) goes to ring r = 0, 1, 2 by d / pitch
@@ -152,7 +154,9 @@ def slot_neighbours(centers: np.ndarray, pitch_mm: float, radius_mm: float):
     return _slots(c, pitch_mm, *close_pairs(c, radius_mm, margin=0.0))
 
 
-def _slots(c: np.ndarray, pitch_mm: float, robot: np.ndarray, other: np.ndarray):
+def _slots(
+    c: np.ndarray, pitch_mm: float, robot: np.ndarray, other: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """``slot_neighbours`` of the pairs (robot, other) of centres ``c``."""
     n = len(c)
     offset = c[other] - c[robot]
