@@ -133,8 +133,9 @@ def logits_in_chunks(params, graph, data: Configurations, chunk: int = PREDICT_C
     one compiled shape per layout size, its program kept by :mod:`jaxknn.io.program_cache`).
     The chunk stays fixed even for a smaller plan: XLA's rounding depends on the batch shape
     (up to 6e-7 in Gamma, measured), and a configuration's Gamma must not depend on the size
-    of the plan it came in. 8 is the fastest per configuration on 487 robots (1.6 ms against
-    3.4 ms at 32 and 1, measured on 2 cores), and a one-configuration plan pays for 8."""
+    of the plan it came in. 8 is the fastest per configuration on 487 robots (1.17 ms against
+    1.48 at 4, 1.79 at 16 and 2.17 at 1, measured on 2 cores), and a one-configuration plan
+    pays for 8."""
     if len(data.targets) == 0:
         return np.zeros((0, data.targets.shape[1]))
 
