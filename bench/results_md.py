@@ -360,7 +360,8 @@ def commands_section(measured):
         f"{time.strftime('%Y-%m-%d %H:%M')}; load average before / after {_load(before)} / "
         f"{_load(after)}. Whole = wall time of the process measured from outside "
         "(`time.perf_counter` around `subprocess.run`), medians of the runs listed; reported = "
-        "the `seconds` of the command's JSON (the cross-validation alone).",
+        "the `seconds` of the command's JSON (the cross-validation alone). jaxknn's bytecode "
+        "is compiled first, as the README's `pip install .` leaves it.",
         "",
         *_command_rows(measured["runs"]),
         "",
