@@ -156,6 +156,18 @@ def adjacency_lists(
     return np.split(other, np.searchsorted(robot, np.arange(1, len(centers))))
 
 
+def padded_lists(lists: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Lists of robot indices as padded arrays: ``index (n, K)`` int32, row p holding list p
+    in its order then p itself as padding, and ``mask (n, K)`` bool, true on the list's slots;
+    ``K = max(1, longest list)``."""
+    n = len(lists)
+    lengths = np.fromiter(map(len, lists), np.int64, n)
+    mask = np.arange(max(1, lengths.max(initial=0))) < lengths[:, None]
+    index = np.repeat(np.arange(n, dtype=np.int32)[:, None], mask.shape[1], axis=1)
+    index[mask] = np.concatenate([np.zeros(0, np.int64), *lists])  # row by row, in order
+    return index, mask
+
+
 def _radius(pitch_mm: float, radius_factor: float) -> float:
     """The neighbourhood radius ``radius_factor * pitch_mm``; a bad factor is a ValueError."""
     if not (np.isfinite(radius_factor) and radius_factor > 0):
@@ -178,12 +190,10 @@ def neighbourhoods(
     adjacency = adjacency_lists(centers, _radius(pitch_mm, radius_factor))
     n = len(adjacency)
     width = 1 + max((len(a) for a in adjacency), default=0)
-    index = np.repeat(np.arange(n, dtype=np.int32)[:, None], width, axis=1)
-    mask = np.zeros((n, width), dtype=bool)
-    mask[:, 0] = True
-    for p, others in enumerate(adjacency):
-        index[p, 1 : 1 + len(others)] = others
-        mask[p, 1 : 1 + len(others)] = True
+    others, present = padded_lists(adjacency)
+    itself = np.arange(n, dtype=np.int32)[:, None]
+    index = np.concatenate([itself, others], axis=1)[:, :width]
+    mask = np.concatenate([np.ones((n, 1), bool), present], axis=1)[:, :width]
     # reverse_slot[j, m]: the first slot of nu(p), p = index[j, m], that holds j
     holds_j = (index[index] == np.arange(n)[:, None, None]) & mask[index]  # (n, width, width)
     reverse_slot = np.where(mask, np.argmax(holds_j, axis=-1), 0).astype(np.int32)

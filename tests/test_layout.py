@@ -34,6 +34,7 @@ from jaxknn.layout import (
     hex_lattice,
     neighbour_counts,
     neighbourhoods,
+    padded_lists,
     read_centers_csv,
 )
 
@@ -341,6 +342,19 @@ def test_the_margin_keeps_a_rounded_radius_out():
     np.testing.assert_array_equal(close_pairs(two, 25.0, margin=0.0)[0], [0, 1])
     assert close_pairs(two, 25.0)[0].size == 0
     assert adjacency_lists(np.zeros((0, 2)), P) == []
+
+
+def test_padded_lists_by_hand():
+    """Each list in its own order, then the row's robot as padding; width of the longest list,
+    at least 1."""
+    index, mask = padded_lists([np.array([2, 1]), np.array([], np.int64), np.array([0])])
+    assert index.dtype == np.int32 and mask.dtype == np.bool_
+    np.testing.assert_array_equal(index, [[2, 1], [1, 1], [0, 2]])
+    np.testing.assert_array_equal(mask, [[True, True], [False, False], [True, False]])
+    lone, lone_mask = padded_lists([np.array([], np.int64)] * 2)
+    np.testing.assert_array_equal(lone, [[0], [1]])
+    assert not lone_mask.any()
+    assert padded_lists([])[0].shape == (0, 1)
 
 
 @pytest.mark.parametrize("factor", [1.0, 1.5, 1.8, 2.5])

@@ -20,7 +20,7 @@ import numpy as np
 from jax import Array
 
 from jaxknn import kinematics as kin
-from jaxknn.layout import adjacency_lists
+from jaxknn.layout import adjacency_lists, padded_lists
 from jaxknn.simulator.constants import CSTE_FORCE, D2_SQ, LABEL_TOL, MEAN_WINDOW, neighbour_radius
 
 __all__ = [
@@ -194,15 +194,7 @@ def interaction_slots(centers: np.ndarray, radius: float) -> tuple[np.ndarray, n
     ``mask (n, K)`` bool, with ``K = max(1, largest count)``; robots without neighbours work.
     Adjacency is ``layout.adjacency_lists`` with no margin (``margin=0``).
     """
-    lists = adjacency_lists(centers, radius, margin=0.0)
-    n = len(lists)
-    k = max([1, *map(len, lists)])
-    idx = np.tile(np.arange(n, dtype=np.int32)[:, None], (1, k))
-    mask = np.zeros((n, k), bool)
-    for i, js in enumerate(lists):
-        idx[i, : len(js)] = js
-        mask[i, : len(js)] = True
-    return idx, mask
+    return padded_lists(adjacency_lists(centers, radius, margin=0.0))
 
 
 def prepare_inputs(

@@ -60,7 +60,7 @@ from jax import Array, lax
 
 from jaxknn import kinematics as kin
 from jaxknn.compat import enable_x64
-from jaxknn.layout import adjacency_lists
+from jaxknn.layout import adjacency_lists, padded_lists
 from jaxknn.simulator import constants as const
 from jaxknn.simulator import rules
 from jaxknn.simulator.constants import Precision, check_precision
@@ -91,7 +91,6 @@ def original_neighbour_order(centers: np.ndarray, radius: float) -> tuple[np.nda
     ``mask (n, K)`` bool as ``context.interaction_slots`` (the same robots, in another order).
     """
     c = np.asarray(centers, np.float64)
-    n = c.shape[0]
     d = np.sqrt(((c[:, None, :] - c[None, :, :]) ** 2).sum(-1))
     lists = adjacency_lists(c, radius, margin=0.0)
     pitch = min((float(d[i, js].min()) for i, js in enumerate(lists) if len(js)), default=1.0)
@@ -100,13 +99,7 @@ def original_neighbour_order(centers: np.ndarray, radius: float) -> tuple[np.nda
         row = np.round((c[js, 1] - c[i, 1]) / (0.25 * pitch))
         far = d[i, js] >= NEAR_FACTOR * pitch
         orders.append(js[np.lexsort((c[js, 0] - c[i, 0], row, far))])
-    k = max([1, *map(len, orders)])
-    idx = np.tile(np.arange(n, dtype=np.int32)[:, None], (1, k))
-    mask = np.zeros((n, k), bool)
-    for i, js in enumerate(orders):
-        idx[i, : len(js)] = js
-        mask[i, : len(js)] = True
-    return idx, mask
+    return padded_lists(orders)
 
 
 class SequentialContext(NamedTuple):
