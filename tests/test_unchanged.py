@@ -21,6 +21,13 @@ times W) and the features wrote plane dot products out: the same formulas (teste
 concatenation in NumPy float64), rounded otherwise in float32. Training drifts from there: the
 final validation loss moved by 5e-5 relative, the threshold by 3e-5, and the 2-epoch
 evaluation's pooled counts over 5916 robots by a few (tp 3330 -> 3334, fp 308 -> 305).
+
+Tiers (issue 25): the goldens were written on one CPU, and XLA's float32 code differs by
+instruction set, so a float is compared at :data:`TIGHT`'s 1e-5 relative, integers, booleans
+and strings exactly. A training run (``train``, ``evaluate_learned``) amplifies those last bits
+over its steps: its outcome is compared by structure (every key, every HDF5 object, shape and
+dtype), its metrics to :data:`TRAINED`'s stated margins. Bit-identity from a seed on one
+machine is tested apart (``test_train_is_bit_identical_on_one_machine``).
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ import math
 import shutil
 import sys
 from pathlib import Path
+from typing import NamedTuple
 
 import h5py
 import jax
@@ -119,24 +127,71 @@ def run(name: str, tmp: Path) -> dict:
     return json.loads(out.read_text())
 
 
-def differences(new, old, where: str = "") -> list[str]:
+class Tolerance(NamedTuple):
+    """How closely an output must match its golden: floats to ``rel`` relative (``abs`` near
+    zero), integers to ``count`` relative (0: exactly), HDF5 float datasets by value or, where
+    ``values`` is False, by shape and dtype only."""
+
+    rel: float
+    abs: float
+    count: float
+    values: bool
+
+
+TIGHT = Tolerance(rel=1e-5, abs=1e-9, count=0.0, values=True)  # XLA float32 across CPUs
+# A 2-epoch training run: its validation figures moved by up to 3e-4 relative between an AMD
+# and an Intel machine (issue 25), its 2-epoch evaluation's pooled counts by a few of 5916.
+TRAINED = Tolerance(rel=5e-3, abs=1e-6, count=5e-3, values=False)
+TOLERANCES = {"train": TRAINED, "evaluate_learned": TRAINED}
+
+
+def _close(new, old, tol: Tolerance) -> bool:
+    if isinstance(old, float) and isinstance(new, float):
+        both_nan = math.isnan(old) and math.isnan(new)
+        return both_nan or math.isclose(new, old, rel_tol=tol.rel, abs_tol=tol.abs)
+    if isinstance(old, int) and type(new) is type(old) and not isinstance(old, bool):
+        return abs(new - old) <= tol.count * abs(old)
+    return new == old and type(new) is type(old)
+
+
+def differences(new, old, where: str = "", tol: Tolerance = TIGHT) -> list[str]:
     """Where two JSON values differ (ignoring :data:`IGNORED_KEYS`), as ``path: new != old``."""
     if isinstance(old, dict) and isinstance(new, dict):
         keys = (set(old) | set(new)) - IGNORED_KEYS
         keys -= {k for k in ADDED_KEYS if old.get(k) is None}
         pairs = [(new.get(k), old.get(k), f"{where}/{k}") for k in sorted(keys)]
-        return [d for pair in pairs for d in differences(*pair)]
+        return [d for a, b, w in pairs for d in differences(a, b, w, tol)]
     if isinstance(old, list) and isinstance(new, list) and len(old) == len(new):
         pairs = [(a, b, f"{where}[{i}]") for i, (a, b) in enumerate(zip(new, old, strict=True))]
-        return [d for pair in pairs for d in differences(*pair)]
-    if isinstance(old, float) and isinstance(new, float):
-        same = (math.isnan(old) and math.isnan(new)) or math.isclose(new, old, rel_tol=1e-12)
-        return [] if same else [f"{where}: {new!r} != {old!r}"]
-    return [] if new == old and type(new) is type(old) else [f"{where}: {new!r} != {old!r}"]
+        return [d for a, b, w in pairs for d in differences(a, b, w, tol)]
+    return [] if _close(new, old, tol) else [f"{where}: {new!r} != {old!r}"]
 
 
-def file_differences(new: Path, old: Path) -> list[str]:
-    """Datasets and attributes of two HDF5 files that differ (floats to 1e-12 relative)."""
+def _json_text(u: np.ndarray):
+    """The value of a JSON object or list held as a string attribute, else None."""
+    if u.dtype.kind not in "UOS" or u.shape != ():
+        return None
+    text = u.item().decode() if isinstance(u.item(), bytes) else str(u.item())
+    try:
+        value = json.loads(text)
+    except ValueError:
+        return None
+    return value if isinstance(value, (dict, list)) else None
+
+
+def _same_values(u: np.ndarray, v: np.ndarray, tol: Tolerance) -> bool:
+    texts = _json_text(u), _json_text(v)
+    if texts[0] is not None and texts[1] is not None:  # a record: compared value by value
+        return differences(*texts, tol=tol) == []
+    if u.shape != v.shape or u.dtype != v.dtype:
+        return False
+    if u.dtype.kind == "f":
+        return not tol.values or np.allclose(u, v, rtol=tol.rel, atol=tol.abs, equal_nan=True)
+    return np.array_equal(u, v)
+
+
+def file_differences(new: Path, old: Path, tol: Tolerance = TIGHT) -> list[str]:
+    """Datasets and attributes of two HDF5 files that differ (floats to ``tol``)."""
     found: list[str] = []
     with h5py.File(new, "r") as a, h5py.File(old, "r") as b:
         names: dict[str, set[str]] = {"new": set(), "old": set()}
@@ -147,20 +202,14 @@ def file_differences(new: Path, old: Path) -> list[str]:
         for name in sorted(names["new"] & names["old"]):
             x, y = a[name], b[name]
             if isinstance(y, h5py.Dataset):
-                u, v = x[()], y[()]
-                same = u.shape == v.shape and u.dtype == v.dtype
-                if same and u.dtype.kind == "f":
-                    same = np.allclose(u, v, rtol=1e-12, atol=0, equal_nan=True)
-                elif same:
-                    same = np.array_equal(u, v)
-                if not same:
+                if not _same_values(x[()], y[()], tol):
                     found.append(f"{name}: values differ")
         for name in sorted(names["new"] & names["old"]) + ["/"]:
             for key in set(a[name].attrs) | set(b[name].attrs):
                 if key in IGNORED_ATTRIBUTES:
                     continue
-                u, v = (_unversioned(key, f[name].attrs.get(key)) for f in (a, b))
-                if not np.array_equal(np.asarray(u), np.asarray(v)):
+                u, v = (np.asarray(_unversioned(key, f[name].attrs.get(key))) for f in (a, b))
+                if not _same_values(u, v, tol):
                     found.append(f"{name}@{key}: {u!r} != {v!r}")
     return found
 
@@ -174,16 +223,39 @@ SLOW = {"evaluate_learned"}  # ~25 s quiet; `train` keeps the learned predictor 
 def test_outputs_unchanged(name, tmp_path, as_a_user_runs_it):
     new = run(name, tmp_path)
     old = json.loads((GOLDEN / f"{name}.json").read_text())
-    assert differences(new, old) == []
+    tol = TOLERANCES.get(name, TIGHT)
+    assert differences(new, old, tol=tol) == []
     if name in OUTPUTS:
-        assert file_differences(tmp_path / OUTPUTS[name], GOLDEN / OUTPUTS[name]) == []
+        assert file_differences(tmp_path / OUTPUTS[name], GOLDEN / OUTPUTS[name], tol) == []
+
+
+def test_train_is_bit_identical_on_one_machine(tmp_path, as_a_user_runs_it):
+    """Two runs of ``train`` from one seed in one process give the same bits: every float of
+    the JSON and of the model file equal, not only close."""
+    exact = Tolerance(rel=0.0, abs=0.0, count=0.0, values=True)
+    first, second = tmp_path / "a", tmp_path / "b"
+    first.mkdir(), second.mkdir()
+    assert differences(run("train", first), run("train", second), tol=exact) == []
+    assert file_differences(first / "model.h5", second / "model.h5", exact) == []
+
+
+def test_tolerances_hold_their_tiers():
+    """A float within 1e-5 relative passes the tight tier and one beyond fails; integers are
+    exact there and within 0.5 % for a training run; strings are exact everywhere."""
+    assert differences({"x": 1.0 + 5e-6}, {"x": 1.0}) == []
+    assert differences({"x": 1.0 + 5e-5}, {"x": 1.0})
+    assert differences({"n": 3331}, {"n": 3330})
+    assert differences({"n": 3334}, {"n": 3330}, tol=TRAINED) == []
+    assert differences({"n": 3400}, {"n": 3330}, tol=TRAINED)
+    assert differences({"s": "a"}, {"s": "b"}, tol=TRAINED)
+    assert differences({"b": True}, {"b": False}, tol=TRAINED)
 
 
 def test_comparison_sees_a_changed_number():
     old = {"metrics": {"tp": 3, "tpr": 0.5, "seconds": 1.0}, "rates": [0.1, 0.2]}
     assert differences(old, old) == []
     assert differences({**old, "seconds": 9.0}, old) == []
-    assert differences({"metrics": {"tp": 3, "tpr": 0.5 + 1e-9}, "rates": [0.1, 0.2]}, old)
+    assert differences({"metrics": {"tp": 3, "tpr": 0.5 + 1e-4}, "rates": [0.1, 0.2]}, old)
     assert differences({"metrics": {"tp": 4, "tpr": 0.5}, "rates": [0.1, 0.2]}, old)
     assert differences({"metrics": {"tp": 3, "tpr": 0.5}, "rates": [0.1]}, old)
     assert differences({**old, "auc": 0.7}, {**old, "auc": None}) == []
