@@ -19,6 +19,7 @@ Every function is a pure ``jnp`` function of broadcastable arrays; points are ``
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import jax
@@ -35,6 +36,8 @@ __all__ = [
     "inverse",
     "reach_annulus",
     "in_reach",
+    "critical_reach",
+    "parity_allowed",
     "tip_jacobian",
     "tip_jacobian_columns",
     "TipJacobian",
@@ -93,6 +96,30 @@ def in_reach(center: ArrayLike, tip: ArrayLike, l1: float, l2: float, tol: float
     r = jnp.linalg.norm(jnp.asarray(tip) - jnp.asarray(center), axis=-1)
     rmin, rmax = reach_annulus(l1, l2)
     return (r >= rmin - tol) & (r <= rmax + tol)
+
+
+def critical_reach(l1: float, l2: float, b_max: float) -> float:
+    """The reach beyond which only the right-armed parity is accepted (the original's
+    ``lengthcrit``): ``sqrt(l1^2 + l2^2 - 2 l1 l2 cos b_max)``, with ``b_max`` the second joint's
+    upper limit (24.26 mm for arms 8 / 17 mm and 150 degrees)."""
+    return math.sqrt(l1 * l1 + l2 * l2 - 2.0 * l1 * l2 * math.cos(b_max))
+
+
+def parity_allowed(
+    center: ArrayLike,
+    tip: ArrayLike,
+    l1: float,
+    l2: float,
+    parity: ArrayLike,
+    b_max: float,
+    margin: float = 0.0,
+) -> Array:
+    """The original's parity rule (``can_move_to``): a left-armed target (``parity < 0``) is
+    accepted only within :func:`critical_reach` of the centre (less ``margin`` mm); a
+    right-armed one always is."""
+    d = jnp.asarray(tip) - jnp.asarray(center)
+    r = jnp.sqrt(jnp.sum(d * d, axis=-1))
+    return (jnp.asarray(parity) >= 0) | (r <= critical_reach(l1, l2, b_max) - margin)
 
 
 def inverse(

@@ -10,6 +10,7 @@ BaselineLevel = Literal["all", "cheap", "none"]
 Objective = Literal["balanced_accuracy", "f1", "balanced_accuracy_at_tpr"]
 Parametrisation = Literal["abq", "per-neighbour-count", "per-robot"]
 PredictorKind = Literal["knn", "learned"]
+MoveKind = Literal["swap", "flip", "handoff", "cycle", "park"]  # jaxknn.replan.moves
 
 
 def choices(option) -> tuple[str, ...]:

@@ -261,3 +261,57 @@ def cmd_show(args) -> Output:
     final_angles = read_final_angles(path, swarm, i)
     save_as(show_figure(swarm, i, final_angles, path.name), args.output, args.dpi, kind)
     return Output({"output": str(args.output), "config": i}, {"data": path})
+
+
+def cmd_replan(args) -> Output:
+    """A re-planned plan (see :mod:`jaxknn.replan`)."""
+    import time
+
+    from jaxknn.replan import ReplanOptions, replan
+    from jaxknn.report import replan as report
+
+    started = time.perf_counter()
+    if args.output.exists() and not args.overwrite:
+        raise UsageError(f"{args.output}: -o: the file exists (give --overwrite to replace it)")
+    options = ReplanOptions(budget_s=args.budget, moves=args.moves, allow_park=args.allow_park,
+                            robust_mm=args.robust or 0.0, draws=args.draws, seed=args.seed,
+                            ranker=args.ranker)  # fmt: skip
+    plan_path = Path(args.plan)
+    plan = read_swarm(plan_path)
+    model = None if args.model is None else _replan_model(args.model, plan)
+    with tables.progress("re-planning", plan.n_configs, args.quiet) as tick:
+        tick(0, plan.n_configs)
+        result = replan(plan, options, model=model,
+                        on_config=lambda c, _: tick(c + 1, plan.n_configs))  # fmt: skip
+    write_swarm(args.output, result.plan, _provenance(plan_path, args, result))
+    payload = report.replan_payload(result, plan_path, args.output, time.perf_counter() - started)
+    if args.plots is not None:
+        written = report.replan_figures(args.plots, plan, result.plan, result)
+        payload["plots"] = [str(p) for p in written]
+    report.print_replan(payload, args.quiet)
+    model_file = {} if args.model is None else {"model": args.model}
+    return Output(payload, {"plan": plan_path, **model_file})
+
+
+def _replan_model(path: Path, plan):
+    """The trained model of ``path``, refused for a plan of another geometry."""
+    from jaxknn.experiments.checks import check_same_geometry
+    from jaxknn.io.model_file import read_model
+
+    found = read_model(path)
+    check_same_geometry(plan, found.geometry, f"model's ({path})")
+    return found.trained
+
+
+def _provenance(plan_path: Path, args, result) -> dict:
+    """The root attributes that say where a re-planned plan comes from."""
+    import json
+
+    from jaxknn import __version__
+    from jaxknn.io.dataset import file_sha256
+    from jaxknn.report.replan import moves_json
+
+    moves = moves_json(result.outcomes)
+    return {"replan_input_sha256": file_sha256(plan_path), "replan_seed": int(args.seed),
+            "replan_version": __version__, "replan_moves": json.dumps(moves),
+            "replan_command": "jaxknn " + " ".join(args.argv_text)}  # fmt: skip

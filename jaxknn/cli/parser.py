@@ -13,7 +13,14 @@ import sys
 from pathlib import Path
 
 from jaxknn import __version__, limits
-from jaxknn.options import BaselineLevel, Objective, Parametrisation, PredictorKind, choices
+from jaxknn.options import (
+    BaselineLevel,
+    MoveKind,
+    Objective,
+    Parametrisation,
+    PredictorKind,
+    choices,
+)
 
 EXIT_USAGE = 2
 SEED_RANGE = (-(2**63), 2**63 - 1)  # what jax.random.key takes
@@ -53,6 +60,9 @@ positive_finite = _checked(float, "a finite number > 0", lambda v: math.isfinite
 unit_interval = _checked(float, "a number in [0, 1]", lambda v: 0.0 <= v <= 1.0)
 seed_int = _checked(int, "an integer in the 64-bit range of a seed",
                     lambda v: SEED_RANGE[0] <= v <= SEED_RANGE[1])  # fmt: skip
+move_list = _checked(lambda text: tuple(m.strip() for m in text.split(",") if m.strip()),
+                     f"move kinds among {', '.join(choices(MoveKind))}, comma-separated",
+                     lambda v: bool(v) and set(v) <= set(choices(MoveKind)))  # fmt: skip
 dpi_int = _checked(int, f"1 to {MAX_DPI} dots per inch", lambda v: 1 <= v <= MAX_DPI)
 
 
@@ -157,6 +167,26 @@ COMMANDS = {
         option("--dpi", type=dpi_int, default=150, help=f"at most {MAX_DPI}")]),
     "train": ("train the learned predictor to a model file", [DATA,
         option("-o", "--output", required=True, type=Path, metavar="MODEL.h5"), SEED, EPOCHS]),
+    "replan": ("re-plan a plan's assignment so that more targets are reached", [
+        option("plan", type=Path, help="plan (jaxknn.swarm/1; labels are not needed)"),
+        option("-o", "--output", required=True, type=Path, metavar="NEW.h5"),
+        option("--model", type=Path, help="model file of `jaxknn train`: rank moves by it"),
+        option("--budget", type=positive_finite, metavar="SECONDS",
+               help="search seconds per configuration (default: 0.015 per robot)"),
+        option("--moves", type=move_list, default=("swap", "flip", "handoff", "cycle"),
+               help="move kinds, comma-separated: swap, flip, handoff, cycle, park"),
+        option("--allow-park", action="store_true",
+               help="also drop targets (lowest priority first) where that reaches more"),
+        option("--robust", type=positive_finite, metavar="EPS_MM",
+               help="search on copies jittered by EPS_MM per axis (e.g. 0.01)"),
+        option("--draws", type=positive_int, default=4, help="jittered copies (default 4)"),
+        option("--ranker", choices=("local", "none"), default="local",
+               help="order of the moves tried: a local simulation (default) or none "
+               "(--model ranks by the model)"),
+        SEED,
+        option("--plot", dest="plots", type=Path, metavar="DIR",
+               help="before / after figures (PNG) here"),
+        option("--overwrite", action="store_true", help="replace an existing NEW.h5")]),
     "merge": ("append histories of the same layout",
               [option("inputs", nargs="+", type=Path), OUTPUT]),
 }  # fmt: skip

@@ -105,3 +105,18 @@ def check_same_layout(plan, centers, geometry: dict, whose: str) -> None:
     for name, value in geometry.items():
         if not math.isclose(getattr(plan, name), value, rel_tol=1e-9):
             raise ExperimentError("plan", None, f"the plan's {name} differs from the {whose}")
+
+
+PITCH_MARGIN = 0.05  # relative: a layout this much denser or sparser is another geometry
+
+
+def check_same_geometry(plan, geometry: dict, whose: str) -> None:
+    """Refuse a plan of another geometry than ``whose``: arm lengths that differ beyond
+    rounding (1e-6 relative), or a pitch more than :data:`PITCH_MARGIN` apart. The layout
+    itself may differ."""
+    for name in ("alpha_arm_mm", "beta_arm_mm"):
+        if not math.isclose(getattr(plan, name), geometry[name], rel_tol=1e-6):
+            raise ExperimentError("plan", None, f"the plan's {name} differs from the {whose}")
+    if not math.isclose(plan.pitch_mm, geometry["pitch_mm"], rel_tol=PITCH_MARGIN):
+        raise ExperimentError("plan", None, f"the plan's pitch_mm differs from the {whose} by "
+                              f"more than {PITCH_MARGIN:.0%}")  # fmt: skip

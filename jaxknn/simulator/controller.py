@@ -132,11 +132,14 @@ Readings (where the spec or the original leaves a choice)
 
 from __future__ import annotations
 
+import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from jaxknn import kinematics as kin
 from jaxknn.simulator.constants import (
     ANTI_STALL,
+    B_LIMITS,
     BATCH,
     DT,
     GENERATOR_VERSION,
@@ -185,6 +188,7 @@ __all__ = [
     "neighbour_radius",
     "shape_rate",
     "simulate_batch",
+    "refused_targets",
     "simulate_to_file",
     "random_configurations",
     "PartialFileMismatchError",
@@ -236,11 +240,61 @@ def simulate_batch(
     ``engine`` (``jaxknn.simulator.engines``): ``auto`` runs the sequential float64 order in
     C++ on a CPU and in JAX elsewhere (an accelerator, traced arrays); ``native`` or ``jax``
     insist.  The native engine's arrays are NumPy float64.
+    A target that the original's ``set_target`` refuses (:func:`refused_targets`: left-armed
+    beyond the critical reach) is no target: the robot stays folded and is not converged.
     The synchronous run, step by step: ``controller_context``, ``initial_state``,
     ``controller_step`` (``n_steps`` times) and ``controller_result``.
     """
     check_order(order)
-    arrays = (targets, centers, l1, l2, priority, parity, assigned)
+    refused = refused_targets(targets, centers, l1, l2, parity)
+    if refused is not None:
+        kept = ~refused if assigned is None else (assigned != 0) & ~refused
+        assigned = kept if traced((kept,)) else np.asarray(kept)
+    result = _dispatch(
+        (targets, centers, l1, l2, priority, parity, assigned),
+        priority_layer,
+        n_steps=n_steps,
+        symmetric_dead_band=symmetric_dead_band,
+        anti_stall=anti_stall,
+        order=order,
+        precision=precision,
+        engine=engine,
+    )
+    if refused is None:
+        return result
+    return result._replace(converged=result.converged & ~refused)
+
+
+def refused_targets(targets, centers, l1: float, l2: float, parity) -> Array | np.ndarray | None:
+    """Where the original's ``set_target`` refuses a target, ``(B, n)`` bool, or None when no
+    parity is given: a left-armed target beyond the critical reach (``kinematics.critical_reach``,
+    the second joint's limit of 150 degrees).  A refused robot gets no target (it stays folded)
+    and its target is not reached."""
+    shapes = (np.shape(targets), np.shape(centers), np.shape(parity))
+    if parity is None or len(shapes[0]) != 3 or shapes[0][1:] != (shapes[1][0], 2):
+        return None  # no parity, or shapes that simulate_batch's checks refuse
+    if shapes[2] != shapes[0][:2]:
+        return None
+    arrays = (targets, centers, parity)
+    if traced(arrays):
+        return ~kin.parity_allowed(jnp.asarray(centers)[None], targets, l1, l2, parity, B_LIMITS[1])
+    d = np.asarray(targets, np.float64) - np.asarray(centers, np.float64)[None]
+    reach = np.sqrt(np.sum(d * d, axis=-1))
+    return (np.asarray(parity) < 0) & (reach > kin.critical_reach(l1, l2, B_LIMITS[1]))
+
+
+def _dispatch(
+    arrays: tuple,
+    priority_layer: bool,
+    *,
+    n_steps: int,
+    symmetric_dead_band: bool,
+    anti_stall: AntiStall,
+    order: Order,
+    precision: Precision | None,
+    engine: Engine,
+) -> SimulationResult:
+    """The engine's run of ``simulate_batch``'s arguments (targets already checked)."""
     if precision is None:  # inside a user's jit only float32 traces (float64 runs on NumPy)
         precision = "float32" if traced(arrays) else default_precision(order, priority_layer)
     check_precision(precision)

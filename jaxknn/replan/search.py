@@ -1,0 +1,264 @@
+"""The greedy search of one configuration: moves ranked, every kept move judged by the full
+simulation.
+
+Each round:
+
+1. the full simulation (every copy of the plan) says which robots miss their targets;
+2. the legal moves around those robots (``moves.candidates``) are ranked: by the ``local``
+   ranker, each move is simulated on the patch of the robot it helps (the robots within
+   ``PATCH_PITCHES`` pitches, in layout order) beside the unchanged patch and scored on the
+   robots within ``REGION_PITCHES`` pitches, a verdict cached by the patch's assignment; the
+   ``model`` ranker orders them by the learned model's expected count near the robot
+   (``ranking``); the ``none`` ranker keeps the order of the robots (priority, then index) and
+   of the moves;
+3. the first ``batch`` moves are each simulated on the whole plan, together in one batch;
+4. the improving ones, best first, are taken where their robots lie farther than a patch from
+   those of every move already taken, and the full simulation judges the plan with all of them;
+   moves whose region lost are dropped and the rest judged again (up to ``RETRIES`` times). The
+   plan changes only when the full score rises (and, with jittered copies, the exact copy's
+   does not fall): so the output is never worse than the input by the simulator's verdict.
+
+A move the full simulation refused is not tried again while its patch is unchanged. Rounds go
+on until no move is left to try or the time budget is spent. Parking is tried last: only when
+no other move is left, lowest priority first.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Literal, NamedTuple, get_args
+
+import numpy as np
+
+from jaxknn.replan.layout import PATCH_PITCHES, PlanLayout
+from jaxknn.replan.moves import Move, apply, candidates
+from jaxknn.replan.state import Assignment, Pool, better, reached, score
+
+Ranker = Literal["local", "model", "none"]
+RANKERS: tuple[Ranker, ...] = get_args(Ranker)
+RETRIES = 3
+ZERO = np.zeros(4, np.int64)
+
+
+class Searched(NamedTuple):
+    """The outcome of one configuration's search."""
+
+    plan: Assignment
+    moves: list[Move]
+    before: np.ndarray  # (C, 4) score of the input, per copy
+    after: np.ndarray
+    hits_before: np.ndarray  # (C, n) bool
+    hits_after: np.ndarray
+    simulations: int  # simulations of the whole plan (one per copy)
+    local_simulations: int  # simulations of a patch (one per copy)
+    rounds: int
+
+
+class _Ranked(NamedTuple):
+    key: tuple  # sort key, smallest first
+    move: Move
+
+
+class _Search:
+    """The bookkeeping of one configuration's search: caches, refusals and counters."""
+
+    def __init__(
+        self, layout: PlanLayout, pool: Pool, kinds, ranker: Ranker, deadline: float, model
+    ):
+        self.layout, self.pool, self.kinds, self.ranker = layout, pool, tuple(kinds), ranker
+        self.model = model
+        self.deadline = deadline
+        self.everyone = np.arange(layout.n)
+        self.local_cache: dict[tuple, list[_Ranked]] = {}
+        self.refused: set[tuple] = set()
+        self.full, self.local = 0, 0
+
+    def judge(self, plans: list[Assignment]) -> np.ndarray:
+        """Hits ``(len(plans), C, n)`` of whole plans."""
+        self.full += len(plans) * len(self.pool.offsets)
+        return reached(self.layout, self.pool, plans, self.everyone)
+
+    def total(self, plan: Assignment, hits: np.ndarray) -> np.ndarray:
+        """The score ``(C, 4)`` of a whole plan."""
+        return score(self.pool, plan, hits, self.everyone)
+
+    def signature(self, plan: Assignment, move: Move) -> tuple:
+        robots = self.layout.patch[move.robots[0]]
+        return (move, plan.source[robots].tobytes(), plan.parity[robots].tobytes())
+
+    def refuse(self, plan: Assignment, moves: list[Move]) -> None:
+        self.refused.update(self.signature(plan, m) for m in moves)
+
+    def expired(self) -> bool:
+        return time.perf_counter() > self.deadline
+
+    def ranked(self, plan: Assignment, hits: np.ndarray, parks: bool) -> list[Move]:
+        """The moves around the robots that miss, not refused, in the ranker's order."""
+        out: list[_Ranked] = []
+        for order, i in enumerate(_missing(self.pool, plan, hits, lowest_first=parks)):
+            if self.expired():
+                break
+            out += self._around(plan, i, order, parks)
+        fresh = [r for r in out if self.signature(plan, r.move) not in self.refused]
+        unique: dict[frozenset, Move] = {}
+        for r in sorted(fresh, key=lambda r: r.key):
+            changes = zip(r.move.robots, r.move.sources, r.move.parities, strict=True)
+            unique.setdefault(frozenset(changes), r.move)
+        return list(unique.values())
+
+    def _around(self, plan: Assignment, i: int, order: int, parks: bool) -> list[_Ranked]:
+        kinds = ("park",) if parks else tuple(k for k in self.kinds if k != "park")
+        moves = candidates(self.layout, self.pool, plan, i, kinds, deep=True)
+        if self.ranker == "none" or not moves:
+            return [_Ranked((order, k), m) for k, m in enumerate(moves)]
+        robots = self.layout.patch[i]
+        key = (i, kinds, plan.source[robots].tobytes(), plan.parity[robots].tobytes())
+        if key not in self.local_cache:
+            gains = (self._model_gains if self.ranker == "model" else self._local_gains)(
+                plan, i, moves
+            )
+            self.local_cache[key] = [
+                _Ranked((*(-gains[k]).tolist(), order, k), m) for k, m in enumerate(moves)
+            ]
+        return self.local_cache[key]
+
+    def _local_gains(self, plan: Assignment, i: int, moves: list[Move]) -> np.ndarray:
+        """Score gains ``(len(moves), 4)`` by the local simulation of ``i``'s patch."""
+        robots = self.layout.patch[i]
+        counted = np.isin(robots, self.layout.region[i])
+        plans = [plan] + [apply(plan, [m]) for m in moves]
+        hits = reached(self.layout, self.pool, plans, robots) & counted
+        self.local += len(plans) * len(self.pool.offsets)
+        scores = np.stack(
+            [score(self.pool, p, h, robots).sum(0) for p, h in zip(plans, hits, strict=True)]
+        )
+        return scores[1:] - scores[0]
+
+    def _model_gains(self, plan: Assignment, i: int, moves: list[Move]) -> np.ndarray:
+        """Expected-count gains ``(len(moves), 1)`` near ``i`` by the learned model."""
+        region = self.layout.region[i]
+        gamma = self.model(self.pool, [plan] + [apply(plan, [m]) for m in moves])[:, region]
+        expected = gamma.sum(-1)
+        return (expected[1:] - expected[0])[:, None]
+
+
+def _missing(pool: Pool, plan: Assignment, hits: np.ndarray, lowest_first: bool) -> list[int]:
+    """Robots holding a target that some copy misses: by priority (highest first, or lowest
+    first for parking), then index."""
+    held = plan.source >= 0
+    miss = np.flatnonzero(held & ~hits.all(0))
+    level = pool.priority[np.where(held, plan.source, 0)]
+    sign = 1 if lowest_first else -1
+    return sorted(miss.tolist(), key=lambda k: (sign * level[k], k))
+
+
+def _accepts(new: np.ndarray, old: np.ndarray) -> bool:
+    """Whether score ``new (C, 4)`` replaces ``old``: the sum over copies rises, and the exact
+    copy's does not fall."""
+    return better(new.sum(0), old.sum(0)) and not better(old[0], new[0])
+
+
+def _spread(layout: PlanLayout, moves: list[Move]) -> list[Move]:
+    """The moves, in order, whose robots lie farther than a patch from those of every move
+    taken before them."""
+    taken: list[Move] = []
+    used = np.zeros((0, 2))
+    limit = (PATCH_PITCHES * layout.pitch) ** 2
+    for move in moves:
+        xy = layout.centers[list(move.robots)]
+        if len(used) and (((xy[:, None] - used[None]) ** 2).sum(-1) < limit).any():
+            continue
+        taken.append(move)
+        used = np.concatenate([used, xy])
+    return taken
+
+
+def _region_gain(s: _Search, plan: Assignment, new: Assignment, hits, new_hits, move: Move):
+    robots = s.layout.region[move.robots[0]]
+    before = score(s.pool, plan, hits[:, robots], robots).sum(0)
+    return score(s.pool, new, new_hits[:, robots], robots).sum(0) - before
+
+
+def _combine(s: _Search, plan: Assignment, hits, moves: list[Move]):
+    """The best plan the full simulation accepts among ``moves`` made together and pruned:
+    ``(plan, hits, moves)``, or None."""
+    current = s.total(plan, hits)
+    best = None
+    for _ in range(RETRIES):
+        new = apply(plan, moves)
+        new_hits = s.judge([new])[0]
+        total = s.total(new, new_hits)
+        if _accepts(total, current) and (best is None or better(total.sum(0), best[3].sum(0))):
+            best = (new, new_hits, list(moves), total)
+        gains = [_region_gain(s, plan, new, hits, new_hits, m) for m in moves]
+        keep = [m for m, g in zip(moves, gains, strict=True) if better(g, ZERO)]
+        if len(keep) in (0, len(moves)):
+            break
+        moves = keep
+    return None if best is None else best[:3]
+
+
+def _round(s: _Search, plan: Assignment, hits, batch: int):
+    """One round: ``(plan, hits, moves made)``, or None when no move is left to try."""
+    ranked = s.ranked(plan, hits, parks=False)
+    if not ranked and "park" in s.kinds:
+        ranked = s.ranked(plan, hits, parks=True)
+    if not ranked:
+        return None
+    tried = ranked[:batch]
+    trial_hits = s.judge([apply(plan, [m]) for m in tried])
+    current = s.total(plan, hits)
+    gains = [s.total(apply(plan, [m]), h) for m, h in zip(tried, trial_hits, strict=True)]
+    good = [(g, m) for g, m in zip(gains, tried, strict=True) if _accepts(g, current)]
+    s.refuse(plan, [m for m in tried if m not in {m for _, m in good}])
+    if not good:
+        return plan, hits, []
+    order = sorted(good, key=lambda gm: tuple(-gm[0].sum(0)))
+    found = _combine(s, plan, hits, _spread(s.layout, [m for _, m in order]))
+    if found is None:
+        s.refuse(plan, [m for _, m in good])
+        return plan, hits, []
+    return found
+
+
+def search(
+    layout: PlanLayout,
+    pool: Pool,
+    start: Assignment,
+    kinds,
+    budget_s: float,
+    *,
+    ranker: Ranker = "local",
+    batch: int = 16,
+    model=None,
+    max_rounds: int = 10_000,
+    on_round: Callable[[int, np.ndarray], None] | None = None,
+) -> Searched:
+    """Search one configuration from ``start`` for at most ``budget_s`` seconds (or
+    ``max_rounds`` rounds); ``model``: the ``ranking.model_ranker`` of ``ranker="model"``."""
+    if ranker == "model" and model is None:
+        raise ValueError("ranker='model' needs a model")
+    s = _Search(layout, pool, kinds, ranker, time.perf_counter() + budget_s, model)
+    hits = first_hits = s.judge([start])[0]
+    plan, moves, rounds = start, [], 0
+    while rounds < max_rounds and not s.expired():
+        found = _round(s, plan, hits, batch)
+        rounds += 1
+        if found is None:
+            break
+        plan, hits, made = found
+        moves += made
+        if on_round is not None:
+            on_round(rounds, s.total(plan, hits).sum(0))
+    return Searched(
+        plan,
+        moves,
+        s.total(start, first_hits),
+        s.total(plan, hits),
+        first_hits,
+        hits,
+        s.full,
+        s.local,
+        rounds,
+    )
