@@ -15,7 +15,7 @@ from jaxknn.io.dataset import Swarm, read_swarm, write_swarm
 from jaxknn.layout import MOONS, hex_lattice
 from jaxknn.replan import ReplanOptions, replan
 from jaxknn.replan.layout import B_MAX, plan_layout
-from jaxknn.replan.moves import apply, candidates
+from jaxknn.replan.moves import Reach, apply, candidates
 from jaxknn.replan.state import better, input_assignment, pool_of
 from jaxknn.simulator.controller import simulate_batch
 from jaxknn.simulator.datasets import random_configurations
@@ -70,7 +70,7 @@ def test_every_candidate_permutes_targets_and_is_legal():
         start = input_assignment(pool)
         held_before = sorted(start.source[start.source >= 0])
         for i in np.flatnonzero(start.source >= 0):
-            for move in candidates(layout, pool, start, int(i), kinds, deep=True):
+            for move in candidates(Reach(layout, pool), start, int(i), kinds, deep=True):
                 seen.add(move.kind)
                 new = apply(start, [move])
                 assert sorted(new.source[new.source >= 0]) == held_before
@@ -105,7 +105,8 @@ def test_replan_keeps_every_target_and_its_verdict_is_the_simulators(tmp_path):
     reached = _judged(path, plan)
     assert reached.tolist() == [int(o.after.sum()) for o in result.outcomes]
     assert all(o.after.sum() >= o.before.sum() for o in result.outcomes)
-    assert sum(o.after.sum() for o in result.outcomes) > sum(o.before.sum() for o in result.outcomes)
+    gained = sum(o.after.sum() - o.before.sum() for o in result.outcomes)
+    assert gained > 0
 
 
 def test_replan_is_identical_from_a_seed():

@@ -274,7 +274,7 @@ def cmd_replan(args) -> Output:
     if args.output.exists() and not args.overwrite:
         raise UsageError(f"{args.output}: -o: the file exists (give --overwrite to replace it)")
     options = ReplanOptions(budget_s=args.budget, moves=args.moves, allow_park=args.allow_park,
-                            robust_mm=args.robust or 0.0, draws=args.draws, seed=args.seed,
+                            robust_mm=args.robust, draws=args.draws, seed=args.seed,
                             ranker=args.ranker)  # fmt: skip
     plan_path = Path(args.plan)
     plan = read_swarm(plan_path)

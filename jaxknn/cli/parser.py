@@ -57,6 +57,7 @@ def _checked(convert, expected: str, ok):
 
 positive_int = _checked(int, "a positive integer", lambda v: v >= 1)
 positive_finite = _checked(float, "a finite number > 0", lambda v: math.isfinite(v) and v > 0)
+non_negative = _checked(float, "a finite number >= 0", lambda v: math.isfinite(v) and v >= 0)
 unit_interval = _checked(float, "a number in [0, 1]", lambda v: 0.0 <= v <= 1.0)
 seed_int = _checked(int, "an integer in the 64-bit range of a seed",
                     lambda v: SEED_RANGE[0] <= v <= SEED_RANGE[1])  # fmt: skip
@@ -177,9 +178,10 @@ COMMANDS = {
                help="move kinds, comma-separated: swap, flip, handoff, cycle, park"),
         option("--allow-park", action="store_true",
                help="also drop targets (lowest priority first) where that reaches more"),
-        option("--robust", type=positive_finite, metavar="EPS_MM",
-               help="search on copies jittered by EPS_MM per axis (e.g. 0.01)"),
-        option("--draws", type=positive_int, default=4, help="jittered copies (default 4)"),
+        option("--robust", type=non_negative, default=0.01, metavar="EPS_MM",
+               help="search on the plan and copies jittered by EPS_MM per axis (default "
+               "0.01; 0: the exact plan alone)"),
+        option("--draws", type=positive_int, default=2, help="jittered copies (default 2)"),
         option("--ranker", choices=("local", "none"), default="local",
                help="order of the moves tried: a local simulation (default) or none "
                "(--model ranks by the model)"),

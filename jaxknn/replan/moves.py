@@ -49,25 +49,33 @@ def apply(plan: Assignment, moves: list[Move]) -> Assignment:
     return Assignment(source, parity)
 
 
-def _legal_parities(layout: PlanLayout, pool: Pool, robot: int, src: int, prefer: int) -> list[int]:
-    """The parities at which ``robot`` may take target ``src`` (``prefer`` first); any parity
-    for no target (-1) is ``prefer``."""
-    if src < 0:
-        return [prefer]
-    both = np.array([prefer, -prefer])
-    ok = layout.legal(np.array([robot, robot]), pool.targets[[src, src]], both)
-    return [p for p, fine in zip((prefer, -prefer), ok.tolist(), strict=True) if fine]
+class Reach:
+    """Which parities let a robot take a target (:meth:`PlanLayout.legal`), remembered per
+    (robot, target) for one configuration's pool."""
+
+    def __init__(self, layout: PlanLayout, pool: Pool):
+        self.layout, self.pool = layout, pool
+        self.known: dict[tuple[int, int], tuple[bool, bool]] = {}
+
+    def parities(self, robot: int, src: int, prefer: int) -> list[int]:
+        """The legal parities (``prefer`` first); for no target (-1) just ``prefer``."""
+        if src < 0:
+            return [prefer]
+        key = (robot, src)
+        if key not in self.known:
+            tips = self.pool.targets[[src, src]]
+            ok = self.layout.legal(np.array([robot, robot]), tips, np.array([1, -1]))
+            self.known[key] = (bool(ok[0]), bool(ok[1]))
+        right, left = self.known[key]
+        return [p for p in (prefer, -prefer) if (right if p > 0 else left)]
 
 
-def _exchanges(
-    layout: PlanLayout, pool: Pool, plan: Assignment, kind: MoveKind, ring: list[int], every: bool
-) -> list[Move]:
+def _exchanges(reach: Reach, plan: Assignment, kind: MoveKind, ring: list[int], every: bool):
     """Robot ``ring[a]`` takes the target of ``ring[a + 1]`` (cyclically): the move at each
     robot's preferred legal parity, and with ``every`` at every legal combination."""
     sources = [int(plan.source[r]) for r in ring[1:] + ring[:1]]
     options = [
-        _legal_parities(layout, pool, r, src, int(plan.parity[r]))
-        for r, src in zip(ring, sources, strict=True)
+        reach.parities(r, src, int(plan.parity[r])) for r, src in zip(ring, sources, strict=True)
     ]
     if not all(options):
         return []
@@ -75,42 +83,40 @@ def _exchanges(
     return [Move(kind, tuple(ring), tuple(sources), tuple(c)) for c in combos]
 
 
-def _flip(layout: PlanLayout, pool: Pool, plan: Assignment, i: int) -> list[Move]:
-    src, p = int(plan.source[i]), -int(plan.parity[i])
-    if layout.legal(np.array(i), pool.targets[src], np.array(p)):
-        return [Move("flip", (i,), (src,), (p,))]
+def _flip(reach: Reach, plan: Assignment, i: int) -> list[Move]:
+    src, p = int(plan.source[i]), int(plan.parity[i])
+    if -p in reach.parities(i, src, p):
+        return [Move("flip", (i,), (src,), (-p,))]
     return []
 
 
-def _pairs(layout: PlanLayout, pool: Pool, plan: Assignment, i: int, kinds, deep: bool):
+def _pairs(reach: Reach, plan: Assignment, i: int, kinds, every: bool) -> list[Move]:
     moves = []
-    for j in layout.near[i].tolist():
+    for j in reach.layout.near[i].tolist():
         kind = "swap" if plan.source[j] >= 0 else "handoff"
         if kind in kinds:
-            moves += _exchanges(layout, pool, plan, kind, [i, j], every=deep)
+            moves += _exchanges(reach, plan, kind, [i, j], every)
     return moves
 
 
-def _cycles(layout: PlanLayout, pool: Pool, plan: Assignment, i: int) -> list[Move]:
-    near = layout.near[i].tolist()
+def _cycles(reach: Reach, plan: Assignment, i: int) -> list[Move]:
+    near = reach.layout.near[i].tolist()
     moves = []
     for j in near:
-        ring_j = set(layout.near[j].tolist())
+        ring_j = set(reach.layout.near[j].tolist())
         for k in near:
             if k != j and k in ring_j and plan.source[j] >= 0 and plan.source[k] >= 0:
-                moves += _exchanges(layout, pool, plan, "cycle", [i, j, k], every=False)
+                moves += _exchanges(reach, plan, "cycle", [i, j, k], every=False)
     return moves
 
 
-def candidates(
-    layout: PlanLayout, pool: Pool, plan: Assignment, i: int, kinds, deep: bool
-) -> list[Move]:
+def candidates(reach: Reach, plan: Assignment, i: int, kinds, deep: bool) -> list[Move]:
     """The legal moves of ``kinds`` around robot ``i`` (which holds a target); cycles, and swaps
-    at every legal parity, only when ``deep`` (the simple moves found nothing)."""
-    moves = _flip(layout, pool, plan, i) if "flip" in kinds else []
-    moves += _pairs(layout, pool, plan, i, kinds, deep)
+    at every legal parity, only when ``deep``."""
+    moves = _flip(reach, plan, i) if "flip" in kinds else []
+    moves += _pairs(reach, plan, i, kinds, deep)
     if deep and "cycle" in kinds:
-        moves += _cycles(layout, pool, plan, i)
+        moves += _cycles(reach, plan, i)
     if "park" in kinds:
         moves.append(Move("park", (i,), (-1,), (int(plan.parity[i]),)))
     return moves

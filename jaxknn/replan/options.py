@@ -18,18 +18,19 @@ class ReplanOptions:
 
     ``budget_s``: search seconds per configuration (None: ``SECONDS_PER_ROBOT`` per robot).
     ``moves``: the move kinds (``moves.MOVE_KINDS``); ``allow_park`` adds ``park``.
-    ``robust_mm`` > 0: search on the exact plan and ``draws`` copies jittered by that much per
-    axis (normal). ``report_jitter_mm`` and ``report_draws``: the robust rate reported for input
-    and output. ``margin_mm``: how far inside the reach limits a new target must lie.
-    ``ranker``: ``local`` (a simulation of the robots near each move) or ``none``.
-    ``batch``: moves simulated on the whole plan per round. ``seed``: the jitter's.
+    ``robust_mm`` > 0 (default 10 um): search on the exact plan and ``draws`` copies jittered
+    by that much per axis (normal); 0: on the exact plan alone.
+    ``report_jitter_mm``, ``report_draws``: the robust rate reported for input and output.
+    ``margin_mm``: how far inside the reach limits a new target must lie.
+    ``ranker``: ``local`` (a simulation of the robots near each move), ``model`` or ``none``.
+    ``batch``: most moves judged together per round. ``seed``: the jitter's.
     """
 
     budget_s: float | None = None
     moves: tuple[MoveKind, ...] = DEFAULT_KINDS
     allow_park: bool = False
-    robust_mm: float = 0.0
-    draws: int = 4
+    robust_mm: float = 0.01
+    draws: int = 2
     report_jitter_mm: float = 0.01
     report_draws: int = 4
     margin_mm: float = 0.02

@@ -32,12 +32,13 @@ from typing import Literal, NamedTuple, get_args
 import numpy as np
 
 from jaxknn.replan.layout import PATCH_PITCHES, PlanLayout
-from jaxknn.replan.moves import Move, apply, candidates
+from jaxknn.replan.moves import Move, Reach, apply, candidates
 from jaxknn.replan.state import Assignment, Pool, better, reached, score
 
 Ranker = Literal["local", "model", "none"]
 RANKERS: tuple[Ranker, ...] = get_args(Ranker)
 RETRIES = 3
+LOCAL_COPIES = 1  # the local ranker simulates the exact copy only
 ZERO = np.zeros(4, np.int64)
 
 
@@ -67,7 +68,7 @@ class _Search:
         self, layout: PlanLayout, pool: Pool, kinds, ranker: Ranker, deadline: float, model
     ):
         self.layout, self.pool, self.kinds, self.ranker = layout, pool, tuple(kinds), ranker
-        self.model = model
+        self.model, self.reach = model, Reach(layout, pool)
         self.deadline = deadline
         self.everyone = np.arange(layout.n)
         self.local_cache: dict[tuple, list[_Ranked]] = {}
@@ -109,7 +110,7 @@ class _Search:
 
     def _around(self, plan: Assignment, i: int, order: int, parks: bool) -> list[_Ranked]:
         kinds = ("park",) if parks else tuple(k for k in self.kinds if k != "park")
-        moves = candidates(self.layout, self.pool, plan, i, kinds, deep=True)
+        moves = candidates(self.reach, plan, i, kinds, deep=True)
         if self.ranker == "none" or not moves:
             return [_Ranked((order, k), m) for k, m in enumerate(moves)]
         robots = self.layout.patch[i]
@@ -128,10 +129,11 @@ class _Search:
         robots = self.layout.patch[i]
         counted = np.isin(robots, self.layout.region[i])
         plans = [plan] + [apply(plan, [m]) for m in moves]
-        hits = reached(self.layout, self.pool, plans, robots) & counted
-        self.local += len(plans) * len(self.pool.offsets)
+        exact = self.pool._replace(offsets=self.pool.offsets[:LOCAL_COPIES])
+        hits = reached(self.layout, exact, plans, robots) & counted
+        self.local += len(plans) * len(exact.offsets)
         scores = np.stack(
-            [score(self.pool, p, h, robots).sum(0) for p, h in zip(plans, hits, strict=True)]
+            [score(exact, p, h, robots).sum(0) for p, h in zip(plans, hits, strict=True)]
         )
         return scores[1:] - scores[0]
 
@@ -161,7 +163,7 @@ def _accepts(new: np.ndarray, old: np.ndarray) -> bool:
 
 def _spread(layout: PlanLayout, moves: list[Move]) -> list[Move]:
     """The moves, in order, whose robots lie farther than a patch from those of every move
-    taken before them."""
+    taken before them (so at most one move per robot)."""
     taken: list[Move] = []
     used = np.zeros((0, 2))
     limit = (PATCH_PITCHES * layout.pitch) ** 2
@@ -181,8 +183,8 @@ def _region_gain(s: _Search, plan: Assignment, new: Assignment, hits, new_hits, 
 
 
 def _combine(s: _Search, plan: Assignment, hits, moves: list[Move]):
-    """The best plan the full simulation accepts among ``moves`` made together and pruned:
-    ``(plan, hits, moves)``, or None."""
+    """The best plan the full simulation accepts among ``moves`` made together and pruned to
+    those whose region gained: ``(plan, hits, moves)``, or None."""
     current = s.total(plan, hits)
     best = None
     for _ in range(RETRIES):
@@ -193,33 +195,28 @@ def _combine(s: _Search, plan: Assignment, hits, moves: list[Move]):
             best = (new, new_hits, list(moves), total)
         gains = [_region_gain(s, plan, new, hits, new_hits, m) for m in moves]
         keep = [m for m, g in zip(moves, gains, strict=True) if better(g, ZERO)]
-        if len(keep) in (0, len(moves)):
+        if not keep or len(keep) == len(moves):
             break
         moves = keep
     return None if best is None else best[:3]
 
 
 def _round(s: _Search, plan: Assignment, hits, batch: int):
-    """One round: ``(plan, hits, moves made)``, or None when no move is left to try."""
+    """One round: ``(plan, hits, moves made)``, or None when no move is left to try.
+
+    The best-ranked moves that lie farther apart than a patch (one per robot) are made
+    together and judged by one full simulation; each is credited with the score change of
+    its region, the moves that gained are kept and judged together again (``_combine``)."""
     ranked = s.ranked(plan, hits, parks=False)
     if not ranked and "park" in s.kinds:
         ranked = s.ranked(plan, hits, parks=True)
     if not ranked:
         return None
-    tried = ranked[:batch]
-    trial_hits = s.judge([apply(plan, [m]) for m in tried])
-    current = s.total(plan, hits)
-    gains = [s.total(apply(plan, [m]), h) for m, h in zip(tried, trial_hits, strict=True)]
-    good = [(g, m) for g, m in zip(gains, tried, strict=True) if _accepts(g, current)]
-    s.refuse(plan, [m for m in tried if m not in {m for _, m in good}])
-    if not good:
-        return plan, hits, []
-    order = sorted(good, key=lambda gm: tuple(-gm[0].sum(0)))
-    found = _combine(s, plan, hits, _spread(s.layout, [m for _, m in order]))
-    if found is None:
-        s.refuse(plan, [m for _, m in good])
-        return plan, hits, []
-    return found
+    tried = _spread(s.layout, ranked)[:batch]
+    found = _combine(s, plan, hits, tried)
+    made = [] if found is None else found[2]
+    s.refuse(plan, [m for m in tried if m not in made])
+    return (plan, hits, []) if found is None else found
 
 
 def search(

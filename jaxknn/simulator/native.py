@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import ctypes
 import os
-from functools import cache
+from functools import cache, lru_cache
 
 import numpy as np
 
@@ -61,6 +61,19 @@ def _entry() -> ctypes._CFuncPtr:
     ]
     function.restype = c_int
     return function
+
+
+@lru_cache(maxsize=4096)
+def _neighbour_slots(centers: bytes, n: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """The original's neighbour order of a layout (``original_neighbour_order``) as the library
+    reads it, ``(idx (n, K) int32, count (n,) int32)``, kept for the layouts of recent calls
+    (a re-planner simulates the same patches many times)."""
+    c = np.frombuffer(centers, np.float64).reshape(n, 2)
+    nbr, mask = original_neighbour_order(c, radius)
+    nbr = np.ascontiguousarray(nbr, np.int32)
+    count = np.ascontiguousarray(mask.sum(1, dtype=np.int32))
+    nbr.flags.writeable = count.flags.writeable = False
+    return nbr, count
 
 
 def default_threads() -> int:
@@ -124,8 +137,7 @@ def simulate_native(
         raise ValueError("centers must be finite")
     if not np.isfinite(tg[asg.view(bool)]).all():
         raise ValueError("targets of assigned robots must be finite")
-    nbr, mask = original_neighbour_order(c, neighbour_radius(l1, l2))
-    count = np.ascontiguousarray(mask.sum(1, dtype=np.int32))
+    nbr, count = _neighbour_slots(c.tobytes(), n, neighbour_radius(l1, l2))
     workers = default_threads() if threads is None else int(threads)
     if workers < 1:
         raise ValueError(f"threads must be >= 1, got {threads}")
@@ -140,7 +152,7 @@ def simulate_native(
         B,
         n,
         nbr.shape[1],
-        np.ascontiguousarray(nbr, np.int32),
+        nbr,
         count,
         c,
         tg,
