@@ -271,8 +271,6 @@ def cmd_replan(args) -> Output:
     from jaxknn.report import replan as report
 
     started = time.perf_counter()
-    if args.output.exists() and not args.overwrite:
-        raise UsageError(f"{args.output}: -o: the file exists (give --overwrite to replace it)")
     options = ReplanOptions(budget_s=args.budget, moves=args.moves, allow_park=args.allow_park,
                             robust_mm=args.robust, draws=args.draws, seed=args.seed,
                             ranker=args.ranker)  # fmt: skip

@@ -78,6 +78,7 @@ class OneOf(list):
 
 DATA = option("data", nargs="?", type=Path, help="dataset (default: the embedded one)")
 OUTPUT = option("-o", "--output", required=True, type=Path)
+OVERWRITE = option("--overwrite", action="store_true", help="replace an existing output file")
 K = option("--k", type=positive_int, default=13, help="neighbours (default 13)")
 SEED = option("--seed", type=seed_int, default=0)
 CV = [option("--iterations", type=positive_int, default=15),
@@ -142,6 +143,7 @@ COMMANDS = {
         option("--alpha-equals-beta", action="store_true", help="sweep alpha = beta"),
         CV, TPR_FLOOR,
         option("--out", type=Path, metavar="FILE.h5", help="metrics as HDF5 grid arrays"),
+        OVERWRITE,
         BASELINES, search(4), RADIUS]),
     "tune": ("gradient tuning (optax) scored on a held-out split", [DATA, K,
         option("--objective", choices=choices(Objective), default="balanced_accuracy"), TPR_FLOOR,
@@ -162,12 +164,14 @@ COMMANDS = {
                help="float64 (sequential order only, its default) agrees with the original best"),
         option("--engine", choices=("auto", "native", "jax"), default="auto",
                help="sequential float64: C++ on a CPU (auto, native) or JAX (jax, accelerators)"),
-        option("--chunk", type=positive_int, default=256, help="configs per write"), OUTPUT]),
+        option("--chunk", type=positive_int, default=256, help="configs per write"), OUTPUT,
+        OVERWRITE]),
     "show": ("draw one configuration's focal plane", [DATA,
         option("--config", type=int, default=0), OUTPUT,
         option("--dpi", type=dpi_int, default=150, help=f"at most {MAX_DPI}")]),
     "train": ("train the learned predictor to a model file", [DATA,
-        option("-o", "--output", required=True, type=Path, metavar="MODEL.h5"), SEED, EPOCHS]),
+        option("-o", "--output", required=True, type=Path, metavar="MODEL.h5"), SEED, EPOCHS,
+        OVERWRITE]),
     "replan": ("re-plan a plan's assignment so that more targets are reached", [
         option("plan", type=Path, help="plan (jaxknn.swarm/1; labels are not needed)"),
         option("-o", "--output", required=True, type=Path, metavar="NEW.h5"),
@@ -188,9 +192,9 @@ COMMANDS = {
         SEED,
         option("--plot", dest="plots", type=Path, metavar="DIR",
                help="before / after figures (PNG) here"),
-        option("--overwrite", action="store_true", help="replace an existing NEW.h5")]),
+        OVERWRITE]),
     "merge": ("append histories of the same layout",
-              [option("inputs", nargs="+", type=Path), OUTPUT]),
+              [option("inputs", nargs="+", type=Path), OUTPUT, OVERWRITE]),
 }  # fmt: skip
 
 

@@ -11,7 +11,8 @@ Every writer goes through ``NAME.partial`` and a rename, so an output ``X`` writ
 (``os.path.realpath``, and ``os.path.samefile`` for hard links), two outputs that write the same
 file, an ``X.partial`` that is an unfinished simulation (except for the ``simulate`` that owns
 it), an output that is a directory, a file output whose folder does not exist, a directory
-output that is a file or lies under one.
+output that is a file or lies under one, and a finished HDF5 output (:data:`HDF5_OUTPUTS`)
+without ``--overwrite``.
 """
 
 from __future__ import annotations
@@ -26,6 +27,10 @@ from jaxknn.io.atomic import partial_path
 INPUT_ATTRIBUTES = ("data", "history", "plan", "inputs", "model")
 FILE_OUTPUT_ATTRIBUTES = ("json", "output", "out", "plot")
 DIRECTORY_OUTPUT_ATTRIBUTES = ("plots",)
+# The HDF5 outputs, by command: a finished one is replaced only with --overwrite (astropy's
+# writeto(overwrite=False)); JSON reports and figures are replaced as before.
+HDF5_OUTPUTS = {"simulate": "output", "train": "output", "merge": "output", "replan": "output",
+                "sweep": "out"}  # fmt: skip
 HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 
 
@@ -107,6 +112,13 @@ def _check_file_output(flag: str, path: Path, own_partial: bool) -> None:
         )
 
 
+def _check_existing(args: argparse.Namespace, flag: str, path: Path) -> None:
+    """Refuse to replace a finished HDF5 output (:data:`HDF5_OUTPUTS`) without --overwrite."""
+    hdf5 = HDF5_OUTPUTS.get(args.command) == flag.replace("-", "_")
+    if hdf5 and path.exists() and not getattr(args, "overwrite", False):
+        raise PathError(f"{path}: --{flag}: the file exists (give --overwrite to replace it)")
+
+
 def _check_directory_output(flag: str, path: Path, inputs: list[Path]) -> None:
     ancestor = path
     while not ancestor.exists() and ancestor != ancestor.parent:
@@ -139,6 +151,7 @@ def check_outputs(args: argparse.Namespace, default_data: Callable[[], Path]) ->
         if flag in DIRECTORY_OUTPUT_ATTRIBUTES:
             _check_directory_output(flag, path, inputs)
         else:
+            _check_existing(args, flag, path)
             own = args.command == "simulate" and flag == "output"
             _check_file_output(flag, path, own_partial=own)
     for (flag_a, a), (flag_b, b) in _pairs(outputs):
