@@ -14,7 +14,6 @@ import pytest
 
 from jaxknn.cli import main
 from jaxknn.io.dataset import DatasetError, Swarm, default_dataset_path, read_swarm
-from jaxknn.io.model_file import read_model, write_model
 from jaxknn.kinematics import random_targets
 from jaxknn.layout import MOONS, hex_lattice
 from jaxknn.learned import (
@@ -31,6 +30,7 @@ from jaxknn.learned import (
 )
 from jaxknn.learned.features import point_segment_distance, segment_distance, slot_neighbours
 from jaxknn.learned.model import ModelSpec, parameter_shapes, with_scaling
+from jaxknn.learned.model_file import read_model, write_model
 
 L1, L2, PITCH = MOONS.alpha_arm_mm, MOONS.beta_arm_mm, MOONS.pitch_mm
 QUICK = TrainConfig(epochs=3, patience=3)

@@ -190,7 +190,7 @@ def test_refusals(tmp_path, plan_file, capsys):
 
 
 def test_a_model_of_another_geometry_is_refused(tmp_path, plan_file, capsys):
-    from jaxknn.io.model_file import read_model
+    from jaxknn.learned.model_file import read_model
 
     model = tmp_path / "model.h5"
     history = tmp_path / "history.h5"

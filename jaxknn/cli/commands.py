@@ -294,7 +294,7 @@ def cmd_replan(args) -> Output:
 def _replan_model(path: Path, plan):
     """The trained model of ``path``, refused for a plan of another geometry."""
     from jaxknn.experiments.checks import check_same_geometry
-    from jaxknn.io.model_file import read_model
+    from jaxknn.learned.model_file import read_model
 
     found = read_model(path)
     check_same_geometry(plan, found.geometry, f"model's ({path})")

@@ -84,7 +84,7 @@ class Baselines(NamedTuple):
         return result
 
 
-THRESHOLDS = "0:1:0.01"  # the training-rate baseline's thresholds (a range of parse_range)
+THRESHOLDS = np.arange(101) / 100  # the training-rate baseline's thresholds 0:1:0.01
 
 
 def compute_baselines(
@@ -103,7 +103,6 @@ def compute_baselines(
     global distance (a k-NN predictor and its setting: a second full search) where given;
     ``none`` gives None."""
     from jaxknn.experiments.cv import cross_validate
-    from jaxknn.experiments.sweep import parse_range
     from jaxknn.metrics import metric_block
 
     check_choice("level", level, BaselineLevel)
@@ -115,7 +114,7 @@ def compute_baselines(
     def block(prediction):
         return metric_block(prediction, truth, counted, neighbour_count)
 
-    thresholds = np.array(parse_range(THRESHOLDS))
+    thresholds = THRESHOLDS
     best_q = best_training_rate_threshold(data.converged, data.assigned, test_rows, thresholds)
     rate_prediction = training_rate_prediction(data.converged, data.assigned, test_rows, best_q)
     result = Baselines(block(np.ones_like(truth)), block(rate_prediction), best_q)

@@ -23,8 +23,8 @@ from jaxknn.experiments.checks import ExperimentError, check_same_layout
 from jaxknn.experiments.cv import Splits
 from jaxknn.experiments.evaluate import learned_comparison
 from jaxknn.io.dataset import Swarm, file_sha256, geometry
-from jaxknn.io.model_file import read_model, write_model
 from jaxknn.learned import TrainConfig, Trained, learned_predictor, predict_swarm
+from jaxknn.learned.model_file import read_model, write_model
 from jaxknn.predict import Prediction, Predictor
 
 Bar = Callable[[str], AbstractContextManager[Callable[[int, int], None]]]

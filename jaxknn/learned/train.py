@@ -27,11 +27,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxknn.experiments.cv import holdout_rows, run_in_chunks
 from jaxknn.io.program_cache import stored_call
 from jaxknn.learned.features import EDGE_FEATURES, NODE_FEATURES, SwarmGraph, features
 from jaxknn.learned.model import ModelSpec, apply, init, with_scaling
 from jaxknn.metrics import confusion_counts, rates
+from jaxknn.splits import holdout_rows, run_in_chunks
 
 if TYPE_CHECKING:
     import optax

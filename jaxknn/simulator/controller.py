@@ -132,14 +132,9 @@ Readings (where the spec or the original leaves a choice)
 
 from __future__ import annotations
 
-import jax.numpy as jnp
-import numpy as np
-from jax import Array
-
-from jaxknn import kinematics as kin
+from jaxknn.simulator.batch import refused_targets, simulate_batch
 from jaxknn.simulator.constants import (
     ANTI_STALL,
-    B_LIMITS,
     BATCH,
     DT,
     GENERATOR_VERSION,
@@ -150,10 +145,6 @@ from jaxknn.simulator.constants import (
     AntiStall,
     Order,
     Precision,
-    check_anti_stall,
-    check_order,
-    check_precision,
-    default_precision,
     neighbour_radius,
 )
 from jaxknn.simulator.context import (
@@ -164,17 +155,15 @@ from jaxknn.simulator.context import (
     controller_result,
     initial_state,
     interaction_slots,
-    prepare_inputs,
 )
 from jaxknn.simulator.datasets import (
     PartialFileMismatchError,
     random_configurations,
     simulate_to_file,
 )
-from jaxknn.simulator.engines import ENGINES, Engine, resolve_engine, traced
-from jaxknn.simulator.native import simulate_native
+from jaxknn.simulator.engines import ENGINES, Engine
 from jaxknn.simulator.rules import shape_rate
-from jaxknn.simulator.synchronous import controller_step, simulate_synchronous
+from jaxknn.simulator.synchronous import controller_step
 
 __all__ = [
     "SimulationResult",
@@ -206,147 +195,3 @@ __all__ = [
     "LABEL_TOL",
     "GENERATOR_VERSION",
 ]
-
-
-def simulate_batch(
-    targets: np.ndarray | Array,
-    centers: np.ndarray | Array,
-    l1: float,
-    l2: float,
-    priority: np.ndarray | Array | None = None,
-    parity: np.ndarray | Array | None = None,
-    assigned: np.ndarray | Array | None = None,
-    priority_layer: bool = True,
-    *,
-    n_steps: int = N_STEPS,
-    symmetric_dead_band: bool = False,
-    anti_stall: AntiStall = "original",
-    order: Order = "sequential",
-    precision: Precision | None = None,
-    engine: Engine = "auto",
-) -> SimulationResult:
-    """Run the DNF controller on ``B`` configurations of one swarm.
-
-    ``targets (B, n, 2)`` mm; ``centers (n, 2)``; ``priority (B, n)`` 1..4 (default 1);
-    ``parity (B, n)`` +1 right-armed / -1 left-armed (default +1); ``assigned (B, n)`` bool
-    (default True; unassigned robots stay folded).  One compilation per ``(B, n)`` shape.
-    ``order="sequential"`` updates the robots one by one in layout order with every flag of
-    the priority layer in place, as the original (``jaxknn.simulator.sequential``); the
-    synchronous order reads step ``t`` of every flag.  Without the priority layer the two
-    orders are the same controller, and the synchronous step runs.  ``precision="float64"``
-    (sequential order only; its default, float32 elsewhere and under a user's ``jit``)
-    computes in float64 as the original does: it agrees with the original on more robots
-    (99.0 % against 98.2 % in float32 on its 114-robot set).
-    ``engine`` (``jaxknn.simulator.engines``): ``auto`` runs the sequential float64 order in
-    C++ on a CPU and in JAX elsewhere (an accelerator, traced arrays); ``native`` or ``jax``
-    insist.  The native engine's arrays are NumPy float64.
-    A target that the original's ``set_target`` refuses (:func:`refused_targets`: left-armed
-    beyond the critical reach) is no target: the robot stays folded and is not converged.
-    The synchronous run, step by step: ``controller_context``, ``initial_state``,
-    ``controller_step`` (``n_steps`` times) and ``controller_result``.
-    """
-    check_order(order)
-    refused = refused_targets(targets, centers, l1, l2, parity)
-    if refused is not None:
-        kept = ~refused if assigned is None else (assigned != 0) & ~refused
-        assigned = kept if traced((kept,)) else np.asarray(kept)
-    result = _dispatch(
-        (targets, centers, l1, l2, priority, parity, assigned),
-        priority_layer,
-        n_steps=n_steps,
-        symmetric_dead_band=symmetric_dead_band,
-        anti_stall=anti_stall,
-        order=order,
-        precision=precision,
-        engine=engine,
-    )
-    if refused is None:
-        return result
-    return result._replace(converged=result.converged & ~refused)
-
-
-def refused_targets(targets, centers, l1: float, l2: float, parity) -> Array | np.ndarray | None:
-    """Where the original's ``set_target`` refuses a target, ``(B, n)`` bool, or None when no
-    parity is given: a left-armed target beyond the critical reach (``kinematics.critical_reach``,
-    the second joint's limit of 150 degrees).  A refused robot gets no target (it stays folded)
-    and its target is not reached."""
-    shapes = (np.shape(targets), np.shape(centers), np.shape(parity))
-    if parity is None or len(shapes[0]) != 3 or shapes[0][1:] != (shapes[1][0], 2):
-        return None  # no parity, or shapes that simulate_batch's checks refuse
-    if shapes[2] != shapes[0][:2]:
-        return None
-    arrays = (targets, centers, parity)
-    if traced(arrays):
-        return ~kin.parity_allowed(jnp.asarray(centers)[None], targets, l1, l2, parity, B_LIMITS[1])
-    d = np.asarray(targets, np.float64) - np.asarray(centers, np.float64)[None]
-    reach = np.sqrt(np.sum(d * d, axis=-1))
-    return (np.asarray(parity) < 0) & (reach > kin.critical_reach(l1, l2, B_LIMITS[1]))
-
-
-def _dispatch(
-    arrays: tuple,
-    priority_layer: bool,
-    *,
-    n_steps: int,
-    symmetric_dead_band: bool,
-    anti_stall: AntiStall,
-    order: Order,
-    precision: Precision | None,
-    engine: Engine,
-) -> SimulationResult:
-    """The engine's run of ``simulate_batch``'s arguments (targets already checked)."""
-    if precision is None:  # inside a user's jit only float32 traces (float64 runs on NumPy)
-        precision = "float32" if traced(arrays) else default_precision(order, priority_layer)
-    check_precision(precision)
-    check_anti_stall(anti_stall)
-    options = dict(n_steps=int(n_steps), symmetric_dead_band=bool(symmetric_dead_band))
-    chosen = resolve_engine(
-        engine, order=order, precision=precision, priority_layer=priority_layer, arrays=arrays
-    )
-    if chosen == "native":
-        return simulate_native(*arrays, **options)
-    if order == "sequential" and priority_layer:
-        return _sequential(*arrays, anti_stall=anti_stall, precision=precision, **options)
-    return _synchronous(
-        *arrays, priority_layer, anti_stall=anti_stall, precision=precision, **options
-    )
-
-
-def _sequential(
-    targets, centers, l1, l2, priority, parity, assigned, *, anti_stall: AntiStall, **options
-) -> SimulationResult:
-    """The original's order (``jaxknn.simulator.sequential``)."""
-    if anti_stall != "original":
-        raise ValueError("order='sequential' runs the original's anti-stall rule only")
-    from jaxknn.simulator.sequential import simulate_sequential
-
-    return simulate_sequential(targets, centers, l1, l2, priority, parity, assigned, **options)
-
-
-def _synchronous(
-    targets,
-    centers,
-    l1,
-    l2,
-    priority,
-    parity,
-    assigned,
-    priority_layer: bool,
-    *,
-    precision: Precision,
-    **options,
-) -> SimulationResult:
-    """The synchronous order (``jaxknn.simulator.synchronous``), also the run without the layer."""
-    if precision != "float32":
-        raise ValueError("precision='float64' needs order='sequential' with the priority layer")
-    inputs, centers_np = prepare_inputs(targets, centers, priority, parity, assigned)
-    nbr, nmask = interaction_slots(centers_np, neighbour_radius(l1, l2))
-    return simulate_synchronous(
-        nbr,
-        nmask,
-        inputs,
-        l1=float(l1),
-        l2=float(l2),
-        priority_layer=bool(priority_layer),
-        **options,
-    )

@@ -164,7 +164,7 @@ def _labelled_rows(tg, par, pri, asg, centers, l1, l2, batch: int, **options) ->
     """The rows of a file for targets ``tg`` and their ``par``, ``pri``, ``asg``: simulated by
     ``simulate_batch`` in calls of the fixed width ``batch`` (the last one padded), so that
     labels do not depend on how the rows are chunked."""
-    from jaxknn.simulator.controller import simulate_batch
+    from jaxknn.simulator.batch import simulate_batch
 
     outs = []
     for s0 in range(0, len(tg), batch):
