@@ -184,36 +184,40 @@ def predict(
     w_corrected = np.array(
         [alpha * w[j] if total[j] else beta * w[j] for j in range(n)], dtype=np.float64
     )
-    all_robots = list(range(n))
 
     n_test = test_targets.shape[0]
     gamma = np.zeros((n_test, n), dtype=np.float64)
-    y = np.zeros((n_test, n), dtype=np.int64)
     for t in range(n_test):
-        test_config = test_targets[t]
-        if not localised:
-            global_d = np.array(
-                [_distance(test_config, train_targets[i], all_robots) for i in range(n_train)]
-            )
-            global_rows = _select_k(global_d, k)
-        sums = np.zeros(n, dtype=np.float64)
-        for p in range(n):
-            members = nbhds[p]
-            if localised:
-                d = np.array(
-                    [_distance(test_config, train_targets[i], members) for i in range(n_train)]
-                )
-                rows = _select_k(d, k)
-            else:
-                rows = global_rows
-            for j in members:
-                sums[j] += _primary_probability(
-                    rows, j, train_labels, train_assigned, w_corrected[j]
-                )
-        for j in range(n):
-            gamma[t, j] = sums[j] / counts[j]
-            y[t, j] = 1 if gamma[t, j] > q else 0
+        sums = _probability_sums(test_targets[t], train_targets, train_labels, train_assigned,
+                                 w_corrected, nbhds, k, localised)  # fmt: skip
+        gamma[t] = sums / np.asarray(counts, np.float64)
+    y = (gamma > q).astype(np.int64)
     return gamma, y
+
+
+def _probability_sums(
+    test_config, train_targets, train_labels, train_assigned, w_corrected, nbhds, k, localised
+) -> np.ndarray:
+    """Per robot j, the sum over the neighbourhoods p holding j of its primary probability
+    from p's k nearest training rows (by the localised distance of p, or the global one)."""
+    n_train, n = train_labels.shape
+    if not localised:
+        everyone = list(range(n))
+        global_d = np.array([_distance(test_config, train_targets[i], everyone)
+                             for i in range(n_train)])  # fmt: skip
+        global_rows = _select_k(global_d, k)
+    sums = np.zeros(n, dtype=np.float64)
+    for p in range(n):
+        members = nbhds[p]
+        if localised:
+            d = np.array([_distance(test_config, train_targets[i], members)
+                          for i in range(n_train)])  # fmt: skip
+            rows = _select_k(d, k)
+        else:
+            rows = global_rows
+        for j in members:
+            sums[j] += _primary_probability(rows, j, train_labels, train_assigned, w_corrected[j])
+    return sums
 
 
 def cross_validate(

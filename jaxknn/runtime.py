@@ -15,9 +15,9 @@ def use_small_pages() -> None:
     default).
 
     Where transparent huge pages are ``madvise``, each 2 MiB page NumPy asks for must be found
-    and zeroed on its first touch. On the virtual machine this project is measured on, which
-    hands free memory back to its host, a fresh 400 MB array took 4.4 s that way against 0.18 s
-    on small pages (``python bench/fresh_memory.py``, in bench/RESULTS.md); the command's large
+    and zeroed on its first touch. On a virtual machine that hands free memory back to its
+    host, that makes a fresh large array many times slower than on small pages (``python
+    bench/fresh_memory.py``, in bench/RESULTS.md); the command's large
     NumPy arrays are staging copies, read or written once, where huge pages gain little."""
     if "NUMPY_MADVISE_HUGEPAGE" in os.environ:
         return

@@ -137,7 +137,7 @@ def smallest_rows(delta: jax.Array, k: int) -> jax.Array:
     k entries rank before e.
     Stage 2 is ``top_k`` over the kept blocks' k * _BLOCK entries in column order. Work and
     memory beyond the distances: R * (N / _BLOCK + k * _BLOCK), not R * N log k. On a CPU
-    backend one ``top_k`` is used instead (measured faster there); the rows are the same."""
+    backend one ``top_k`` is used instead (faster there: bench/RESULTS.md); the same rows."""
     rows, n = delta.shape
     n_blocks = -(-n // _BLOCK)
     if n_blocks <= 2 * k or jax.default_backend() == "cpu":  # XLA's CPU TopK is faster there
@@ -277,7 +277,8 @@ def nearest_rows(
 def over_configurations(function, *arrays):
     """``vmap(function)(*arrays)`` over the leading axis, except on the XLA path of a CPU, where
     one configuration at a time (``lax.map``) keeps each (n, N) Delta small (a paper-scale
-    cross-validation measured 1.2-1.3x faster than a batch there). The same values either way."""
+    cross-validation runs faster so than as a batch there: bench/RESULTS.md). The same values
+    either way."""
     if native.available() or jax.default_backend() != "cpu":
         return jax.vmap(function)(*arrays)
     return jax.lax.map(lambda item: function(*item), arrays)

@@ -2,9 +2,9 @@
 
 Every ``STREAM_BYTES`` written (where pages can be dropped: not on macOS), a file's pages are
 sent to disk and dropped from the page cache, so a 0.6 GB sweep file needs about 32 MiB of
-fresh cache memory (plus the largest array written at once), not 0.6 GB of it. On the virtual
-machine this project is measured on, fresh page-cache memory is slow after a pause: 400 MB of
-HDF5 took 4.5 s into the cache (then fsync) and 0.26 s streamed (``python
+fresh cache memory (plus the largest array written at once), not 0.6 GB of it. On a virtual
+machine that hands free memory back to its host, fresh page-cache memory is slow after a pause,
+and streaming is many times faster than writing into the cache (``python
 bench/fresh_memory.py``, in bench/RESULTS.md). The price: the command waits for the disk
 (the file is on disk before its rename, :func:`jaxknn.io.atomic.atomic_output`), which on a
 slow or network disk can take longer than leaving the kernel to write it out later.

@@ -1,8 +1,8 @@
 """Compiled programs kept across processes, so that a warm command does not trace again.
 
 JAX's persistent compilation cache skips compiling, but it finds its entry by tracing and
-lowering the function first: 0.1-0.3 s per program, most of what a warm ``jaxknn predict`` adds
-to starting Python. This cache keeps the compiled executable itself
+lowering the function first, which is most of what a warm ``jaxknn predict`` adds to starting
+Python (bench/RESULTS.md). This cache keeps the compiled executable itself
 (``jax.experimental.serialize_executable``) under a key of everything the program is made of:
 
     key = sha256(the program's name and static arguments; the arguments' tree and each leaf's

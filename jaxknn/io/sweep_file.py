@@ -8,8 +8,8 @@ rates are NaN.
 Storage is chosen by what compresses: integer counts and the neighbour-count groups' arrays
 (constant along the other part's corrector) are gzip-compressed (level 1, byte shuffle); the
 float64 rates, means and standard deviations over the whole grid are stored contiguous, since
-gzip shrinks them by only ~1.5x at ~5x the writing time (measured on issue 4's grid of 2.26 M
-points). A group's array is constant along the other part's corrector: it is chunked 8 deep
+gzip shrinks them little at several times the writing time (bench/RESULTS.md).
+A group's array is constant along the other part's corrector: it is chunked 8 deep
 along that axis, so its chunks repeat, and each distinct chunk is shuffled and deflated once,
 here, and written to every place it repeats (the bytes HDF5's filters would write).
 """

@@ -104,7 +104,7 @@ def balanced_loss(params, graph, batch: Configurations, rate) -> jax.Array:
 
 def _cross_entropy(logits, labels):
     """optax's sigmoid binary cross-entropy (optax is imported by training only: a prediction
-    does not pay its 0.05-0.09 s import; so in ``_optimiser`` and ``_apply_updates``)."""
+    does not pay its import; so in ``_optimiser`` and ``_apply_updates``)."""
     import optax
 
     return optax.sigmoid_binary_cross_entropy(logits, labels)
@@ -132,9 +132,9 @@ def logits_in_chunks(params, graph, data: Configurations, chunk: int = PREDICT_C
     """Network logits (N, n) of many configurations, ``chunk`` at a time (``cv.run_in_chunks``:
     one compiled shape per layout size, its program kept by :mod:`jaxknn.io.program_cache`).
     The chunk stays fixed even for a smaller plan: XLA's rounding depends on the batch shape
-    (up to 6e-7 in Gamma, measured), and a configuration's Gamma must not depend on the size
-    of the plan it came in. 8 is the fastest per configuration on 487 robots (1.17 ms against
-    1.48 at 4, 1.79 at 16 and 2.17 at 1, measured on 2 cores), and a one-configuration plan
+    (in the last bits of Gamma), and a configuration's Gamma must not depend on the size
+    of the plan it came in. 8 is the fastest per configuration on 487 robots of the sizes
+    tried (bench/RESULTS.md), and a one-configuration plan
     pays for 8."""
     if len(data.targets) == 0:
         return np.zeros((0, data.targets.shape[1]))

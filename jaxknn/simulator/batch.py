@@ -59,7 +59,7 @@ def simulate_batch(
     orders are the same controller, and the synchronous step runs.  ``precision="float64"``
     (sequential order only; its default, float32 elsewhere and under a user's ``jit``)
     computes in float64 as the original does: it agrees with the original on more robots
-    (99.0 % against 98.2 % in float32 on its 114-robot set).
+    (than in float32; bench/fidelity.py).
     ``engine`` (``jaxknn.simulator.engines``): ``auto`` runs the sequential float64 order in
     C++ on a CPU and in JAX elsewhere (an accelerator, traced arrays); ``native`` or ``jax``
     insist.  The native engine's arrays are NumPy float64.

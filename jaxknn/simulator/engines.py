@@ -1,8 +1,8 @@
 """Which program runs a simulation: the C++ port of the sequential order, or the JAX one.
 
 The sequential order in float64 has two engines with the same rules in the same order:
-``native`` (``jaxknn/native/sequential.cc``, scalar, threaded over configurations; about 12x
-the JAX sequential order on 487 robots on 2 cores) and ``jax`` (``jaxknn.simulator.sequential``,
+``native`` (``jaxknn/native/sequential.cc``, scalar, threaded over configurations; the
+fastest on a CPU, bench/RESULTS.md) and ``jax`` (``jaxknn.simulator.sequential``,
 batched; the one that runs on an accelerator and inside a user's ``jit``). They agree on every
 label of the original's reference sets; their angles differ in the last bits (XLA fuses
 multiply-adds, the C++ code does not, as the original's Python floats do not), so a robot whose

@@ -96,6 +96,30 @@ def _per_robot(x: object, shape: tuple[int, int], default: int, name: str) -> np
     return np.ascontiguousarray(a.astype(np.int32))
 
 
+def _checked(targets, centers, l1, l2, priority, parity, assigned, n_steps) -> tuple:
+    """The arrays as the library reads them (float64, int32, uint8, C order), each checked."""
+    tg = np.ascontiguousarray(np.asarray(targets, np.float64))
+    if tg.ndim != 3 or tg.shape[-1] != 2:
+        raise ValueError(f"targets must have shape (B, n, 2), got {tg.shape}")
+    B, n, _ = tg.shape
+    c = np.ascontiguousarray(np.asarray(centers, np.float64))
+    if c.shape != (n, 2) or n == 0:
+        raise ValueError(f"centers must have shape ({n}, 2) with n >= 1, got {c.shape}")
+    l1, l2 = float(l1), float(l2)
+    if not (np.isfinite([l1, l2]).all() and l1 > 0 and l2 > 0):
+        raise ValueError(f"arm lengths must be positive and finite, got l1={l1}, l2={l2}")
+    if int(n_steps) < 0:
+        raise ValueError(f"n_steps must be >= 0, got {n_steps}")
+    pri = _per_robot(priority, (B, n), 1, "priority")
+    par = _per_robot(parity, (B, n), 1, "parity")
+    asg = np.ascontiguousarray(_per_robot(assigned, (B, n), 1, "assigned") != 0).view(np.uint8)
+    if not np.isfinite(c).all():
+        raise ValueError("centers must be finite")
+    if not np.isfinite(tg[asg.view(bool)]).all():
+        raise ValueError("targets of assigned robots must be finite")
+    return tg, c, pri, par, asg
+
+
 def simulate_native(
     targets: np.ndarray,
     centers: np.ndarray,
@@ -118,25 +142,9 @@ def simulate_native(
     wrong shape or non-finite ones, :class:`jaxknn.native.NativeBuildError` where the library
     cannot be built or loaded.
     """
-    tg = np.ascontiguousarray(np.asarray(targets, np.float64))
-    if tg.ndim != 3 or tg.shape[-1] != 2:
-        raise ValueError(f"targets must have shape (B, n, 2), got {tg.shape}")
+    tg, c, pri, par, asg = _checked(targets, centers, l1, l2, priority, parity, assigned, n_steps)
     B, n, _ = tg.shape
-    c = np.ascontiguousarray(np.asarray(centers, np.float64))
-    if c.shape != (n, 2) or n == 0:
-        raise ValueError(f"centers must have shape ({n}, 2) with n >= 1, got {c.shape}")
     l1, l2 = float(l1), float(l2)
-    if not (np.isfinite([l1, l2]).all() and l1 > 0 and l2 > 0):
-        raise ValueError(f"arm lengths must be positive and finite, got l1={l1}, l2={l2}")
-    if int(n_steps) < 0:
-        raise ValueError(f"n_steps must be >= 0, got {n_steps}")
-    pri = _per_robot(priority, (B, n), 1, "priority")
-    par = _per_robot(parity, (B, n), 1, "parity")
-    asg = np.ascontiguousarray(_per_robot(assigned, (B, n), 1, "assigned") != 0).view(np.uint8)
-    if not np.isfinite(c).all():
-        raise ValueError("centers must be finite")
-    if not np.isfinite(tg[asg.view(bool)]).all():
-        raise ValueError("targets of assigned robots must be finite")
     nbr, count = _neighbour_slots(c.tobytes(), n, neighbour_radius(l1, l2))
     workers = default_threads() if threads is None else int(threads)
     if workers < 1:
