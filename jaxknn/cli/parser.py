@@ -185,7 +185,7 @@ COMMANDS = {
         option("--robust", type=non_negative, default=0.01, metavar="EPS_MM",
                help="search on the plan and copies jittered by EPS_MM per axis (default "
                "0.01; 0: the exact plan alone)"),
-        option("--draws", type=positive_int, default=2, help="jittered copies (default 2)"),
+        option("--draws", type=positive_int, default=3, help="jittered copies (default 3)"),
         option("--ranker", choices=("local", "none"), default="local",
                help="order of the moves tried: a local simulation (default) or none "
                "(--model ranks by the model)"),

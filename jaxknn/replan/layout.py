@@ -17,8 +17,9 @@ from jaxknn import kinematics as kin
 from jaxknn.layout import adjacency_lists
 
 NEAR_PITCHES = 1.25  # first ring: centres closer than this many pitches
-PATCH_PITCHES = 3.05  # a local simulation holds the robots this close to the moved robot
+PATCH_PITCHES = 2.7  # a local simulation holds the robots this close to the moved robot
 REGION_PITCHES = 2.05  # ... and counts the targets reached this close to it
+SPREAD_PITCHES = 3.05  # moves judged together lie this far apart
 B_MAX = float(np.radians(150.0))  # the second joint's upper limit (simulator.constants)
 
 

@@ -30,7 +30,7 @@ class ReplanOptions:
     moves: tuple[MoveKind, ...] = DEFAULT_KINDS
     allow_park: bool = False
     robust_mm: float = 0.01
-    draws: int = 2
+    draws: int = 3
     report_jitter_mm: float = 0.01
     report_draws: int = 4
     margin_mm: float = 0.02

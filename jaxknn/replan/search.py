@@ -3,24 +3,25 @@ simulation.
 
 Each round:
 
-1. the full simulation (every copy of the plan) says which robots miss their targets;
-2. the legal moves around those robots (``moves.candidates``) are ranked: by the ``local``
-   ranker, each move is simulated on the patch of the robot it helps (the robots within
-   ``PATCH_PITCHES`` pitches, in layout order) beside the unchanged patch and scored on the
-   robots within ``REGION_PITCHES`` pitches, a verdict cached by the patch's assignment; the
-   ``model`` ranker orders them by the learned model's expected count near the robot
-   (``ranking``); the ``none`` ranker keeps the order of the robots (priority, then index) and
-   of the moves;
-3. the first ``batch`` moves are each simulated on the whole plan, together in one batch;
-4. the improving ones, best first, are taken where their robots lie farther than a patch from
-   those of every move already taken, and the full simulation judges the plan with all of them;
-   moves whose region lost are dropped and the rest judged again (up to ``RETRIES`` times). The
-   plan changes only when the full score rises (and, with jittered copies, the exact copy's
-   does not fall): so the output is never worse than the input by the simulator's verdict.
+1. the full simulation (every copy of the plan) has said which robots miss their targets;
+2. the legal moves around those robots (``moves.candidates``: first the simple ones; a robot's
+   deep ones, swaps at every legal parity and 3-cycles, once its simple ones were all refused)
+   are ranked. The ``local`` ranker simulates each move on the patch of the robot it helps
+   (the robots within ``PATCH_PITCHES`` pitches, in layout order) beside the unchanged patch,
+   scores it on the robots within ``REGION_PITCHES`` pitches, and caches the verdict by the
+   patch's assignment. The ``model`` ranker orders them by the learned model's expected count
+   near the robot (``ranking``); ``none`` keeps the order of the robots (priority, then index);
+3. the best-ranked moves whose robots lie farther than ``SPREAD_PITCHES`` pitches apart (at
+   most ``batch``) are made together and judged by one full simulation; each is credited with
+   the score change of its region; the moves that gained are kept and judged together again,
+   up to ``RETRIES`` times;
+4. the plan changes only when the full score rises (summed over copies, lexicographic by
+   priority; the exact copy's must not fall): so the output is never worse than the input by
+   the simulator's verdict. Every move tried and not kept is refused while its patch is
+   unchanged.
 
-A move the full simulation refused is not tried again while its patch is unchanged. Rounds go
-on until no move is left to try or the time budget is spent. Parking is tried last: only when
-no other move is left, lowest priority first.
+Rounds go on until no move is left to try or the time budget is spent. Parking is tried last:
+only when no other move is left, lowest priority first.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from typing import Literal, NamedTuple, get_args
 
 import numpy as np
 
-from jaxknn.replan.layout import PATCH_PITCHES, PlanLayout
+from jaxknn.replan.layout import SPREAD_PITCHES, PlanLayout
 from jaxknn.replan.moves import Move, Reach, apply, candidates
 from jaxknn.replan.state import Assignment, Pool, better, reached, score
 
@@ -95,26 +96,34 @@ class _Search:
         return time.perf_counter() > self.deadline
 
     def ranked(self, plan: Assignment, hits: np.ndarray, parks: bool) -> list[Move]:
-        """The moves around the robots that miss, not refused, in the ranker's order."""
+        """The moves around the robots that miss, not refused, in the ranker's order: a robot's
+        simple moves, or its deep ones once every simple one was refused."""
         out: list[_Ranked] = []
         for order, i in enumerate(_missing(self.pool, plan, hits, lowest_first=parks)):
             if self.expired():
                 break
-            out += self._around(plan, i, order, parks)
-        fresh = [r for r in out if self.signature(plan, r.move) not in self.refused]
+            found = self._fresh(plan, self._around(plan, i, order, parks, deep=False))
+            out += found or self._fresh(plan, self._around(plan, i, order, parks, deep=True))
+        fresh = out
         unique: dict[frozenset, Move] = {}
         for r in sorted(fresh, key=lambda r: r.key):
             changes = zip(r.move.robots, r.move.sources, r.move.parities, strict=True)
             unique.setdefault(frozenset(changes), r.move)
         return list(unique.values())
 
-    def _around(self, plan: Assignment, i: int, order: int, parks: bool) -> list[_Ranked]:
+    def _fresh(self, plan: Assignment, ranked: list[_Ranked]) -> list[_Ranked]:
+        return [r for r in ranked if self.signature(plan, r.move) not in self.refused]
+
+    def _around(
+        self, plan: Assignment, i: int, order: int, parks: bool, deep: bool
+    ) -> list[_Ranked]:
+        """The moves around ``i`` (the deep set: swaps at every parity, and cycles), ranked."""
         kinds = ("park",) if parks else tuple(k for k in self.kinds if k != "park")
-        moves = candidates(self.reach, plan, i, kinds, deep=True)
+        moves = candidates(self.reach, plan, i, kinds, deep=deep)
         if self.ranker == "none" or not moves:
             return [_Ranked((order, k), m) for k, m in enumerate(moves)]
         robots = self.layout.patch[i]
-        key = (i, kinds, plan.source[robots].tobytes(), plan.parity[robots].tobytes())
+        key = (i, kinds, deep, plan.source[robots].tobytes(), plan.parity[robots].tobytes())
         if key not in self.local_cache:
             gains = (self._model_gains if self.ranker == "model" else self._local_gains)(
                 plan, i, moves
@@ -162,11 +171,11 @@ def _accepts(new: np.ndarray, old: np.ndarray) -> bool:
 
 
 def _spread(layout: PlanLayout, moves: list[Move]) -> list[Move]:
-    """The moves, in order, whose robots lie farther than a patch from those of every move
-    taken before them (so at most one move per robot)."""
+    """The moves, in order, whose robots lie farther than ``SPREAD_PITCHES`` pitches from those
+    of every move taken before them (so at most one move per robot)."""
     taken: list[Move] = []
     used = np.zeros((0, 2))
-    limit = (PATCH_PITCHES * layout.pitch) ** 2
+    limit = (SPREAD_PITCHES * layout.pitch) ** 2
     for move in moves:
         xy = layout.centers[list(move.robots)]
         if len(used) and (((xy[:, None] - used[None]) ** 2).sum(-1) < limit).any():
