@@ -46,6 +46,9 @@ from jaxknn.replan.options import SECONDS_PER_ROBOT
 from jaxknn.replan.state import input_assignment, pool_of, reached, score
 from jaxknn.simulator.datasets import random_configurations
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from bench.results_md import write_section  # noqa: E402
+
 JITTER_MM, JUDGE_DRAWS, JUDGE_SEED = 0.01, 4, 987_654
 MIN_DISTANCE_MM = 4.0
 KINDS = ("swap", "flip", "handoff", "cycle")
@@ -225,28 +228,55 @@ def _machine() -> dict:
 
 
 def figure(png: Path, results: list[dict]) -> None:
+    """The methods' rates (one panel per swarm) and the rate against the budget (one panel per
+    curve), side by side."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    curves = [r for r in results if "points" in r]
-    fig, axes = plt.subplots(1, max(1, len(curves)), figsize=(6 * max(1, len(curves)), 4.5))
-    for ax, result in zip(np.atleast_1d(axes), curves, strict=False):
+    tables, curves = [r for r in results if "methods" in r], [r for r in results if "points" in r]
+    panels = len(tables) + len(curves)
+    fig, axes = plt.subplots(1, panels, figsize=(5.5 * panels, 4.5), squeeze=False)
+    for ax, result in zip(axes[0], tables, strict=False):
+        names = list(result["methods"])
+        x = np.arange(len(names))
+        for shift, key, label in ((-0.2, "rate", "exact targets"),
+                                  (0.2, "robust_rate", "10 um jitter, 4 copies")):  # fmt: skip
+            ax.bar(x + shift, [100 * result["methods"][m][key] for m in names], 0.4, label=label)
+        ax.set_xticks(x, names)
+        ax.set_ylim(60, 100)
+        ax.set_ylabel("targets reached (%)")
+        ax.set_title(f"{result['swarm']} robots, {result['plans']} plans")
+        ax.legend(fontsize=8, loc="lower right")
+    for ax, result in zip(axes[0][len(tables) :], curves, strict=False):
         for ranker, style in (("local", "-o"), ("none", "--s")):
             pts = [p for p in result["points"] if p["ranker"] == ranker]
             x = [p["budget_s"] for p in pts]
-            ax.plot(x, [p["rate"] for p in pts], style, label=f"{ranker} ranker, exact")
-            ax.plot(x, [p["robust_rate"] for p in pts], style, alpha=0.5,
+            ax.plot(x, [100 * p["rate"] for p in pts], style, label=f"{ranker} ranker, exact")
+            ax.plot(x, [100 * p["robust_rate"] for p in pts], style, alpha=0.5,
                     label=f"{ranker} ranker, 10 um jitter")  # fmt: skip
         ax.axvline(result["default_budget_s"], color="grey", lw=0.8, ls=":")
         ax.set_xscale("log")
         ax.set_xlabel("budget per plan (s)")
-        ax.set_ylabel("targets reached")
-        ax.set_title(f"{result['swarm']} robots, {result['plans']} plans")
+        ax.set_ylabel("targets reached (%)")
+        ax.set_title(f"{result['swarm']} robots, {result['plans']} plans: rate against budget")
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(png, dpi=110)
+
+
+def curve_table(results: list[dict]) -> str:
+    lines = []
+    for r in (r for r in results if "points" in r):
+        lines += [f"**Rate against budget, {r['swarm']} robots, {r['plans']} plans** "
+                  f"(`{r['command']}`)", "",
+                  "| ranker | budget per plan (s) | targets reached | robust rate |",
+                  "| --- | --- | --- | --- |"]  # fmt: skip
+        lines += [f"| {p['ranker']} | {p['budget_s']:.2f} | {100 * p['rate']:.2f} % | "
+                  f"{100 * p['robust_rate']:.2f} % |" for p in r["points"]]  # fmt: skip
+        lines.append("")
+    return "\n".join(lines)
 
 
 def table(results: list[dict]) -> str:
@@ -264,6 +294,20 @@ def table(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+SECTION = "## Re-planning"
+
+
+def _section(results: list[dict], text: str, png: Path) -> list[str]:
+    machine = results[0]["machine"]
+    return [SECTION, "",
+            f"`python bench/replan.py` (its docstring says what each method is). Machine: "
+            f"{machine['cpu']}, {machine['cores']} cores, Python {machine['python']}; no GPU. "
+            "Every rate is the default simulator's verdict on the method's output; the robust "
+            "rate is the mean over 4 copies with every target jittered by 10 µm per axis; "
+            "seconds are each method's own wall time per plan (median), without the process's "
+            "start.", "", text, f"![re-planning]({png})", ""]  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--swarm", type=int, default=116)
@@ -272,12 +316,17 @@ def main() -> None:
     parser.add_argument("--curve", action="store_true")
     parser.add_argument("--out", type=Path)
     parser.add_argument("--figure", type=Path)
+    parser.add_argument("--results-md", type=Path, help="write the section into this file")
     parser.add_argument("results", nargs="*", type=Path)
     args = parser.parse_args()
     if args.figure is not None:
         results = [json.loads(p.read_text()) for p in args.results]
         figure(args.figure, results)
-        print(table(results))
+        text = table(results) + "\n" + curve_table(results)
+        if args.results_md is not None:
+            link = Path(os.path.relpath(args.figure, args.results_md.parent))
+            write_section(_section(results, text, link), args.results_md, SECTION)
+        print(text)
         return
     found = (curve if args.curve else run)(args.swarm, args.plans, args.seed)
     text = json.dumps(found, indent=1)

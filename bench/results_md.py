@@ -369,12 +369,13 @@ def commands_section(measured):
     ]
 
 
-def write_section(lines, path):
-    """Replace (or append) the whole-commands section of RESULTS.md, leaving the others."""
+def write_section(lines, path, title: str = COMMANDS_SECTION):
+    """Replace (or append) the section ``title`` of RESULTS.md (by default the whole-commands
+    one; ``lines`` begin with that heading), leaving the others."""
     path = Path(path)
     text = path.read_text() if path.exists() else "# Benchmark results\n"
-    if COMMANDS_SECTION in text:
-        head, rest = text.split(COMMANDS_SECTION, 1)
+    if title in text:
+        head, rest = text.split(title, 1)
         tail = rest[rest.find("\n## ") :] if "\n## " in rest else ""
         text = head + "\n".join(lines) + tail
     else:

@@ -139,9 +139,10 @@ class Tolerance(NamedTuple):
 
 
 TIGHT = Tolerance(rel=1e-5, abs=1e-9, count=0.0, values=True)  # XLA float32 across CPUs
-# A 2-epoch training run: its validation figures moved by up to 3e-4 relative between an AMD
-# and an Intel machine (issue 25), its 2-epoch evaluation's pooled counts by a few of 5916.
-TRAINED = Tolerance(rel=5e-3, abs=1e-6, count=5e-3, values=False)
+# A 2-epoch training run: its validation figures moved by up to 2.5e-4 relative between an AMD
+# and an Intel machine (issue 25), its 2-epoch evaluation's pooled counts by a few of 5916. A
+# learning rate 10 % higher moves them by 1.2e-3 to 3e-3: 1e-3 tells the two apart.
+TRAINED = Tolerance(rel=1e-3, abs=1e-6, count=5e-3, values=False)
 TOLERANCES = {"train": TRAINED, "evaluate_learned": TRAINED}
 
 

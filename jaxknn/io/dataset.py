@@ -8,10 +8,8 @@ the final name.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import warnings
-from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -19,24 +17,26 @@ from typing import Any
 import h5py
 import numpy as np
 
-from jaxknn import limits
+from jaxknn.io.checked import (
+    DatasetError,
+    attribute_number,
+    attribute_text,
+    check_coordinates,
+    check_shape,
+    check_size,
+    dataset_node,
+    guarded,
+    open_swarm_file,
+    read_float,
+    read_integer,
+    read_seed,
+)
 from jaxknn.io.hdf5_output import atomic_hdf5
 from jaxknn.layout import duplicate_center
 
 SCHEMA = "jaxknn.swarm/1"
 GEOMETRY = ("pitch_mm", "alpha_arm_mm", "beta_arm_mm")  # a layout's geometry (mm), by name
 REQUIRED_ATTRIBUTES = ("schema", *GEOMETRY)
-MAX_COORDINATE_MM = 1e6  # no focal plane is a kilometre across; float32 holds this exactly enough
-MAX_LINKS = 100_000  # links walked to prove a file self-contained
-SEED_RANGE = (-(2**63), 2**64)
-
-
-class DatasetError(ValueError):
-    """A dataset file that the format refuses: ``file: path: problem``."""
-
-    def __init__(self, file: str | Path, h5path: str, problem: str):
-        self.file, self.h5path, self.problem = str(file), h5path, problem
-        super().__init__(f"{file}: {h5path}: {problem}")
 
 
 @dataclass(frozen=True)
@@ -117,172 +117,6 @@ def file_sha256(path: str | Path) -> str:
     return digest.hexdigest()
 
 
-def _attribute(file: Path, attrs: h5py.AttributeManager, name: str) -> Any:
-    """An attribute's value; one that h5py cannot decode is refused."""
-    try:
-        return attrs[name]
-    except (OSError, TypeError, ValueError, KeyError) as error:  # UnicodeDecodeError included
-        raise DatasetError(
-            file, f"/@{name}", f"unreadable attribute ({_one_line(error)})"
-        ) from None
-
-
-def _one_line(error: BaseException) -> str:
-    return " ".join(str(error).split()) or type(error).__name__
-
-
-def _attribute_number(file: Path, attrs: h5py.AttributeManager, name: str) -> float:
-    value = _attribute(file, attrs, name)
-    try:
-        number = _real(value)
-    except (TypeError, ValueError):
-        raise DatasetError(file, f"/@{name}", f"expected a number, got {value!r}") from None
-    if not (np.isfinite(number) and number > 0):
-        raise DatasetError(file, f"/@{name}", f"expected a finite number > 0, got {number!r}")
-    if number > MAX_COORDINATE_MM:
-        raise DatasetError(
-            file,
-            f"/@{name}",
-            f"{number:g} mm is not a robot's size (at most {MAX_COORDINATE_MM:g})",
-        )
-    return number
-
-
-def _real(value: Any) -> float:
-    """A real scalar (int or float, not bool, text or complex) as a float."""
-    item = np.asarray(value)
-    if item.size != 1 or not (
-        np.issubdtype(item.dtype, np.integer) or np.issubdtype(item.dtype, np.floating)
-    ):
-        raise TypeError("not a real number")
-    return float(item.reshape(()).item())
-
-
-def _attribute_text(file: Path, attrs: h5py.AttributeManager, name: str) -> str:
-    value = _attribute(file, attrs, name)
-    if isinstance(value, np.ndarray) and value.shape == ():
-        value = value.item()
-    try:
-        if isinstance(value, bytes):
-            return value.decode()
-        text = str(value)
-        text.encode()  # h5py hands invalid UTF-8 over as surrogate escapes
-        return text
-    except UnicodeError:
-        raise DatasetError(file, f"/@{name}", "text that is not UTF-8") from None
-
-
-def _seed(file: Path, attrs: h5py.AttributeManager) -> int | None:
-    """The optional ``seed``: an integer (an integral float is accepted), in the int64 /
-    uint64 range; 1.5, inf, NaN, text are refused."""
-    if "seed" not in attrs:
-        return None
-    value = _attribute(file, attrs, "seed")
-    item = np.asarray(value)
-    if item.size == 1 and np.issubdtype(item.dtype, np.integer):
-        seed = int(item.reshape(()).item())
-    elif item.size == 1 and np.issubdtype(item.dtype, np.floating):
-        number = float(item.reshape(()).item())
-        if not (np.isfinite(number) and number.is_integer()):
-            raise DatasetError(file, "/@seed", f"expected an integer, got {number!r}")
-        seed = int(number)
-    else:
-        raise DatasetError(file, "/@seed", f"expected an integer, got {value!r}")
-    if not SEED_RANGE[0] <= seed < SEED_RANGE[1]:
-        raise DatasetError(file, "/@seed", f"{seed} is outside the 64-bit range")
-    return seed
-
-
-def _dataset(file: Path, handle: h5py.File, name: str) -> h5py.Dataset:
-    if name not in handle:
-        raise DatasetError(file, f"/{name}", "required dataset is missing")
-    node = handle[name]
-    if not isinstance(node, h5py.Dataset):
-        raise DatasetError(file, f"/{name}", "expected a dataset, found a group")
-    if node.shape is None:
-        raise DatasetError(file, f"/{name}", "a null dataspace (no shape, no values)")
-    return node
-
-
-def _check_size(file: Path, name: str, node: h5py.Dataset, copies: int = 2) -> None:
-    """Refuse a declared shape whose read would exceed the memory limit (before reading)."""
-    estimate = copies * float(np.prod(node.shape, dtype=float)) * node.dtype.itemsize
-    try:
-        limits.check(f"reading its declared shape {tuple(node.shape)}", estimate)
-    except limits.ResourceError as error:
-        raise DatasetError(file, f"/{name}", str(error)) from None
-
-
-def _read_float(file: Path, handle: h5py.File, name: str, shape: tuple) -> np.ndarray:
-    node = _dataset(file, handle, name)
-    if node.dtype not in (np.float32, np.float64):
-        raise DatasetError(file, f"/{name}", f"expected float32 or float64, got {node.dtype}")
-    _check_shape(file, name, node.shape, shape)
-    _check_size(file, name, node)
-    values = node[()]
-    if not np.all(np.isfinite(values)):
-        bad = np.argwhere(~np.isfinite(values))[0]
-        raise DatasetError(file, f"/{name}", f"non-finite value at index {tuple(bad.tolist())}")
-    return values
-
-
-def _check_coordinates(file: Path, name: str, values: np.ndarray) -> None:
-    """Refuse coordinates no focal plane has (they would also overflow float32 arithmetic)."""
-    far = np.abs(values) > MAX_COORDINATE_MM
-    if np.any(far):
-        where = tuple(np.argwhere(far)[0].tolist())
-        raise DatasetError(
-            file,
-            f"/{name}",
-            f"coordinate {float(values[where]):g} mm at index {where} cannot lie on a focal "
-            f"plane (|x|, |y| at most {MAX_COORDINATE_MM:g} mm)",
-        )
-
-
-def _raw_values(node: h5py.Dataset) -> np.ndarray:
-    """The stored integers themselves: an enum (HDF5's bool included) is read as its base
-    integer type without conversion, so a byte 2 in a bool dataset stays 2."""
-    file_type = node.id.get_type()
-    if file_type.get_class() != h5py.h5t.ENUM:
-        return node[()]
-    values = np.empty(node.shape, file_type.get_super().dtype)
-    if values.size:
-        node.id.read(h5py.h5s.ALL, h5py.h5s.ALL, values, mtype=file_type)
-    return values
-
-
-def _check_shape(file: Path, name: str, actual: tuple, expected: tuple) -> None:
-    """``expected`` holds ints or None (any size); refuse any disagreement."""
-    ok = len(actual) == len(expected) and all(
-        e is None or a == e for a, e in zip(actual, expected, strict=True)
-    )
-    if not ok:
-        wanted = "(" + ", ".join("*" if e is None else str(e) for e in expected) + ")"
-        raise DatasetError(file, f"/{name}", f"shape {tuple(actual)} disagrees with {wanted}")
-
-
-def _read_integer(
-    file: Path, handle: h5py.File, name: str, shape: tuple, allowed: set[int], what: str
-) -> np.ndarray | None:
-    if name not in handle:
-        return None
-    node = _dataset(file, handle, name)
-    if not (node.dtype == np.bool_ or np.issubdtype(node.dtype, np.integer)):
-        raise DatasetError(file, f"/{name}", f"expected bool or integer values, got {node.dtype}")
-    _check_shape(file, name, node.shape, shape)
-    _check_size(file, name, node)
-    values = _raw_values(node)
-    bad = np.ones(values.shape, bool)  # a few comparisons: much cheaper than np.isin here
-    for value in allowed:
-        bad &= values != value
-    if np.any(bad):
-        where = tuple(np.argwhere(bad)[0].tolist())
-        raise DatasetError(
-            file, f"/{name}", f"value {int(values[where])} at index {where} is not {what}"
-        )
-    return values
-
-
 def read_swarm(path: str | Path, require_labels: bool = False) -> Swarm:
     """Read and validate a ``jaxknn.swarm/1`` file.
 
@@ -291,105 +125,29 @@ def read_swarm(path: str | Path, require_labels: bool = False) -> Swarm:
     """
     file = Path(path)
     with open_swarm_file(file) as handle:
-        return _guarded(file, lambda: _read_open(file, handle, require_labels))
-
-
-@contextlib.contextmanager
-def open_swarm_file(file: Path) -> Iterator[h5py.File]:
-    """The file opened read-only, once proved one self-contained file (see
-    :func:`check_self_contained`)."""
-    if not file.exists():
-        raise DatasetError(file, "/", "no such file")
-    if file.is_dir():
-        raise DatasetError(file, "/", "a directory, not an HDF5 file")
-    try:
-        handle = h5py.File(file, "r")
-    except OSError:
-        raise DatasetError(file, "/", "not an HDF5 file (or unreadable)") from None
-    with handle:
-        _guarded(file, lambda: check_self_contained(file, handle))
-        yield handle
-
-
-def _guarded(file: Path, read: Callable[[], Any]) -> Any:
-    """Run ``read``; what HDF5 or NumPy raise on a damaged or hostile file becomes a
-    :class:`DatasetError` naming the file (one line)."""
-    try:
-        return read()
-    except DatasetError:
-        raise
-    except (OSError, RuntimeError, KeyError, TypeError, ValueError, MemoryError) as error:
-        raise DatasetError(file, "/", f"cannot be read ({_one_line(error)})") from None
-
-
-def check_self_contained(file: Path, handle: h5py.File) -> None:
-    """A ``jaxknn.swarm/1`` file is one self-contained file: refuse external links, virtual
-    datasets, external raw storage, and soft links that dangle or loop (soft links that
-    resolve inside the file are fine)."""
-    names: list[str] = []
-
-    def collect(name: str) -> None:
-        names.append(name)
-        if len(names) > MAX_LINKS:
-            raise DatasetError(file, "/", f"more than {MAX_LINKS} links: not a swarm file")
-
-    handle.visit_links(collect)
-    for name in names:
-        _check_link(file, handle, name)
-
-
-def _check_link(file: Path, handle: h5py.File, name: str) -> None:
-    where = f"/{name}"
-    link = handle.get(name, getlink=True)
-    if isinstance(link, h5py.ExternalLink):
-        raise DatasetError(
-            file,
-            where,
-            f"an external link to {link.filename}:{link.path} (the format is one "
-            "self-contained file)",
-        )
-    if not isinstance(link, (h5py.SoftLink, h5py.HardLink)):
-        raise DatasetError(file, where, f"a link of an unknown kind ({type(link).__name__})")
-    try:
-        node = handle[name]
-    except (KeyError, RuntimeError, OSError, ValueError):
-        target = link.path if isinstance(link, h5py.SoftLink) else name
-        raise DatasetError(
-            file, where, f"a link to {target} that does not resolve (dangling or a loop)"
-        ) from None
-    if isinstance(node, h5py.Dataset):
-        if node.is_virtual:
-            raise DatasetError(
-                file, where, "a virtual dataset (the format is one self-contained file)"
-            )
-        if node.external:
-            raise DatasetError(
-                file,
-                where,
-                "raw data stored in external files (the format is one self-contained file)",
-            )
+        return guarded(file, lambda: _read_open(file, handle, require_labels))
 
 
 def _read_open(file: Path, handle: h5py.File, require_labels: bool) -> Swarm:
     for name in REQUIRED_ATTRIBUTES:
         if name not in handle.attrs:
             raise DatasetError(file, f"/@{name}", "required attribute is missing")
-    schema = _attribute_text(file, handle.attrs, "schema")
+    schema = attribute_text(file, handle.attrs, "schema")
     if schema != SCHEMA:
         raise DatasetError(file, "/@schema", f"expected {SCHEMA!r}, got {schema!r}")
     pitch, alpha_arm, beta_arm = (
-        _attribute_number(file, handle.attrs, name) for name in REQUIRED_ATTRIBUTES[1:]
+        attribute_number(file, handle.attrs, name) for name in REQUIRED_ATTRIBUTES[1:]
     )
-    centers = _read_float(file, handle, "layout/centers", (None, 2))
-    _check_coordinates(file, "layout/centers", centers)
+    centers = read_float(file, handle, "layout/centers", (None, 2))
+    check_coordinates(file, "layout/centers", centers)
     n = centers.shape[0]
     if n == 0:
         raise DatasetError(file, "/layout/centers", "the layout has no robots (n = 0)")
-    targets_node = _dataset(file, handle, "targets")
-    _check_shape(file, "targets", targets_node.shape, (None, n, 2))
-    _check_size(file, "targets", targets_node, copies=4)
-    targets = _read_float(file, handle, "targets", (None, n, 2))
-    _check_coordinates(file, "targets", targets)
+    targets_node = dataset_node(file, handle, "targets")
+    check_shape(file, "targets", targets_node.shape, (None, n, 2))
+    check_size(file, "targets", targets_node, copies=4)
+    targets = read_float(file, handle, "targets", (None, n, 2))
+    check_coordinates(file, "targets", targets)
     n_configs = targets.shape[0]
     if n_configs == 0:
         raise DatasetError(file, "/targets", "the file has no configurations (N = 0)")
@@ -397,18 +155,18 @@ def _read_open(file: Path, handle: h5py.File, require_labels: bool) -> Swarm:
     if duplicate is not None:
         raise DatasetError(file, "/layout/centers", f"two robots share the centre {duplicate}")
     shape = (n_configs, n)
-    converged = _read_integer(file, handle, "converged", shape, {0, 1}, "0 or 1")
+    converged = read_integer(file, handle, "converged", shape, {0, 1}, "0 or 1")
     if require_labels and converged is None:
         raise DatasetError(file, "/converged", "required dataset is missing (not a plan here)")
     generator = None
     if "generator" in handle.attrs:
-        generator = _attribute_text(file, handle.attrs, "generator")
+        generator = attribute_text(file, handle.attrs, "generator")
     elif converged is not None:
         raise DatasetError(file, "/@generator", "required attribute is missing with converged")
-    parity = _read_integer(file, handle, "parity", shape, {1, -1}, "+1 or -1")
-    priority = _read_integer(file, handle, "priority", shape, {1, 2, 3, 4}, "in 1..4")
-    assigned = _read_integer(file, handle, "assigned", shape, {0, 1}, "true or false")
-    seed = _seed(file, handle.attrs)
+    parity = read_integer(file, handle, "parity", shape, {1, -1}, "+1 or -1")
+    priority = read_integer(file, handle, "priority", shape, {1, 2, 3, 4}, "in 1..4")
+    assigned = read_integer(file, handle, "assigned", shape, {0, 1}, "true or false")
+    seed = read_seed(file, handle.attrs)
     swarm = Swarm(
         targets=targets,
         centers=centers,
@@ -453,7 +211,7 @@ def read_meta(
     reads only some configurations."""
     file = Path(path)
     with open_swarm_file(file) as handle:
-        return _guarded(file, lambda: _read_meta_open(file, handle, name, shape, rows))
+        return guarded(file, lambda: _read_meta_open(file, handle, name, shape, rows))
 
 
 def read_final_angles(path: str | Path, swarm: Swarm, config: int) -> np.ndarray:
@@ -481,7 +239,7 @@ def _read_meta_open(file, handle, name: str, shape: tuple, rows) -> np.ndarray |
     )
     if not (real and expected) or 0 in node.shape:
         return None
-    _check_size(file, name, node)
+    check_size(file, name, node)
     return node[()] if rows is None else node[rows]
 
 

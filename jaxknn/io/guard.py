@@ -151,9 +151,9 @@ def check_outputs(args: argparse.Namespace, default_data: Callable[[], Path]) ->
         if flag in DIRECTORY_OUTPUT_ATTRIBUTES:
             _check_directory_output(flag, path, inputs)
         else:
-            _check_existing(args, flag, path)
             own = args.command == "simulate" and flag == "output"
             _check_file_output(flag, path, own_partial=own)
+            _check_existing(args, flag, path)
     for (flag_a, a), (flag_b, b) in _pairs(outputs):
         if any(_same(x, y) for x in _written(a) for y in _written(b)):
             raise PathError(f"{b}: --{flag_b} and --{flag_a} {a} would write the same file")

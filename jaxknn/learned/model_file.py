@@ -29,14 +29,14 @@ from typing import Any, NamedTuple
 import h5py
 import numpy as np
 
-from jaxknn.io.dataset import (
-    GEOMETRY,
+from jaxknn.io.checked import (
     DatasetError,
-    _attribute_number,
-    _attribute_text,
-    _guarded,
+    attribute_number,
+    attribute_text,
+    guarded,
     open_swarm_file,
 )
+from jaxknn.io.dataset import GEOMETRY
 from jaxknn.io.hdf5_output import atomic_hdf5
 from jaxknn.learned.features import EDGE_FEATURES, FEATURE_VERSION, NODE_FEATURES
 from jaxknn.learned.model import ModelSpec, parameter_shapes
@@ -105,7 +105,7 @@ def read_model(path: str | Path) -> ModelFile:
     """Read and validate a model file; anything else is a one-line :class:`DatasetError`."""
     file = Path(path)
     with open_swarm_file(file) as handle:
-        return _guarded(file, lambda: _read_open(file, handle))
+        return guarded(file, lambda: _read_open(file, handle))
 
 
 def _number(file: Path, attrs, name: str) -> float:
@@ -140,7 +140,7 @@ def _array(file: Path, handle: h5py.File, name: str) -> np.ndarray:
 def _read_spec(file: Path, handle: h5py.File) -> ModelSpec:
     """Schema, feature version and names, and the model's shape, each checked."""
     attrs = handle.attrs
-    schema = _attribute_text(file, attrs, "schema") if "schema" in attrs else ""
+    schema = attribute_text(file, attrs, "schema") if "schema" in attrs else ""
     if schema != MODEL_SCHEMA:
         raise DatasetError(file, "/", f"schema {schema!r} is not {MODEL_SCHEMA!r}")
     version = _integer(file, attrs, "feature_version")
@@ -179,9 +179,9 @@ def _read_open(file: Path, handle: h5py.File) -> ModelFile:
     if centers.ndim != 2 or centers.shape[1] != 2 or not np.all(np.isfinite(centers)):
         raise DatasetError(file, "/layout/centers", "must be finite (n, 2) centres")
     attrs = handle.attrs
-    record = json.loads(_attribute_text(file, attrs, "record")) if "record" in attrs else {}
+    record = json.loads(attribute_text(file, attrs, "record")) if "record" in attrs else {}
     record["training_rate"] = _number(file, attrs, "training_rate")
-    geometry = {name: _attribute_number(file, attrs, name) for name in GEOMETRY}
+    geometry = {name: attribute_number(file, attrs, name) for name in GEOMETRY}
     provenance = {
         key: (_text(value) if isinstance(value, (bytes, str)) else np.asarray(value).tolist())
         for key, value in attrs.items()
