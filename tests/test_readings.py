@@ -296,17 +296,28 @@ def test_reading_16_the_sequential_order_does_not_clamp_the_joints():
     # a lone left-armed robot whose target has b* = 2.9 rad, beyond the 150 deg (2.618 rad)
     # stop: the synchronous order stops at the stop (0.28 rad short: not converged), the
     # sequential order integrates through it, as the original
+    # (the engines themselves: simulate_batch refuses such a target, as the original's
+    # set_target does, see the last assertion)
+    from jaxknn.simulator.batch import _dispatch
+
     targets = np.asarray(kin.forward(jnp.zeros(2), 0.5, 2.9, L1, L2))[None, None]
     parity = np.array([[-1]])
-    sync = simulate_batch(targets, LONE, L1, L2, parity=parity, order="synchronous")
-    seq = simulate_batch(targets, LONE, L1, L2, parity=parity, order="sequential")
+    arrays = (targets, LONE, L1, L2, None, parity, None)
+    options = dict(n_steps=208, symmetric_dead_band=False, anti_stall="original",
+                   precision=None, engine="auto")  # fmt: skip
+    sync = _dispatch(arrays, True, order="synchronous", **options)
+    seq = _dispatch(arrays, True, order="sequential", **options)
     assert float(sync.final_angles[0, 0, 1]) == F32(math.radians(150.0))
     assert not bool(sync.converged[0, 0])
     assert bool(seq.converged[0, 0]) and float(seq.final_angles[0, 0, 1]) > math.radians(150.0)
+    refused = simulate_batch(targets, LONE, L1, L2, parity=parity, order="sequential")
+    assert not bool(refused.converged[0, 0])
+    assert np.asarray(refused.final_angles).tolist() == [[[0.0, 0.0]]]
 
 
 def test_reading_17_the_sequential_chain_release_follows_one_branch_deep():
     from jaxknn.simulator import sequential as seq
+    from jaxknn.simulator import visit
 
     # four robots, all neighbours of each other; 0 yields to 1, 1 yields to 2, and 2 was
     # just released: the chain from 2 frees 1, then 0
@@ -314,11 +325,11 @@ def test_reading_17_the_sequential_chain_release_follows_one_branch_deep():
     others = np.array([[j for j in range(n) if j != i] for i in range(n)])
     nbr, real = seq.flag_slots(others, np.ones(others.shape, bool))
     yield_to = jnp.asarray([1, 2, -1, -1, -1], jnp.int32)[:, None]
-    flags = seq.Flags(
+    flags = visit.Flags(
         attracted=yield_to < 0, yield_to=yield_to, mem_pr=jnp.where(yield_to >= 0, 2.0, 0.0),
         moving=jnp.ones((n + 1, 1), bool), pair=jnp.zeros((n + 1, 1), jnp.int32),
         pseudo=jnp.ones((n + 1, 1)), rt_x=jnp.zeros((n + 1, 1)), rt_y=jnp.zeros((n + 1, 1)),
     )  # fmt: skip
-    out = seq._chain(flags, jnp.asarray([2], jnp.int32), jnp.asarray(nbr), jnp.asarray(real))
+    out = visit._chain(flags, jnp.asarray([2], jnp.int32), jnp.asarray(nbr), jnp.asarray(real))
     assert col(out.attracted) == [True] * 5 and col(out.yield_to) == [-1] * 5
     assert col(out.mem_pr) == [0.0] * 5

@@ -10,6 +10,7 @@ from jaxknn.io import dataset
 from jaxknn.layout import hex_lattice
 from jaxknn.simulator import controller as sim
 from jaxknn.simulator import sequential as seq
+from jaxknn.simulator import visit
 
 REFERENCE = Path(__file__).parent / "data" / "reference"
 
@@ -55,11 +56,11 @@ def _flags(**values):
     base = dict(attracted=True, yield_to=-1, mem_pr=0.0, moving=True, pair=0, pseudo=1.0,
                 rt_x=0.0, rt_y=0.0)  # fmt: skip
     base.update(values)
-    return seq.Flags(*(jnp.asarray([v]) for v in base.values()))
+    return visit.Flags(*(jnp.asarray([v]) for v in base.values()))
 
 
 # one neighbour slot: the deadlock test says deadlock, not apart, not touching, in the zone
-GEOMETRY = seq.SlotGeometry(
+GEOMETRY = visit.SlotGeometry(
     dead=jnp.ones((1, 1), bool), apart=jnp.zeros((1, 1), bool),
     touching=jnp.zeros((1, 1), bool), zone2=jnp.ones((1, 1)), d=None,
 )  # fmt: skip
@@ -67,7 +68,7 @@ GEOMETRY = seq.SlotGeometry(
 
 def _visit(ops_i, ops_j):
     one = jnp.ones((1, 1))
-    return seq.Visit(
+    return visit.Visit(
         i=jnp.asarray(0), nbr=jnp.asarray([1]), real=jnp.asarray([True]), slots=jnp.asarray([1]),
         coef_n=one,
         inter=one > 0,
@@ -87,7 +88,7 @@ def test_status_change_matches_the_originals_sixteen_cases():
         me = _flags(attracted=bool(aA), mem_pr=pr_i, pair=2 * sa, pseudo=float(ps_i),
                     yield_to=-1 if aA else 5)  # fmt: skip
         you = _flags(attracted=bool(nA), mem_pr=pr_j, pair=3 * sn, pseudo=float(ps_j))
-        got, flag, leave, called = seq._status_change(me, you, _visit(ops_i, ops_j), GEOMETRY, 0)
+        got, flag, leave, called = visit._status_change(me, you, _visit(ops_i, ops_j), GEOMETRY, 0)
         want = _literal_status_change(aA, nA, sa, sn, ops_i, ops_j, pr_i, pr_j, ps_i, ps_j)
         changed, sets_off, remembered, leaves = want
         assert bool(called[0])
@@ -101,18 +102,18 @@ def test_status_change_matches_the_originals_sixteen_cases():
 
 def test_arrived_neighbour_that_is_attracted_does_not_count():
     me, you = _flags(), _flags(moving=False)
-    got, flag, _, called = seq._status_change(me, you, _visit(1.0, 4.0), GEOMETRY, 0)
+    got, flag, _, called = visit._status_change(me, you, _visit(1.0, 4.0), GEOMETRY, 0)
     assert bool(called[0]) and bool(flag[0]) and bool(got.attracted[0])
 
 
 def test_release_partner_takes_the_first_neighbour_in_a_pair():
     """The original resets the first neighbour with a pair set, not necessarily the partner."""
-    block = seq.Flags(*(jnp.asarray(x) for x in (
+    block = visit.Flags(*(jnp.asarray(x) for x in (
         [[True]] * 3, [[-1]] * 3, [[0.0]] * 3, [[True]] * 3, [[0], [7], [9]], [[1.0], [1.0], [2.0]],
         [[0.0]] * 3, [[0.0]] * 3)))  # fmt: skip
     v = _visit(1.0, 1.0)._replace(real=jnp.asarray([True, True, True]),
                                   ops_n=jnp.asarray([[1.0], [1.0], [1.0]]))  # fmt: skip
-    out = seq._release_partner(block, v, jnp.asarray([True]), jnp.asarray([False]))
+    out = visit._release_partner(block, v, jnp.asarray([True]), jnp.asarray([False]))
     assert np.asarray(out.pair)[:, 0].tolist() == [0, 0, 9]
     assert np.asarray(out.pseudo)[:, 0].tolist() == [1.0, 1.0, 2.0]
 
@@ -135,19 +136,19 @@ def test_new_deadlock_the_robot_farther_from_its_target_wins():
     is pushed from j's target."""
     v = _visit(1.0, 1.0)._replace(to_target_n=jnp.asarray([[5.0]]), tx_n=jnp.asarray([[3.0]]),
                                   ty_n=jnp.asarray([[4.0]]))  # fmt: skip
-    me, you = seq._new_deadlock(_flags(), _flags(), v, GEOMETRY, 0, jnp.asarray(11))
+    me, you = visit._new_deadlock(_flags(), _flags(), v, GEOMETRY, 0, jnp.asarray(11))
     assert int(me.pair[0]) == int(you.pair[0]) == 1
     assert float(me.pseudo[0]) == 1.0 and float(you.pseudo[0]) == 2.0
     assert (float(me.rt_x[0]), float(me.rt_y[0])) == (3.0, 4.0)
     # not before step 11, not when i has arrived, not with another priority
     for t, mine, ops_j in ((10, _flags(), 1.0), (11, _flags(moving=False), 1.0),
                            (11, _flags(), 2.0)):  # fmt: skip
-        me, you = seq._new_deadlock(mine, _flags(), v._replace(ops_n=jnp.asarray([[ops_j]])),
+        me, you = visit._new_deadlock(mine, _flags(), v._replace(ops_n=jnp.asarray([[ops_j]])),
                                     GEOMETRY, 0, jnp.asarray(t))  # fmt: skip
         assert int(me.pair[0]) == int(you.pair[0]) == 0
     # nor when the original's test does not say deadlock
     no = GEOMETRY._replace(dead=jnp.zeros((1, 1), bool))
-    me, you = seq._new_deadlock(_flags(), _flags(), v, no, 0, jnp.asarray(11))
+    me, you = visit._new_deadlock(_flags(), _flags(), v, no, 0, jnp.asarray(11))
     assert int(me.pair[0]) == int(you.pair[0]) == 0
 
 
@@ -158,10 +159,10 @@ def test_deadlock_ends_from_the_winners_side_and_frees_its_yielder():
     me = _flags(pair=1, pseudo=2.0, rt_x=7.0)
     you = _flags(pair=1, attracted=False, yield_to=0, mem_pr=2.0, rt_x=3.0)
     v, g = _visit(1.0, 1.0), GEOMETRY._replace(dead=jnp.zeros((1, 1), bool))
-    me, you = seq._end_deadlock(me, you, v, g, 0)
+    me, you = visit._end_deadlock(me, you, v, g, 0)
     assert int(me.pair[0]) == int(you.pair[0]) == 0 and float(me.pseudo[0]) == 1.0
     assert bool(you.attracted[0]) and int(you.yield_to[0]) == 0 and float(you.mem_pr[0]) == 2.0
     assert float(me.rt_x[0]) == float(you.rt_x[0]) == 0.0
     # the loser's side does not end it
-    me, you = seq._end_deadlock(_flags(pair=1), _flags(pair=1, pseudo=2.0), v, g, 0)
+    me, you = visit._end_deadlock(_flags(pair=1), _flags(pair=1, pseudo=2.0), v, g, 0)
     assert int(me.pair[0]) == int(you.pair[0]) == 1
