@@ -295,7 +295,7 @@ def test_sweep_grid_counts_equal_the_xla_grid(dtype, size, groups, lowest):
     threshold_bins, segment_sum) integer for integer, on random counts with ties at every q;
     codes of few robots are counted by bins, of many (here about 105 each) by reductions
     (kLongBlock 48); code -1, not counted, in the small case."""
-    from jaxknn.experiments.sweep import Grid, RobotCounts, _grid_bins, _histogram
+    from jaxknn.experiments.sweep.counts import Grid, RobotCounts, _grid_bins, _histogram
 
     if not native.available():
         pytest.skip("no C++ compiler")

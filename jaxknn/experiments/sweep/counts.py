@@ -1,0 +1,383 @@
+"""The histogram program: per job, the TP and FP counts of every grid point of both parts
+(total and partial neighbourhoods), accumulated over the jobs in fixed-size chunks."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from functools import partial
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from jaxknn import native
+from jaxknn.experiments.checks import (
+    GridTooLarge,
+)
+from jaxknn.experiments.cv import Splits
+from jaxknn.experiments.knn import DEFAULT_SEARCH, SearchOptions
+from jaxknn.experiments.sweep.ranges import Grid
+from jaxknn.parallel import JOBS, device_count, job_mesh, over_jobs, replicate, round_to_devices
+from jaxknn.predict import robot_probability, robot_view, training_weights
+from jaxknn.search import History, NeighbourArrays, over_configurations, search
+
+
+class Groups(NamedTuple):
+    """Robots split by neighbourhood status, each part by neighbour count."""
+
+    total_robots: np.ndarray  # indices of robots in total neighbourhoods
+    total_onehot: np.ndarray  # (n_total, G_total) float
+    partial_robots: np.ndarray
+    partial_onehot: np.ndarray  # (n_partial, G_partial)
+    total_counts: list[int]  # neighbour count of each total group
+    partial_counts: list[int]
+
+
+def make_groups(neighbour_count: np.ndarray, total: np.ndarray) -> Groups:
+    def part(robots: np.ndarray) -> tuple[np.ndarray, list[int]]:
+        counts = sorted(int(c) for c in np.unique(neighbour_count[robots]))
+        onehot = (neighbour_count[robots][:, None] == np.array(counts)[None, :]).astype(np.float32)
+        return onehot.reshape(len(robots), len(counts)), counts
+
+    total_robots, partial_robots = np.flatnonzero(total), np.flatnonzero(~total)
+    total_onehot, total_counts = part(total_robots)
+    partial_onehot, partial_counts = part(partial_robots)
+    return Groups(
+        total_robots, total_onehot, partial_robots, partial_onehot, total_counts, partial_counts
+    )
+
+
+class SweepCounts(NamedTuple):
+    """Per iteration: TP and FP over the two separated grids, and each group's P and N.
+
+    tp_total, fp_total: (I, K, A, Q, G_total); tp_partial, fp_partial: (I, K, B, Q, G_partial);
+    positives_*, negatives_*: (I, G_*) counted robots that did / did not converge.
+    """
+
+    tp_total: np.ndarray
+    fp_total: np.ndarray
+    tp_partial: np.ndarray
+    fp_partial: np.ndarray
+    positives_total: np.ndarray
+    negatives_total: np.ndarray
+    positives_partial: np.ndarray
+    negatives_partial: np.ndarray
+
+
+def threshold_bins(gamma: jax.Array, q: jax.Array, uniform: bool) -> jax.Array:
+    """b = #{i : q_i < Gamma} for a sorted q grid, so y(q_i) = 1[Gamma > q_i] = 1[b > i].
+
+    On a (near-)uniform grid b is estimated arithmetically and corrected against the actual
+    q values (exact as long as the estimate is within one bin); otherwise all q are compared.
+    """
+    if not uniform:
+        return jnp.sum(gamma[..., None] > q, axis=-1, dtype=jnp.int32)
+    n_q = q.shape[0]
+    estimate = jnp.ceil((gamma - q[0]) / (q[1] - q[0]))
+    bins = jnp.clip(estimate, 0, n_q).astype(jnp.int32)
+    below = q[jnp.clip(bins - 1, 0, n_q - 1)]
+    at = q[jnp.clip(bins, 0, n_q - 1)]
+    return bins - ((bins > 0) & ~(below < gamma)) + ((bins < n_q) & (at < gamma))
+
+
+def is_uniform(q: np.ndarray) -> bool:
+    """Whether the q grid is close enough to uniform for the arithmetic bin estimate."""
+    if len(q) < 2:
+        return False
+    step = q[1] - q[0]
+    regular = q[0] + step * np.arange(len(q))
+    return bool(step > 0 and np.max(np.abs(q - regular)) < 0.25 * step)
+
+
+def _histogram(bins, code, real, n_correctors, n_groups, n_q):
+    """Counts of (k, corrector, group, class, bin) over a chunk's robots (one split).
+
+    bins (C, K, A, m); code (C, m): group * 2 + class (0 converged, 1 not), or -1 (not
+    counted); real (C,), false for padding jobs. Uncounted entries go to one dropped segment.
+    (The XLA path; on a CPU the kernel's :func:`jaxknn.native.sweep_grid` counts instead.)"""
+    n_k = bins.shape[1]
+    shape = (n_k, n_correctors, n_groups, 2, n_q + 1)
+    cells = n_k * n_correctors * n_groups * 2 * (n_q + 1)
+    k_index = jnp.arange(n_k)[None, :, None, None]
+    a_index = jnp.arange(n_correctors)[None, None, :, None]
+    segment = (k_index * n_correctors + a_index) * (n_groups * 2) + code[:, None, None, :]
+    segment = segment * (n_q + 1) + bins
+    dropped = (code[:, None, None, :] < 0) | ~real[:, None, None, None]
+    segment = jnp.where(dropped, cells, segment)
+    counts = jax.ops.segment_sum(
+        jnp.ones(segment.size, jnp.int32), segment.reshape(-1), num_segments=cells + 1
+    )
+    return counts[:cells].reshape(shape)
+
+
+class SweepShared(NamedTuple):
+    """What every job of a chunk reads: the history and neighbourhoods, every split's training
+    mask (I, N) and weights (I, n), the grid on the device, the robots of the two parts (total,
+    partial neighbourhoods) and the split of the chunk."""
+
+    history: History
+    neighbours: NeighbourArrays
+    train_masks: jax.Array
+    weights: jax.Array
+    grid: Grid
+    robots: tuple
+    split: jax.Array
+
+
+class SweepJobs(NamedTuple):
+    """A chunk of C jobs of one split: targets (C, n, 2), the class codes of the two parts
+    (each (C, m), see :func:`_class_codes`) and ``real`` (C,), false for padding jobs."""
+
+    targets: jax.Array
+    codes: tuple
+    real: jax.Array
+
+
+class SweepStatic(NamedTuple):
+    """The compile-time sizes and switches of the sweep's program."""
+
+    k_max: int
+    localised: bool
+    uniform: bool
+    group_counts: tuple
+    mesh: Any = None
+
+
+@partial(jax.jit, static_argnames=("static",), donate_argnames=("accumulator",))
+def _sweep_chunk(accumulator: tuple, shared: SweepShared, jobs: SweepJobs, static: SweepStatic):
+    """Add the histograms of a chunk of one split's jobs to ``accumulator[.][device, split]``:
+    the chunk's jobs are split over ``static.mesh`` and each device adds its share to its own
+    row (no collective per chunk; the rows are summed once, at the end)."""
+
+    def local(shared: SweepShared, per_device: tuple) -> tuple:
+        own, jobs = per_device  # own: this device's rows (1, I, ...) of each part
+        histograms = _chunk_histograms(shared, jobs, static)
+        return tuple(acc.at[0, shared.split].add(h) for acc, h in zip(own, histograms, strict=True))
+
+    return over_jobs(local, static.mesh)(shared, (accumulator, jobs))
+
+
+def _chunk_histograms(shared: SweepShared, jobs: SweepJobs, static: SweepStatic) -> tuple:
+    """Per part (total, partial): the (k, corrector, group, class, bin) histogram of a chunk."""
+    history, neighbours, grid = shared.history, shared.neighbours, shared.grid
+
+    def one(targets):
+        found = search(
+            targets,
+            shared.train_masks[shared.split],
+            history,
+            neighbours,
+            static.k_max,
+            static.localised,
+        )
+        return robot_view(found, neighbours)  # each (n, M, k_max)
+
+    hits, valid = over_configurations(one, jobs.targets)
+    weights = shared.weights[shared.split]
+    parts = zip(
+        shared.robots, (grid.alpha, grid.beta), jobs.codes, static.group_counts, strict=True
+    )
+    if native.available() and native.only_cpus():
+        w = jnp.broadcast_to(weights, (len(jobs.targets), weights.shape[0]))
+        return tuple(
+            native.sweep_grid(
+                hits,
+                valid,
+                w,
+                correctors,
+                grid.q,
+                grid.k,
+                robots,
+                neighbours.eta,
+                neighbours.mask,
+                code,
+                jobs.real,
+                groups * 2,
+            ).reshape(len(grid.k), len(correctors), groups, 2, len(grid.q) + 1)
+            for robots, correctors, code, groups in parts
+        )
+    counts = RobotCounts(hits, valid, weights, neighbours)
+    return tuple(
+        _histogram(
+            _grid_bins(counts, robots, correctors, grid, static.uniform),
+            code,
+            jobs.real,
+            len(correctors),
+            groups,
+            len(grid.q),
+        )
+        for robots, correctors, code, groups in parts
+    )
+
+
+class RobotCounts(NamedTuple):
+    """Robot-view cumulative counts of a chunk, (C, n, M, k_max) each, with what turns them
+    into Gamma: the split's weights (n,) and the neighbourhoods."""
+
+    hits: jax.Array
+    valid: jax.Array
+    weights: jax.Array
+    neighbours: NeighbourArrays
+
+
+def _grid_bins(counts: RobotCounts, robots, correctors, grid: Grid, uniform: bool) -> jax.Array:
+    """q bins (C, K, A, m) of one part of the robots at every (k, corrector) (XLA: any
+    platform)."""
+    neighbours = counts.neighbours
+    w, mask, eta = counts.weights[robots], neighbours.mask[robots], neighbours.eta[robots]
+
+    def per_job(hits, valid):
+        h, v = (
+            jnp.moveaxis(jnp.take(c[robots], grid.k - 1, axis=-1), -1, 0).astype(w.dtype)
+            for c in (hits, valid)
+        )  # (K, robots, M), converted once
+
+        def bins_at(corrector):  # one corrector at a time: (K, robots, M) stays in cache
+            gamma = robot_probability(h, v, w * corrector, mask, eta)
+            return threshold_bins(gamma, grid.q, uniform)
+
+        return jnp.moveaxis(jax.lax.map(bins_at, correctors), 0, 1)  # (K, A, robots)
+
+    return jax.vmap(per_job)(counts.hits, counts.valid)
+
+
+def _class_codes(truth, counted, robots, group_of_robot):
+    """group * 2 + (0 converged | 1 not), -1 where not counted; (J, m)."""
+    code = group_of_robot[None, :] * 2 + (~truth[:, robots]).astype(np.int32)
+    return np.where(counted[:, robots], code, -1).astype(np.int32)
+
+
+def _accumulator(grid: Grid, groups: Groups, iterations: int, mesh: Mesh | None) -> tuple:
+    """Zero histograms (D, I, K, C, G, 2, Q+1) of the two parts, a row on each of the mesh's D
+    devices; refused where their segment indices would overflow 32 bits."""
+    g_total, g_partial = groups.total_onehot.shape[1], groups.partial_onehot.shape[1]
+    n_k, n_q = len(grid.k), len(grid.q)
+    cells = iterations * n_k * max(len(grid.alpha), len(grid.beta)) * 2 * (n_q + 1)
+    if cells * max(g_total, g_partial) >= 2**31:
+        raise GridTooLarge(
+            f"the grid is too large for one pass ({cells} histogram cells per group, over 2^31): "
+            "split it, e.g. into ranges of q"
+        )
+    shapes = ((len(grid.alpha), g_total), (len(grid.beta), g_partial))
+    sharding = None if mesh is None else NamedSharding(mesh, PartitionSpec(JOBS))
+    return tuple(
+        jax.device_put(
+            np.zeros((device_count(mesh), iterations, n_k, c, g, 2, n_q + 1), np.int32), sharding
+        )
+        for c, g in shapes
+    )
+
+
+def sweep_counts(
+    history: History,
+    neighbours: NeighbourArrays,
+    groups: Groups,
+    data,
+    splits: Splits,
+    grid: Grid,
+    options: SearchOptions = DEFAULT_SEARCH,
+    on_chunk: Callable[[int, int], None] | None = None,
+) -> SweepCounts:
+    """Confusion counts of every grid point and iteration of the labelled configurations
+    ``data`` (``targets``, ``converged``, ``assigned``), one search per test configuration.
+
+    Per job, every robot's Gamma at every (k, corrector) is placed in its q bin
+    (:func:`threshold_bins`) and histogrammed by (iteration, k, corrector, group, class, bin);
+    TP(q_i) and FP(q_i) are then suffix sums over the bins above i.
+    """
+    dtype = history.x.dtype
+    test_rows = np.asarray(splits.test_rows)
+    iterations, test_size = test_rows.shape
+    flat_rows = test_rows.reshape(-1)
+    truth, counted = data.converged[flat_rows], data.assigned[flat_rows]
+    codes = tuple(
+        _class_codes(truth, counted, robots, onehot.argmax(axis=1))
+        for robots, onehot in _parts(groups)
+    )
+    mesh = job_mesh(options.devices)
+    accumulator = _accumulator(grid, groups, iterations, mesh)
+    weights = jax.vmap(lambda mask: training_weights(history, mask, dtype))(splits.train_mask)
+    device_grid = Grid(
+        jnp.asarray(grid.k, jnp.int32), *(jnp.asarray(values, dtype) for values in grid[1:4])
+    )
+    robots = tuple(jnp.asarray(robots, jnp.int32) for robots, _ in _parts(groups))
+    shared = replicate(
+        SweepShared(history, neighbours, splits.train_mask, weights, device_grid, robots, 0), mesh
+    )
+    static = SweepStatic(
+        int(np.max(grid.k)),
+        options.localised,
+        is_uniform(np.asarray(device_grid.q)),
+        tuple(onehot.shape[1] for _, onehot in _parts(groups)),
+        mesh,
+    )
+    chunk = round_to_devices(min(options.chunk, test_size), mesh)
+    done = 0
+    for split in range(iterations):  # chunks never straddle two splits
+        at_split = shared._replace(split=replicate(jnp.asarray(split, jnp.int32), mesh))
+        for start in range(0, test_size, chunk):
+            slot = np.arange(start, start + chunk)
+            take = split * test_size + np.minimum(slot, test_size - 1)
+            jobs = SweepJobs(  # device_put: no conversion program per array
+                jax.device_put(np.asarray(data.targets[flat_rows[take]], dtype)),
+                tuple(jax.device_put(c[take]) for c in codes),
+                jax.device_put(slot < test_size),
+            )
+            accumulator = _sweep_chunk(accumulator, at_split, jobs, static)
+            done += min(chunk, test_size - start)
+            if on_chunk is not None:
+                on_chunk(done, len(flat_rows))
+    return _counts_from_histograms(accumulator, groups, data, test_rows)
+
+
+def prepared_sweep_counts(prepared, groups: Groups, splits: Splits, grid: Grid, options, on_chunk):
+    """:func:`sweep_counts` on a prepared history (``experiments.knn.prepare``)."""
+    return sweep_counts(
+        prepared.history,
+        prepared.neighbours,
+        groups,
+        prepared.swarm,
+        splits,
+        grid,
+        options,
+        on_chunk,
+    )
+
+
+def _parts(groups: Groups) -> tuple:
+    """(robots, one-hot of their groups) of the total part, then of the partial part."""
+    return (
+        (groups.total_robots, groups.total_onehot),
+        (groups.partial_robots, groups.partial_onehot),
+    )
+
+
+def _counts_from_histograms(accumulator: tuple, groups: Groups, data, test_rows) -> SweepCounts:
+    """TP and FP as suffix sums of the histograms; each group's positives and negatives."""
+
+    def above(histogram: np.ndarray, cls: int) -> np.ndarray:
+        """(I, K, C, G, 2, Q+1) → (I, K, C, Q, G): counts with bin > i, for each q_i."""
+        per_bin = histogram[..., cls, :].astype(np.int64)
+        suffix = np.cumsum(per_bin[..., ::-1], axis=-1)[..., ::-1]  # sum over bins >= b
+        return np.moveaxis(suffix[..., 1:], -1, -2)
+
+    hist_total, hist_partial = (np.asarray(a).sum(axis=0) for a in accumulator)  # over devices
+    test_truth = data.converged[test_rows] & data.assigned[test_rows]  # (I, S, n)
+    negative = ~data.converged[test_rows] & data.assigned[test_rows]
+
+    def per_group(mask: np.ndarray, robots: np.ndarray, onehot: np.ndarray) -> np.ndarray:
+        return (mask[:, :, robots].sum(axis=1) @ onehot).astype(np.int64)
+
+    (total, total_onehot), (partial_, partial_onehot) = _parts(groups)
+    return SweepCounts(
+        tp_total=above(hist_total, 0),
+        fp_total=above(hist_total, 1),
+        tp_partial=above(hist_partial, 0),
+        fp_partial=above(hist_partial, 1),
+        positives_total=per_group(test_truth, total, total_onehot),
+        negatives_total=per_group(negative, total, total_onehot),
+        positives_partial=per_group(test_truth, partial_, partial_onehot),
+        negatives_partial=per_group(negative, partial_, partial_onehot),
+    )
