@@ -16,6 +16,7 @@ copies for every method). Methods, per plan:
 * ``random``: jaeger-like: a random robot that misses, a random legal move around it (swap,
   flip, handoff or cycle), kept when the full simulation of the exact plan says more targets
   are reached; as many full simulations as ``replan`` used for that plan;
+* ``model`` (with ``--model MODEL.h5``): the search with the learned model as its ranker;
 * ``kaiju``: kaiju-like: swaps between a robot that misses and a first-ring neighbour, kept
   when the number of final-pose collisions (tip and mid-arm points of two robots at their
   targets closer than 4 mm) falls, until no swap lowers it; no simulation in the loop.
@@ -153,18 +154,23 @@ def _arrays(pool, assignment):
     return targets, assignment.parity, held
 
 
-def run(n: int, plans: int, seed: int) -> dict:
+def run(n: int, plans: int, seed: int, model_path: Path | None = None) -> dict:
     plan = make_plans(n, plans, seed)
     rows = {m: [] for m in ("input", "replan", "greedy", "random", "kaiju")}
+    searches = [("replan", ReplanOptions(), None), ("greedy", ReplanOptions(ranker="none"), None)]
+    if model_path is not None:
+        from jaxknn.learned.model_file import read_model
+
+        rows["model"] = []
+        searches.append(("model", ReplanOptions(), read_model(model_path).trained))
     rng = np.random.default_rng(seed)
     for c in range(plans):
         one = plan.rows(slice(c, c + 1))
         rows["input"].append((*judge(plan, c, plan.targets[c], plan.parity[c],
                                      plan.assigned[c]), 0.0, 0))  # fmt: skip
-        for name, options in (("replan", ReplanOptions()),
-                              ("greedy", ReplanOptions(ranker="none"))):  # fmt: skip
+        for name, options, model in searches:
             started = time.perf_counter()
-            result = replan(one, options)
+            result = replan(one, options, model=model)
             seconds = time.perf_counter() - started
             new = result.plan
             sims = result.outcomes[0].simulations
@@ -314,6 +320,7 @@ def main() -> None:
     parser.add_argument("--plans", type=int, default=100)
     parser.add_argument("--seed", type=int, default=2026)
     parser.add_argument("--curve", action="store_true")
+    parser.add_argument("--model", type=Path, help="also rank by this model file (`model`)")
     parser.add_argument("--out", type=Path)
     parser.add_argument("--figure", type=Path)
     parser.add_argument("--results-md", type=Path, help="write the section into this file")
@@ -328,7 +335,10 @@ def main() -> None:
             write_section(_section(results, text, link), args.results_md, SECTION)
         print(text)
         return
-    found = (curve if args.curve else run)(args.swarm, args.plans, args.seed)
+    if args.curve:
+        found = curve(args.swarm, args.plans, args.seed)
+    else:
+        found = run(args.swarm, args.plans, args.seed, args.model)
     text = json.dumps(found, indent=1)
     if args.out is not None:
         args.out.write_text(text + "\n")
