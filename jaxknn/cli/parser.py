@@ -177,7 +177,7 @@ COMMANDS = {
         option("-o", "--output", required=True, type=Path, metavar="NEW.h5"),
         option("--model", type=Path, help="model file of `jaxknn train`: rank moves by it"),
         option("--budget", type=positive_finite, metavar="SECONDS",
-               help="search seconds per configuration (default: 0.015 per robot)"),
+               help="search seconds per configuration (default: 0.013 per robot)"),
         option("--moves", type=move_list, default=("swap", "flip", "handoff", "cycle"),
                help="move kinds, comma-separated: swap, flip, handoff, cycle, park"),
         option("--allow-park", action="store_true",

@@ -9,14 +9,16 @@ from dataclasses import dataclass
 from jaxknn.replan.moves import DEFAULT_KINDS, MOVE_KINDS, MoveKind
 from jaxknn.replan.search import RANKERS, Ranker
 
-SECONDS_PER_ROBOT = 0.015  # the default budget per configuration, per robot
+SECONDS_PER_ROBOT = 0.013  # the default budget per configuration, per robot
 
 
 @dataclass(frozen=True)
 class ReplanOptions:
     """How to re-plan.
 
-    ``budget_s``: search seconds per configuration (None: ``SECONDS_PER_ROBOT`` per robot).
+    ``budget_s``: search seconds per configuration (None: ``SECONDS_PER_ROBOT`` per robot),
+    counted as work (``search.WORK_PER_SECOND``), so that a search is the same from its seed
+    on any machine.
     ``moves``: the move kinds (``moves.MOVE_KINDS``); ``allow_park`` adds ``park``.
     ``robust_mm`` > 0 (default 10 um): search on the exact plan and ``draws`` copies jittered
     by that much per axis (normal); 0: on the exact plan alone.

@@ -38,6 +38,7 @@ class ConfigOutcome(NamedTuple):
     seconds: float
     hits_before: np.ndarray  # (n,) bool: the robots that reach their targets, exact plan
     hits_after: np.ndarray
+    stopped: str  # why the search stopped (``search.Searched.stopped``)
 
 
 @dataclass(frozen=True)
@@ -87,7 +88,7 @@ def _outcome(plan: Swarm, c: int, layout: PlanLayout, options: ReplanOptions, mo
     outcome = ConfigOutcome(targets, found.before[0], found.after[0], robust[0], robust[1],
                             found.moves, found.simulations, found.local_simulations,
                             found.rounds, time.perf_counter() - started,
-                            found.hits_before[0], found.hits_after[0])  # fmt: skip
+                            found.hits_before[0], found.hits_after[0], found.stopped)  # fmt: skip
     return found.plan, outcome
 
 

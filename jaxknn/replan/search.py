@@ -39,6 +39,15 @@ from jaxknn.replan.state import Assignment, Pool, better, reached, score
 Ranker = Literal["local", "model", "none"]
 RANKERS: tuple[Ranker, ...] = get_args(Ranker)
 RETRIES = 3
+# The budget is counted in work, not read off a clock, so that a search is the same from its
+# seed on any machine under any load: robot-configurations simulated (a patch of m robots for
+# B plans is B m), at WORK_PER_SECOND per second of budget (about what 2 cores simulate; the
+# measured seconds are in bench/RESULTS.md). A forward pass of the learned model counts
+# MODEL_COST of a simulation per robot. A machine much slower than that stops at WALL_FACTOR
+# times the budget, by the clock (``stopped`` says so).
+WORK_PER_SECOND = 17_500
+MODEL_COST = 0.05
+WALL_FACTOR = 3.0
 LOCAL_COPIES = 1  # the local ranker simulates the exact copy only
 ZERO = np.zeros(4, np.int64)
 
@@ -55,6 +64,7 @@ class Searched(NamedTuple):
     simulations: int  # simulations of the whole plan (one per copy)
     local_simulations: int  # simulations of a patch (one per copy)
     rounds: int
+    stopped: str  # "exhausted" (no move left), "budget" (work), "clock" (WALL_FACTOR) or "rounds"
 
 
 class _Ranked(NamedTuple):
@@ -65,12 +75,11 @@ class _Ranked(NamedTuple):
 class _Search:
     """The bookkeeping of one configuration's search: caches, refusals and counters."""
 
-    def __init__(
-        self, layout: PlanLayout, pool: Pool, kinds, ranker: Ranker, deadline: float, model
-    ):
+    def __init__(self, layout: PlanLayout, pool: Pool, kinds, ranker: Ranker, budget_s, model):
         self.layout, self.pool, self.kinds, self.ranker = layout, pool, tuple(kinds), ranker
         self.model, self.reach = model, Reach(layout, pool)
-        self.deadline = deadline
+        self.work, self.budget = 0.0, budget_s * WORK_PER_SECOND
+        self.deadline = time.perf_counter() + WALL_FACTOR * budget_s
         self.everyone = np.arange(layout.n)
         self.local_cache: dict[tuple, list[_Ranked]] = {}
         self.refused: set[tuple] = set()
@@ -79,6 +88,7 @@ class _Search:
     def judge(self, plans: list[Assignment]) -> np.ndarray:
         """Hits ``(len(plans), C, n)`` of whole plans."""
         self.full += len(plans) * len(self.pool.offsets)
+        self.work += len(plans) * len(self.pool.offsets) * self.layout.n
         return reached(self.layout, self.pool, plans, self.everyone)
 
     def total(self, plan: Assignment, hits: np.ndarray) -> np.ndarray:
@@ -92,8 +102,11 @@ class _Search:
     def refuse(self, plan: Assignment, moves: list[Move]) -> None:
         self.refused.update(self.signature(plan, m) for m in moves)
 
-    def expired(self) -> bool:
-        return time.perf_counter() > self.deadline
+    def expired(self) -> str | None:
+        """Why the search must stop now ("budget", "clock"), or None."""
+        if self.work >= self.budget:
+            return "budget"
+        return "clock" if time.perf_counter() > self.deadline else None
 
     def ranked(self, plan: Assignment, hits: np.ndarray, parks: bool) -> list[Move]:
         """The moves around the robots that miss, not refused, in the ranker's order: a robot's
@@ -141,6 +154,7 @@ class _Search:
         exact = self.pool._replace(offsets=self.pool.offsets[:LOCAL_COPIES])
         hits = reached(self.layout, exact, plans, robots) & counted
         self.local += len(plans) * len(exact.offsets)
+        self.work += len(plans) * len(exact.offsets) * len(robots)
         scores = np.stack(
             [score(exact, p, h, robots).sum(0) for p, h in zip(plans, hits, strict=True)]
         )
@@ -150,6 +164,7 @@ class _Search:
         """Expected-count gains ``(len(moves), 1)`` near ``i`` by the learned model."""
         region = self.layout.region[i]
         gamma = self.model(self.pool, [plan] + [apply(plan, [m]) for m in moves])[:, region]
+        self.work += MODEL_COST * (1 + len(moves)) * self.layout.n
         expected = gamma.sum(-1)
         return (expected[1:] - expected[0])[:, None]
 
@@ -241,17 +256,22 @@ def search(
     max_rounds: int = 10_000,
     on_round: Callable[[int, np.ndarray], None] | None = None,
 ) -> Searched:
-    """Search one configuration from ``start`` for at most ``budget_s`` seconds (or
-    ``max_rounds`` rounds); ``model``: the ``ranking.model_ranker`` of ``ranker="model"``."""
+    """Search one configuration from ``start`` with a budget of ``budget_s`` seconds of work
+    (:data:`WORK_PER_SECOND`) or ``max_rounds`` rounds; ``model``: the
+    ``ranking.model_ranker`` of ``ranker="model"``."""
     if ranker == "model" and model is None:
         raise ValueError("ranker='model' needs a model")
-    s = _Search(layout, pool, kinds, ranker, time.perf_counter() + budget_s, model)
+    s = _Search(layout, pool, kinds, ranker, budget_s, model)
     hits = first_hits = s.judge([start])[0]
-    plan, moves, rounds = start, [], 0
-    while rounds < max_rounds and not s.expired():
+    plan, moves, rounds, stopped = start, [], 0, "rounds"
+    while rounds < max_rounds:
+        if why := s.expired():
+            stopped = why
+            break
         found = _round(s, plan, hits, batch)
         rounds += 1
         if found is None:
+            stopped = "exhausted"
             break
         plan, hits, made = found
         moves += made
@@ -267,4 +287,5 @@ def search(
         s.full,
         s.local,
         rounds,
+        stopped,
     )
