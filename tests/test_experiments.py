@@ -14,7 +14,7 @@ from jaxknn.experiments.cv import Labelled, cross_validate, monte_carlo_splits
 from jaxknn.experiments.evaluate import evaluate
 from jaxknn.experiments.knn import SearchOptions, knn_predictor, prepare
 from jaxknn.experiments.sweep import Grid, SweepDetail, run_sweep
-from jaxknn.experiments.tune import Protocol, heldout_tuning
+from jaxknn.experiments.tune import TuningProtocol, heldout_tuning
 from jaxknn.io.dataset import read_swarm
 from jaxknn.metrics import roc_auc
 from jaxknn.predict import Prediction, Predictor, Setting
@@ -77,7 +77,7 @@ def test_heldout_tuning_equals_the_command(data, tmp_path):
     expected = json.loads(out.read_text())
     swarm = read_swarm(data, require_labels=True)
     result = heldout_tuning(swarm, 5, TuneConfig("per-neighbour-count", steps=15),
-                            Protocol(iterations=2, test_size=9), prepare=prepare)  # fmt: skip
+                            TuningProtocol(iterations=2, test_size=9), prepare=prepare)  # fmt: skip
     found = json.loads(json.dumps(result.as_json()))
     assert found["tuned"] == expected["tuned"]
     assert found["abq"] == expected["abq"]
@@ -92,7 +92,7 @@ def test_experiments_check_their_arguments(data):
     with pytest.raises(ExperimentError, match="kind"):
         heldout_tuning(swarm, 5, TuneConfig("per-robots"), prepare=prepare)
     with pytest.raises(ExperimentError, match="holdout"):
-        heldout_tuning(swarm, 5, protocol=Protocol(holdout=1.0), prepare=prepare)
+        heldout_tuning(swarm, 5, protocol=TuningProtocol(holdout=1.0), prepare=prepare)
     splits = monte_carlo_splits(0, swarm.n_configs, 2, 9)
     with pytest.raises(ExperimentError, match="grid.q"):
         run_sweep(prepare(swarm), Grid(np.array([3]), np.ones(1), np.ones(1), np.array([2.0])),

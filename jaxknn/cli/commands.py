@@ -162,13 +162,13 @@ def cmd_sweep(args) -> Output:
 
 
 def cmd_tune(args) -> Output:
-    from jaxknn.experiments.tune import Progress, Protocol, heldout_tuning
+    from jaxknn.experiments.tune import Progress, TuningProtocol, heldout_tuning
     from jaxknn.tune import TuneConfig
 
     path, swarm = labelled(dataset_arg(args), cached=True)  # the k-NN's arrays only
     options, prepare_swarm = _search(args)
     config = TuneConfig(args.params, args.objective, args.tpr_floor, args.steps, args.learning_rate)
-    protocol = Protocol(args.holdout, args.iterations, args.test_size, args.seed)
+    protocol = TuningProtocol(args.holdout, args.iterations, args.test_size, args.seed)
     names = ("search", "grid on the tuning splits")
     bars = tables.progress_bars(args.iterations * args.test_size, args.quiet, *names)
     with bars as (search, grid):

@@ -76,7 +76,7 @@ class ComparisonGrid(NamedTuple):
 COMPARISON_GRID = ComparisonGrid()
 
 
-class Protocol(NamedTuple):
+class TuningProtocol(NamedTuple):
     """The splits of the experiment: the held-out fraction, the Monte Carlo splits of the
     tuning rows and the seed of both."""
 
@@ -86,7 +86,7 @@ class Protocol(NamedTuple):
     seed: int = 0
 
 
-DEFAULT_PROTOCOL = Protocol()
+DEFAULT_PROTOCOL = TuningProtocol()
 
 
 def holdout_size(fraction: float, n_configs: int) -> int:
@@ -146,7 +146,7 @@ class HeldOutTuning(NamedTuple):
         return payload
 
 
-def _check(swarm, k: int, config: TuneConfig, protocol: Protocol) -> int:
+def _check(swarm, k: int, config: TuneConfig, protocol: TuningProtocol) -> int:
     """Arguments checked on entry; the held-out size."""
     check_positive_int("k", k)
     check_choice("config.kind", config.kind, Parametrisation)
@@ -181,7 +181,7 @@ def _check(swarm, k: int, config: TuneConfig, protocol: Protocol) -> int:
     return size
 
 
-def _check_memory(prepared: Prepared, protocol: Protocol, options: SearchOptions) -> None:
+def _check_memory(prepared: Prepared, protocol: TuningProtocol, options: SearchOptions) -> None:
     jobs = protocol.iterations * protocol.test_size
     estimate = limits.tuning_bytes(
         prepared.swarm.n_configs,
@@ -298,7 +298,7 @@ def heldout_tuning(
     swarm,
     k: int,
     config: TuneConfig = DEFAULT_TUNING,
-    protocol: Protocol = DEFAULT_PROTOCOL,
+    protocol: TuningProtocol = DEFAULT_PROTOCOL,
     *,
     prepare: Callable[[Any], Prepared],
     options: SearchOptions = DEFAULT_SEARCH,
