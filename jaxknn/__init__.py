@@ -84,7 +84,7 @@ _EXPORTS = {
         "run_sweep",
     ),
     "jaxknn.experiments.evaluate": ("evaluate",),
-    "jaxknn.experiments.tune": ("heldout_tuning",),
+    "jaxknn.experiments.tuning": ("heldout_tuning",),
     "jaxknn.tune": ("TuningCounts", "gamma_from_counts", "soft_objective"),
     "jaxknn.distributed": ("training_mesh", "shard_history", "sharded_search"),
     "jaxknn.simulator.controller": (

@@ -14,7 +14,7 @@ from jaxknn.experiments.cv import Labelled, cross_validate, monte_carlo_splits
 from jaxknn.experiments.evaluate import evaluate
 from jaxknn.experiments.knn import SearchOptions, knn_predictor, prepare
 from jaxknn.experiments.sweep import Grid, SweepDetail, run_sweep
-from jaxknn.experiments.tune import TuningProtocol, heldout_tuning
+from jaxknn.experiments.tuning import TuningProtocol, heldout_tuning
 from jaxknn.io.dataset import read_swarm
 from jaxknn.metrics import roc_auc
 from jaxknn.predict import Prediction, Predictor, Setting

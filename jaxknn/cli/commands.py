@@ -92,10 +92,10 @@ def cmd_evaluate(args) -> Output:
         written = plots.write_evaluation_plots(args.plots, swarm, found.knn.cv, payload)
         payload["plots"] = [str(p) for p in written]
     if args.predictor == "learned":
-        from jaxknn.experiments import learned
+        from jaxknn.experiments import training
 
         nb, bar = prepared.neighbourhoods, _bar(args)
-        found = learned.evaluate_learned(swarm, splits, nb.neighbour_count, args.seed,
+        found = training.evaluate_learned(swarm, splits, nb.neighbour_count, args.seed,
                                          args.epochs, bar)  # fmt: skip
         payload["learned"] = found
         if args.plots is not None:
@@ -108,7 +108,7 @@ def cmd_predict(args) -> Output:
     plan_path = Path(args.plan)
     plan = read_swarm(plan_path)
     if args.model is not None:
-        from jaxknn.experiments.learned import model_prediction
+        from jaxknn.experiments.training import model_prediction
 
         (prediction, setting), source = model_prediction(args.model, plan), {"model": args.model}
     else:
@@ -162,7 +162,7 @@ def cmd_sweep(args) -> Output:
 
 
 def cmd_tune(args) -> Output:
-    from jaxknn.experiments.tune import Progress, TuningProtocol, heldout_tuning
+    from jaxknn.experiments.tuning import Progress, TuningProtocol, heldout_tuning
     from jaxknn.tune import TuneConfig
 
     path, swarm = labelled(dataset_arg(args), cached=True)  # the k-NN's arrays only
@@ -195,10 +195,10 @@ def _bar(args):
 
 
 def cmd_train(args) -> Output:
-    from jaxknn.experiments import learned
+    from jaxknn.experiments import training
 
     path, swarm = labelled(dataset_arg(args))
-    done = learned.train_model(args.output, path, swarm, args.seed, args.epochs, _bar(args))
+    done = training.train_model(args.output, path, swarm, args.seed, args.epochs, _bar(args))
     payload = tables.training_payload(args.output, done.trained, done.seconds)
     tables.print_training(args.output, swarm, done.trained.record, payload, quiet=args.quiet)
     return Output(payload, {"data": path})
