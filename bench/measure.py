@@ -347,7 +347,7 @@ class Machine(NamedTuple):
     python: str
     jax: str
     numpy: str
-    native_kernel: bool  # whether the fused search kernel (jaxknn.native) is available
+    native_kernel: bool  # whether the fused search kernel (jaxknn.kernels) is available
 
 
 def _cpu_model():
@@ -364,7 +364,7 @@ def _cpu_model():
 def machine():
     import jax
 
-    from jaxknn import native
+    from jaxknn import kernels
 
     memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
     return Machine(
@@ -374,7 +374,7 @@ def machine():
         platform.python_version(),
         jax.__version__,
         np.__version__,
-        native.available(),
+        kernels.available(),
     )
 
 

@@ -63,7 +63,7 @@ def command_line(quick, devices):
 
 def _header(run):
     m, limits = run["machine"], run["limits"]
-    kernel = "the fused kernel (`jaxknn.native`)."
+    kernel = "the fused kernel (`jaxknn.kernels`)."
     search = kernel if m.native_kernel else "XLA (the kernel did not build)."
     kind = "quick: fewer iterations and repetitions" if run["quick"] else "full run"
     return [

@@ -4,7 +4,7 @@
   ``jax.experimental.shard_map.shard_map`` (older, ``check_rep``); the check is always off here.
 - :func:`enable_x64`: ``jax.enable_x64`` (newer jax) or ``jax.experimental.enable_x64``.
 
-The kernel's ``jax.ffi`` is in every supported jax (on an older one, :mod:`jaxknn.native` warns
+The kernel's ``jax.ffi`` is in every supported jax (on an older one, :mod:`jaxknn.kernels` warns
 and keeps the XLA path).
 """
 

@@ -11,7 +11,7 @@ neighbourhood and keeps *cumulative* counts, so any k <= k_max, alpha, beta and 
 them (see :mod:`jaxknn.predict`). Nothing here knows alpha, beta or q.
 
 Training arrays are robot-major, ``(n, N)``: a neighbourhood's gather is a contiguous row read.
-On a CPU the rows come from the fused kernel of :mod:`jaxknn.native` (one pass over the history,
+On a CPU the rows come from the fused kernel of :mod:`jaxknn.kernels` (one pass over the history,
 nothing (n, N)-sized written); elsewhere, or without a C++ compiler, from the same computation
 as XLA array operations (:func:`xla_nearest_rows`). Both give the same rows.
 """
@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxknn import native
+from jaxknn import kernels
 from jaxknn.layout import Neighbourhoods
 
 
@@ -255,21 +255,21 @@ def nearest_rows(
     localised: bool = True,
 ) -> jax.Array:
     """The top-``k_max`` rows of every neighbourhood: on a CPU by the fused kernel of
-    :mod:`jaxknn.native` when it is available, else (and on accelerators) by
+    :mod:`jaxknn.kernels` when it is available, else (and on accelerators) by
     :func:`xla_nearest_rows`. Both give the same rows. Where every device is a CPU the kernel
     is called directly; otherwise the choice is left to the platform the program runs on."""
     xla = partial(
         xla_nearest_rows, history=history, neighbours=neighbours, k_max=k_max, localised=localised
     )
-    if not (localised and native.available()):
+    if not (localised and kernels.available()):
         return xla(test_targets, train_mask)
 
     def fused(test_targets: jax.Array, train_mask: jax.Array) -> jax.Array:
-        return native.nearest_rows(
+        return kernels.nearest_rows(
             test_targets, train_mask, history.x, history.y, neighbours.index, neighbours.mask, k_max
         )
 
-    if native.only_cpus():  # nothing to choose: one branch to trace and compile, not two
+    if kernels.only_cpus():  # nothing to choose: one branch to trace and compile, not two
         return fused(test_targets, train_mask)
     return jax.lax.platform_dependent(test_targets, train_mask, cpu=fused, default=xla)
 
@@ -279,7 +279,7 @@ def over_configurations(function, *arrays):
     one configuration at a time (``lax.map``) keeps each (n, N) Delta small (a paper-scale
     cross-validation runs faster so than as a batch there: bench/RESULTS.md). The same values
     either way."""
-    if native.available() or jax.default_backend() != "cpu":
+    if kernels.available() or jax.default_backend() != "cpu":
         return jax.vmap(function)(*arrays)
     return jax.lax.map(lambda item: function(*item), arrays)
 

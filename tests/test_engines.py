@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxknn import native
+from jaxknn import kernels
 from jaxknn.cli import main
 from jaxknn.layout import hex_lattice
 from jaxknn.simulator import controller as sim
@@ -54,7 +54,7 @@ def test_auto_falls_back_to_jax_with_a_warning_where_the_build_fails(monkeypatch
     engines._warn_fallback.cache_clear()
     with pytest.warns(RuntimeWarning, match="no compiler"):
         assert engines.resolve_engine("auto", precision="float64", **SEQUENTIAL) == "jax"
-    with pytest.raises(native.NativeBuildError, match="no compiler"):
+    with pytest.raises(kernels.NativeBuildError, match="no compiler"):
         engines.resolve_engine("native", precision="float64", **SEQUENTIAL)
 
 

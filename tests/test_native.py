@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxknn import native
+from jaxknn import kernels
 from jaxknn.layout import neighbourhoods
 from jaxknn.search import (
     history_from_arrays,
@@ -26,36 +26,36 @@ from jaxknn.search import (
 )
 from tests.helpers import PITCH, history, layout
 
-needs_kernel = pytest.mark.skipif(not native.available(), reason="no C++ compiler here")
+needs_kernel = pytest.mark.skipif(not kernels.available(), reason="no C++ compiler here")
 
 
 @pytest.fixture
 def fresh_available(monkeypatch):
-    """native.available() re-evaluated under the test's environment, then restored."""
-    native.available.cache_clear()
+    """kernels.available() re-evaluated under the test's environment, then restored."""
+    kernels.available.cache_clear()
     yield monkeypatch
-    native.available.cache_clear()
+    kernels.available.cache_clear()
 
 
 def test_off_switch_keeps_the_xla_path(fresh_available):
     fresh_available.setenv("JAXKNN_NATIVE", "off")
-    assert native.available() is False
+    assert kernels.available() is False
 
 
 def test_missing_compiler_warns_and_falls_back(fresh_available, tmp_path):
     fresh_available.setenv("CXX", "no-such-compiler-jaxknn")
     fresh_available.setenv("JAXKNN_NATIVE_DIR", str(tmp_path))
     with pytest.warns(RuntimeWarning, match="no-such-compiler-jaxknn"):
-        assert native.available() is False
+        assert kernels.available() is False
     assert list(tmp_path.iterdir()) == []
 
 
 @needs_kernel
 def test_build_is_reused_and_named_by_its_inputs(monkeypatch, tmp_path):
     monkeypatch.setenv("JAXKNN_NATIVE_DIR", str(tmp_path))
-    first = native.build()
+    first = kernels.build()
     stamp = first.stat().st_mtime_ns
-    assert native.build() == first and first.stat().st_mtime_ns == stamp
+    assert kernels.build() == first and first.stat().st_mtime_ns == stamp
     assert [p.name for p in tmp_path.iterdir()] == [first.name]  # no scratch left behind
 
 
@@ -71,7 +71,7 @@ def test_batches_of_any_shape(dtype):
     masks = jnp.asarray(rng.random((2, 3, 150)) > 0.3)
 
     def fused(t, m):
-        return native.nearest_rows(t, m, hist.x, hist.y, nb.index, nb.mask, 9)
+        return kernels.nearest_rows(t, m, hist.x, hist.y, nb.index, nb.mask, 9)
 
     def plain(t, m):
         return xla_nearest_rows(t, m, hist, nb, 9)
@@ -89,7 +89,7 @@ def test_a_batched_history_is_refused():
     x = jnp.zeros((2, 4, 10), jnp.float32)
     index = jnp.zeros((4, 1), jnp.int32)
     call = jax.vmap(
-        lambda x: native.nearest_rows(
+        lambda x: kernels.nearest_rows(
             jnp.zeros((4, 2)), jnp.ones(10, bool), x, x, index, jnp.ones((4, 1), bool), 3
         )
     )
@@ -111,7 +111,7 @@ def _one_robot(x, y, mask_rows=None):
 
 def _both(target, mask, hist, nb, k):
     """Kernel and XLA rows, both jitted (XLA fuses the distance into an FMA only under jit)."""
-    fused = jax.jit(lambda t, m: native.nearest_rows(t, m, hist.x, hist.y, nb.index, nb.mask, k))
+    fused = jax.jit(lambda t, m: kernels.nearest_rows(t, m, hist.x, hist.y, nb.index, nb.mask, k))
     plain = jax.jit(lambda t, m: xla_nearest_rows(t, m, hist, nb, k))
     return np.asarray(fused(target, mask)), np.asarray(plain(target, mask))
 
@@ -174,7 +174,7 @@ def test_vmap_over_the_mask_alone_and_grad_through_search():
     nb = neighbour_arrays(neighbourhoods(centers, PITCH))
     test = jnp.asarray(targets[3], jnp.float32)
     masks = jnp.asarray(rng.random((3, 120)) > 0.4)
-    fused = jax.vmap(lambda m: native.nearest_rows(test, m, hist.x, hist.y, nb.index, nb.mask, 7))
+    fused = jax.vmap(lambda m: kernels.nearest_rows(test, m, hist.x, hist.y, nb.index, nb.mask, 7))
     plain = jax.vmap(lambda m: xla_nearest_rows(test, m, hist, nb, 7))
     np.testing.assert_array_equal(jax.jit(fused)(masks), plain(masks))
 
@@ -190,7 +190,7 @@ def test_an_index_out_of_range_is_refused():
     x = jnp.zeros((2, 10), jnp.float32)
     with pytest.raises(Exception, match="out of range"):
         jax.block_until_ready(
-            native.nearest_rows(
+            kernels.nearest_rows(
                 jnp.zeros((2, 2)), jnp.ones(10, bool), x, x, index, jnp.ones((2, 2), bool), 3
             )
         )
@@ -219,7 +219,7 @@ def _foreign_library(tmp_path: Path, folder: Path) -> Path:
     version = subprocess.run(["c++", "--version"], capture_output=True, text=True).stdout
     compiler_key = hashlib.sha256(version.encode()).hexdigest()[:8]
     for suffix in (compiler_key, "00000000"):
-        shutil.copy(built, folder / f"nearest-{native.source_key()}-{suffix}.so")
+        shutil.copy(built, folder / f"nearest-{kernels.source_key()}-{suffix}.so")
     return folder
 
 
@@ -251,14 +251,14 @@ def test_a_foreign_library_in_an_unsafe_cache_is_never_loaded(
     fresh_available.setenv("JAXKNN_NATIVE_DIR", str(folder))
     fresh_available.setenv("CXX", "no-such-compiler-jaxknn")  # only the cache could serve
     with pytest.warns(RuntimeWarning, match="XLA path"):
-        assert native.available() is False
+        assert kernels.available() is False
     assert not marker.exists()
     if make_unsafe is _other_user:
         return  # building afresh is shown by the other cases
     fresh_available.delenv("CXX")
     with pytest.warns(RuntimeWarning, match="fresh private folder"):
-        library = native.build()  # with a compiler: built in a private folder, not loaded
-    assert library.parent != folder and native.untrusted_library(library) is None
+        library = kernels.build()  # with a compiler: built in a private folder, not loaded
+    assert library.parent != folder and kernels.untrusted_library(library) is None
     assert not marker.exists()
 
 
@@ -273,7 +273,7 @@ def test_a_private_cache_is_used_without_a_compiler(fresh_available, tmp_path):
     fresh_available.setenv("JAXKNN_NATIVE_DIR", str(folder))
     fresh_available.setenv("CXX", "no-such-compiler-jaxknn")
     with pytest.warns(RuntimeWarning):  # loaded, but it has no kernel symbols
-        assert native.available() is False
+        assert kernels.available() is False
     assert marker.exists()
 
 
@@ -281,11 +281,11 @@ def test_a_private_cache_is_used_without_a_compiler(fresh_available, tmp_path):
 def test_the_cache_is_created_private_and_reused_without_a_compiler(monkeypatch, tmp_path):
     folder = tmp_path / "new" / "native"
     monkeypatch.setenv("JAXKNN_NATIVE_DIR", str(folder))
-    library = native.build()
+    library = kernels.build()
     assert stat.S_IMODE(folder.stat().st_mode) == 0o700
     assert library.stat().st_mode & 0o022 == 0
     monkeypatch.setenv("CXX", "no-such-compiler-jaxknn")
-    assert native.build() == library
+    assert kernels.build() == library
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
@@ -297,7 +297,7 @@ def test_sweep_grid_counts_equal_the_xla_grid(dtype, size, groups, lowest):
     (kLongBlock 48); code -1, not counted, in the small case."""
     from jaxknn.experiments.sweep.counts import Grid, RobotCounts, _grid_bins, _histogram
 
-    if not native.available():
+    if not kernels.available():
         pytest.skip("no C++ compiler")
     rng = np.random.default_rng(7)
     centers = layout("holes", size, rng)
@@ -314,7 +314,7 @@ def test_sweep_grid_counts_equal_the_xla_grid(dtype, size, groups, lowest):
     q = np.array([0.0, 0.25, 0.5, 0.6, 0.75, 1.0], dtype)  # Gamma often lands on these
     code = rng.integers(lowest, 2 * groups, (jobs, len(robots))).astype(np.int32)
     real = np.array([True, True, False])
-    kernel = native.sweep_grid(
+    kernel = kernels.sweep_grid(
         *(jnp.asarray(a) for a in (hits, valid, np.broadcast_to(weights, (jobs, n)))),
         *(jnp.asarray(a) for a in (correctors, q, grid_k, robots)),
         neighbours.eta, neighbours.mask, jnp.asarray(code), jnp.asarray(real), 2 * groups,

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 import re
 
-from jaxknn import native
+from jaxknn import kernels
 from jaxknn.simulator import constants, visit
 
 OWN = {"kPi", "BUFFER", "BOUND_SLACK"}  # the C++ code's own: pi, the speed buffer, a slack
@@ -17,7 +17,7 @@ def _declared() -> dict[str, float]:
     """Every top-level ``constexpr`` of the source, evaluated as C++ does (left to right in
     double), in the order declared."""
     values: dict[str, float] = {"kPi": math.pi}
-    for name, expression in DECLARED.findall(native.SEQUENTIAL_SOURCE.read_text()):
+    for name, expression in DECLARED.findall(kernels.SEQUENTIAL_SOURCE.read_text()):
         if name != "kPi":
             values[name] = eval(expression, {"__builtins__": {}}, dict(values))  # noqa: S307
     return values
@@ -34,7 +34,7 @@ def test_every_constant_of_the_native_controller_is_the_simulators():
 
 
 def test_the_parser_sees_a_changed_constant():
-    text = native.SEQUENTIAL_SOURCE.read_text().replace(
+    text = kernels.SEQUENTIAL_SOURCE.read_text().replace(
         "constexpr double CSTE_FORCE = 6.2;", "constexpr double CSTE_FORCE = 6.25;"
     )
     assert dict(DECLARED.findall(text))["CSTE_FORCE"] == "6.25"

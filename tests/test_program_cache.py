@@ -218,13 +218,13 @@ def test_an_entry_that_fails_to_run_or_was_altered_is_replaced(cache_dir, monkey
 
 def test_another_cpu_or_source_gives_another_key(cache_dir, monkeypatch):
     """An entry made for one CPU's features (or one jaxknn source) is never loaded on another."""
-    from jaxknn import native
+    from jaxknn import kernels
 
     x, mask = _inputs()
     key = program_cache.program_key("test.top", (x, mask), {"k": 5})
     for name, value in (("cpu_signature", lambda: "flags : sse2"), ("_source_hash", lambda: "0")):
         with monkeypatch.context() as patch:
-            patch.setattr(native if name == "cpu_signature" else program_cache, name, value)
+            patch.setattr(kernels if name == "cpu_signature" else program_cache, name, value)
             program_cache._environment.cache_clear()
             assert program_cache.program_key("test.top", (x, mask), {"k": 5}) != key
     program_cache._environment.cache_clear()

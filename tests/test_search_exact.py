@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxknn import native
+from jaxknn import kernels
 from jaxknn import search as search_module
 from jaxknn.layout import neighbourhoods
 from jaxknn.search import (
@@ -73,10 +73,10 @@ CASES = [
 @pytest.mark.parametrize("path", ["native", "xla", "xla-chunked"])
 def test_search_equals_plain_top_k(kind, n, n_configs, tied, localised, dtype, path, monkeypatch):
     hist, nb, tests, masks = _case(kind, n, n_configs, tied, n + n_configs, dtype)
-    if path == "native" and not native.available():
+    if path == "native" and not kernels.available():
         pytest.skip("the fused CPU kernel could not be built here")
     if path != "native":
-        monkeypatch.setattr(native, "available", lambda: False)
+        monkeypatch.setattr(kernels, "available", lambda: False)
     if path == "xla-chunked":  # training chunks of max(elements // n, 4 k) rows, merged exactly
         monkeypatch.setattr(search_module, "_CHUNK_ELEMENTS", 37 * n)
     min_train = int(np.asarray(masks).sum(axis=1).min())

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxknn import native
+from jaxknn import kernels
 from jaxknn.compat import enable_x64
 from jaxknn.io import dataset
 from jaxknn.layout import hex_lattice
@@ -25,8 +25,8 @@ L1, L2 = 8.0, 17.0
 @pytest.fixture(scope="module", autouse=True)
 def _library() -> None:
     try:
-        native.load(native.SEQUENTIAL_SOURCE)
-    except native.NativeBuildError as error:
+        kernels.load(kernels.SEQUENTIAL_SOURCE)
+    except kernels.NativeBuildError as error:
         pytest.skip(f"no native library: {error}")
 
 
@@ -178,5 +178,5 @@ def test_nan_targets_of_unassigned_robots_are_ignored():
 
 def test_switched_off_it_says_so(monkeypatch):
     monkeypatch.setenv("JAXKNN_NATIVE", "off")
-    with pytest.raises(native.NativeBuildError, match="JAXKNN_NATIVE"):
-        native.load(native.SEQUENTIAL_SOURCE)
+    with pytest.raises(kernels.NativeBuildError, match="JAXKNN_NATIVE"):
+        kernels.load(kernels.SEQUENTIAL_SOURCE)

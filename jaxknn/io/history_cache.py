@@ -13,7 +13,7 @@ so a file that is rewritten, replaced or touched is read again. Later reads load
 In the default folder only histories of at least ``MIN_ELEMENTS`` robot entries are kept (small
 ones read fast anyway); a folder named by the variable keeps every history. At most
 ``MAX_ENTRIES`` histories are kept (the oldest go). A folder that is not this user's own
-(:func:`jaxknn.native.untrusted_folder`) is never read from.
+(:func:`jaxknn.kernels.untrusted_folder`) is never read from.
 """
 
 from __future__ import annotations
@@ -167,7 +167,7 @@ def read_history(path: str | Path) -> RobotMajor:
     """A labelled history, robot-major: from the cache when this very file was read before,
     else read and validated by :func:`jaxknn.io.dataset.read_swarm` (and stored when large)."""
     from jaxknn.io.dataset import read_swarm
-    from jaxknn.native import untrusted_folder
+    from jaxknn.kernels import untrusted_folder
 
     file = Path(path)
     folder, every_size = cache_folder()

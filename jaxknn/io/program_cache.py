@@ -108,9 +108,9 @@ def _leaf(leaf) -> tuple | None:
 def _kernels() -> tuple[bool, bool]:
     """Whether the native kernels are registered (registering them) and the CPU is the only
     backend: what decides whether a traced search calls them."""
-    from jaxknn import native
+    from jaxknn import kernels
 
-    return native.available(), native.only_cpus()
+    return kernels.available(), kernels.only_cpus()
 
 
 @cache
@@ -118,7 +118,7 @@ def _environment() -> str:
     """What every key of one process shares: versions, devices, CPU, flags, source."""
     import jaxlib
 
-    from jaxknn.native import cpu_signature
+    from jaxknn.kernels import cpu_signature
 
     devices = [(d.platform, d.device_kind, d.id) for d in jax.devices()]
     flags = os.environ.get("XLA_FLAGS", "")
@@ -154,7 +154,7 @@ def supported() -> bool:
 
 @cache
 def _trusted(base: str) -> Path | None:
-    from jaxknn.native import untrusted_folder
+    from jaxknn.kernels import untrusted_folder
 
     folder = Path(base) / "programs"
     try:
@@ -181,7 +181,7 @@ def _fresh_compile(jitted, args: tuple, static: dict):
 def _read(path: Path, args: tuple) -> Callable | None:
     """The program stored at ``path``; None where there is none, it is not this user's own
     file, or it cannot be loaded."""
-    from jaxknn.native import untrusted_library
+    from jaxknn.kernels import untrusted_library
 
     if untrusted_library(path) is not None:  # also where there is no file
         return None

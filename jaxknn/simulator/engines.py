@@ -22,7 +22,7 @@ from typing import Literal, get_args
 
 import jax
 
-from jaxknn import native
+from jaxknn import kernels
 
 Engine = Literal["auto", "native", "jax"]
 ENGINES: tuple[Engine, ...] = get_args(Engine)
@@ -48,8 +48,8 @@ def native_runs(order: str, precision: str, priority_layer: bool) -> bool:
 def _native_failure() -> str | None:
     """Why the native simulator cannot be loaded in this process, or None when it can."""
     try:
-        native.load(native.SEQUENTIAL_SOURCE)
-    except native.NativeBuildError as error:
+        kernels.load(kernels.SEQUENTIAL_SOURCE)
+    except kernels.NativeBuildError as error:
         return str(error)
     return None
 
@@ -69,7 +69,7 @@ def resolve_engine(
             )
         failure = _native_failure()
         if failure is not None:
-            raise native.NativeBuildError(f"the native simulator is unavailable: {failure}")
+            raise kernels.NativeBuildError(f"the native simulator is unavailable: {failure}")
         return "native"
     if not implemented or traced(arrays) or jax.default_backend() != "cpu":
         return "jax"

@@ -8,8 +8,8 @@ and its labels can differ on the rare robots whose outcome hangs on them.  Where
 code can prove that a neighbour slot cannot reach any zone, it skips that slot's geometry (see
 the source's header); the result is the same.
 
-The library is built on first use by :mod:`jaxknn.native` (its cache and checks);
-:class:`jaxknn.native.NativeBuildError` says why it cannot be (no compiler, ``JAXKNN_NATIVE=off``).
+The library is built on first use by :mod:`jaxknn.kernels` (its cache and checks);
+:class:`jaxknn.kernels.NativeBuildError` says why it cannot be (no compiler, ``JAXKNN_NATIVE=off``).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from functools import cache, lru_cache
 
 import numpy as np
 
-from jaxknn import native
+from jaxknn import kernels
 from jaxknn.simulator.constants import N_STEPS, neighbour_radius
 from jaxknn.simulator.context import SimulationResult
 from jaxknn.simulator.sequential import original_neighbour_order
@@ -35,7 +35,7 @@ _U8 = np.ctypeslib.ndpointer(np.uint8, flags="C_CONTIGUOUS")
 @cache
 def _entry() -> ctypes._CFuncPtr:
     """``jaxknn_sequential_f64`` of the library, built and loaded once per process."""
-    function = native.load(native.SEQUENTIAL_SOURCE).jaxknn_sequential_f64
+    function = kernels.load(kernels.SEQUENTIAL_SOURCE).jaxknn_sequential_f64
     c_int, c_double = ctypes.c_int, ctypes.c_double
     function.argtypes = [
         c_int,
@@ -139,7 +139,7 @@ def simulate_native(
 
     Returns a ``SimulationResult`` of NumPy arrays (float64 angles and distances), as
     ``simulate_sequential(..., precision="float64")``.  Raises ``ValueError`` on inputs of the
-    wrong shape or non-finite ones, :class:`jaxknn.native.NativeBuildError` where the library
+    wrong shape or non-finite ones, :class:`jaxknn.kernels.NativeBuildError` where the library
     cannot be built or loaded.
     """
     tg, c, pri, par, asg = _checked(targets, centers, l1, l2, priority, parity, assigned, n_steps)

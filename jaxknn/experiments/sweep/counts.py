@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from jaxknn import native
+from jaxknn import kernels
 from jaxknn.experiments.checks import (
     GridTooLarge,
 )
@@ -96,7 +96,7 @@ def _histogram(bins, code, real, n_correctors, n_groups, n_q):
 
     bins (C, K, A, m); code (C, m): group * 2 + class (0 converged, 1 not), or -1 (not
     counted); real (C,), false for padding jobs. Uncounted entries go to one dropped segment.
-    (The XLA path; on a CPU the kernel's :func:`jaxknn.native.sweep_grid` counts instead.)"""
+    (The XLA path; on a CPU the kernel's :func:`jaxknn.kernels.sweep_grid` counts instead.)"""
     n_k = bins.shape[1]
     shape = (n_k, n_correctors, n_groups, 2, n_q + 1)
     cells = n_k * n_correctors * n_groups * 2 * (n_q + 1)
@@ -179,10 +179,10 @@ def _chunk_histograms(shared: SweepShared, jobs: SweepJobs, static: SweepStatic)
     parts = zip(
         shared.robots, (grid.alpha, grid.beta), jobs.codes, static.group_counts, strict=True
     )
-    if native.available() and native.only_cpus():
+    if kernels.available() and kernels.only_cpus():
         w = jnp.broadcast_to(weights, (len(jobs.targets), weights.shape[0]))
         return tuple(
-            native.sweep_grid(
+            kernels.sweep_grid(
                 hits,
                 valid,
                 w,
