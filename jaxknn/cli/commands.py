@@ -123,7 +123,9 @@ def cmd_predict(args) -> Output:
     payload = {"setting": setting, **summary}
     if args.plot is not None:
         label = " (learned model)" if args.model is not None else f", k={args.k}"
-        tables.plot_prediction(args.plot, plan, plan_path, prediction.gamma, label)
+        from jaxknn.report.plots import plot_prediction
+
+        plot_prediction(args.plot, plan, plan_path, prediction.gamma, label)
     tables.print_prediction(plan_path, payload, args.min_rate, quiet=args.quiet)
     return Output(payload, {**source, "plan": plan_path})
 

@@ -110,3 +110,17 @@ def calibration_plot(directory: Path, payload: dict) -> Path:
     figure = figures.calibration_comparison_figure(curves, "calibration on the same splits")
     figures.save(figure, path)
     return path
+
+
+def plot_prediction(output: Path, plan, plan_path: Path, gamma, label: str) -> None:
+    """``predict --plot``: Gamma of the one configuration, or its mean over the plan."""
+    single = plan.n_configs == 1
+    figures.save(
+        figures.focal_plane_values_figure(
+            plan.centers,
+            gamma[0] if single else gamma.mean(axis=0),
+            "predicted probability Gamma" if single else "mean Gamma over the plan",
+            f"{plan_path.name}: predicted probability of convergence{label}",
+        ),
+        output,
+    )

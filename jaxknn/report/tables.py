@@ -398,22 +398,6 @@ def sweep_payload(result, points: int, iterations: int, test_size: int, plots: l
     return payload
 
 
-def plot_prediction(output: Path, plan, plan_path: Path, gamma, label: str) -> None:
-    """``predict --plot``: Gamma of the one configuration, or its mean over the plan."""
-    from jaxknn.report import figures
-
-    single = plan.n_configs == 1
-    figures.save(
-        figures.focal_plane_values_figure(
-            plan.centers,
-            gamma[0] if single else gamma.mean(axis=0),
-            "predicted probability Gamma" if single else "mean Gamma over the plan",
-            f"{plan_path.name}: predicted probability of convergence{label}",
-        ),
-        output,
-    )
-
-
 def training_payload(output: Path, trained, seconds: float) -> dict:
     """The JSON of ``jaxknn train``: the run's length, its best check on the validation split,
     the training rate and the calibrated threshold."""
