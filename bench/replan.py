@@ -242,9 +242,13 @@ def figure(png: Path, results: list[dict]) -> None:
     import matplotlib.pyplot as plt
 
     tables, curves = [r for r in results if "methods" in r], [r for r in results if "points" in r]
-    panels = len(tables) + len(curves)
-    fig, axes = plt.subplots(1, panels, figsize=(5.5 * panels, 4.5), squeeze=False)
+    columns = max(len(tables), len(curves), 1)
+    rows = int(bool(tables)) + int(bool(curves))
+    fig, axes = plt.subplots(rows, columns, figsize=(5 * columns, 4.2 * rows), squeeze=False)
+    for ax in axes.flat:
+        ax.set_visible(False)
     for ax, result in zip(axes[0], tables, strict=False):
+        ax.set_visible(True)
         names = list(result["methods"])
         x = np.arange(len(names))
         for shift, key, label in ((-0.2, "rate", "exact targets"),
@@ -255,7 +259,8 @@ def figure(png: Path, results: list[dict]) -> None:
         ax.set_ylabel("targets reached (%)")
         ax.set_title(f"{result['swarm']} robots, {result['plans']} plans")
         ax.legend(fontsize=8, loc="lower right")
-    for ax, result in zip(axes[0][len(tables) :], curves, strict=False):
+    for ax, result in zip(axes[-1], curves, strict=False):
+        ax.set_visible(True)
         for ranker, style in (("local", "-o"), ("none", "--s")):
             pts = [p for p in result["points"] if p["ranker"] == ranker]
             x = [p["budget_s"] for p in pts]

@@ -10,6 +10,7 @@ from jaxknn.replan.moves import DEFAULT_KINDS, MOVE_KINDS, MoveKind
 from jaxknn.replan.search import RANKERS, Ranker
 
 SECONDS_PER_ROBOT = 0.013  # the default budget per configuration, per robot
+ROBOTS_PER_MOVE, MIN_BATCH = 30, 16  # the default batch of moves judged together
 
 
 @dataclass(frozen=True)
@@ -25,7 +26,9 @@ class ReplanOptions:
     ``report_jitter_mm``, ``report_draws``: the robust rate reported for input and output.
     ``margin_mm``: how far inside the reach limits a new target must lie.
     ``ranker``: ``local`` (a simulation of the robots near each move), ``model`` or ``none``.
-    ``batch``: most moves judged together per round. ``seed``: the jitter's.
+    ``batch``: most moves judged together per round (None: ``ROBOTS_PER_MOVE`` robots a move,
+    at least ``MIN_BATCH``; moves lie ``SPREAD_PITCHES`` apart, which allows about that many).
+    ``seed``: the jitter's.
     """
 
     budget_s: float | None = None
@@ -37,7 +40,7 @@ class ReplanOptions:
     report_draws: int = 4
     margin_mm: float = 0.02
     ranker: Ranker = "local"
-    batch: int = 16
+    batch: int | None = None
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -54,7 +57,7 @@ class ReplanOptions:
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value}")
         for name in ("draws", "report_draws", "batch"):
-            if int(getattr(self, name)) < 1:
+            if getattr(self, name) is not None and int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
     @property
@@ -62,6 +65,10 @@ class ReplanOptions:
         """The move kinds searched: ``moves``, with ``park`` only where allowed."""
         kinds = tuple(m for m in self.moves if m != "park")
         return (*kinds, "park") if self.allow_park else kinds
+
+    def batch_for(self, robots: int) -> int:
+        """The most moves judged together per round, for ``robots`` robots."""
+        return max(MIN_BATCH, robots // ROBOTS_PER_MOVE) if self.batch is None else self.batch
 
     def budget_for(self, robots: int) -> float:
         """The search seconds of one configuration of ``robots`` robots."""

@@ -77,8 +77,9 @@ def _outcome(plan: Swarm, c: int, layout: PlanLayout, options: ReplanOptions, mo
     started = time.perf_counter()
     pool = _pool(plan, c, options.copies, options.robust_mm, options.seed + c)
     start = input_assignment(pool)
-    found = search(layout, pool, start, options.kinds, options.budget_for(layout.n),
-                   ranker=options.ranker, batch=options.batch, model=model)  # fmt: skip
+    n = layout.n
+    found = search(layout, pool, start, options.kinds, options.budget_for(n),
+                   ranker=options.ranker, batch=options.batch_for(n), model=model)  # fmt: skip
     levels = np.where(pool.assigned, pool.priority, 0)
     targets = np.array([(levels == p).sum() for p in PRIORITIES])
     seed = options.seed + REPORT_SEED_OFFSET + c

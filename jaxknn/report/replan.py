@@ -59,6 +59,7 @@ def replan_payload(result, plan_path: Path, output: Path, seconds: float) -> dic
                 "rounds": o.rounds,
                 "simulations": o.simulations,
                 "local_simulations": o.local_simulations,
+                "stopped": o.stopped,
                 "seconds": o.seconds,
             }
             for c, o in enumerate(outcomes)
