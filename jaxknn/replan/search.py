@@ -117,9 +117,8 @@ class _Search:
                 break
             found = self._fresh(plan, self._around(plan, i, order, parks, deep=False))
             out += found or self._fresh(plan, self._around(plan, i, order, parks, deep=True))
-        fresh = out
-        unique: dict[frozenset, Move] = {}
-        for r in sorted(fresh, key=lambda r: r.key):
+        unique: dict[frozenset, Move] = {}  # a swap found from both of its robots, once
+        for r in sorted(out, key=lambda r: r.key):
             changes = zip(r.move.robots, r.move.sources, r.move.parities, strict=True)
             unique.setdefault(frozenset(changes), r.move)
         return list(unique.values())
