@@ -189,22 +189,49 @@ def test_refusals(tmp_path, plan_file, capsys):
     assert "no targets" in err and len(err.strip().splitlines()) == 1
 
 
-def test_a_model_of_another_geometry_is_refused(tmp_path, plan_file, capsys):
-    from jaxknn.learned.model_file import read_model
+def _untrained_model(path, plan: Swarm) -> None:
+    """A model file of the plan's geometry with fresh parameters (what a refusal reads is the
+    geometry; training is tested elsewhere)."""
+    import jax
 
+    from jaxknn.learned import EDGE_FEATURES, NODE_FEATURES, Calibration, ModelSpec, Trained, init
+    from jaxknn.learned.model_file import write_model
+
+    spec = ModelSpec(len(NODE_FEATURES), len(EDGE_FEATURES))
+    trained = Trained(spec, init(jax.random.key(0), spec), Calibration(1.0, 0.0, 0.5),
+                      {"training_rate": 0.7})  # fmt: skip
+    geometry = {"pitch_mm": PITCH, "alpha_arm_mm": L1, "beta_arm_mm": L2}
+    write_model(path, trained, plan.centers, geometry, {"seed": 0})
+
+
+def test_a_model_of_another_geometry_is_refused(tmp_path, plan_file, capsys):
     model = tmp_path / "model.h5"
-    history = tmp_path / "history.h5"
     plan = read_swarm(plan_file)
-    labels = simulate_batch(plan.targets, plan.centers, L1, L2).converged
-    write_swarm(history, Swarm(plan.targets, plan.centers, PITCH, L1, L2,
-                               converged=np.asarray(labels), generator="test"))  # fmt: skip
-    assert main(["train", str(history), "--epochs", "1", "-o", str(model), "--quiet"]) == 0
-    assert read_model(model).geometry["beta_arm_mm"] == L2
+    _untrained_model(model, plan)
     other = tmp_path / "other.h5"
     write_swarm(other, Swarm(plan.targets, plan.centers, PITCH, L1, 15.0))
     argv = ["replan", str(other), "-o", str(tmp_path / "n.h5"), "--model", str(model), "--quiet"]
     assert main(argv) == 2
-    assert "beta_arm_mm differs" in capsys.readouterr().err
-    argv = ["replan", str(plan_file), "-o", str(tmp_path / "m.h5"), "--model", str(model),
-            "--budget", "3", "--quiet"]  # fmt: skip
+    err = capsys.readouterr().err
+    assert "beta_arm_mm differs" in err and len(err.strip().splitlines()) == 1
+    denser = tmp_path / "denser.h5"
+    write_swarm(denser, Swarm(plan.targets, plan.centers * 0.9, PITCH * 0.9, L1, L2))
+    argv = ["replan", str(denser), "-o", str(tmp_path / "d.h5"), "--model", str(model), "--quiet"]
+    assert main(argv) == 2
+    assert "pitch_mm differs" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_model_ranks_the_moves(tmp_path, plan_file):
+    plan = read_swarm(plan_file)
+    labels = simulate_batch(plan.targets, plan.centers, L1, L2).converged
+    history, model = tmp_path / "history.h5", tmp_path / "model.h5"
+    write_swarm(history, Swarm(plan.targets, plan.centers, PITCH, L1, L2,
+                               converged=np.asarray(labels), generator="test"))  # fmt: skip
+    assert main(["train", str(history), "--epochs", "1", "-o", str(model), "--quiet"]) == 0
+    out, report = tmp_path / "m.h5", tmp_path / "m.json"
+    argv = ["replan", str(plan_file), "-o", str(out), "--model", str(model), "--budget", "3",
+            "--json", str(report), "--quiet"]  # fmt: skip
     assert main(argv) == 0
+    payload = json.loads(report.read_text())
+    assert payload["after"]["count"] >= payload["before"]["count"]

@@ -27,7 +27,7 @@ instruction set, so a float is compared at :data:`TIGHT`'s 1e-5 relative, intege
 and strings exactly. A training run (``train``, ``evaluate_learned``) amplifies those last bits
 over its steps: its outcome is compared by structure (every key, every HDF5 object, shape and
 dtype), its metrics to :data:`TRAINED`'s stated margins. Bit-identity from a seed on one
-machine is tested apart (``test_train_is_bit_identical_on_one_machine``).
+machine is tested apart (``tests/test_learned.py``, ``test_training_is_bit_identical_from_a_seed``).
 """
 
 from __future__ import annotations
@@ -228,16 +228,6 @@ def test_outputs_unchanged(name, tmp_path, as_a_user_runs_it):
     assert differences(new, old, tol=tol) == []
     if name in OUTPUTS:
         assert file_differences(tmp_path / OUTPUTS[name], GOLDEN / OUTPUTS[name], tol) == []
-
-
-def test_train_is_bit_identical_on_one_machine(tmp_path, as_a_user_runs_it):
-    """Two runs of ``train`` from one seed in one process give the same bits: every float of
-    the JSON and of the model file equal, not only close."""
-    exact = Tolerance(rel=0.0, abs=0.0, count=0.0, values=True)
-    first, second = tmp_path / "a", tmp_path / "b"
-    first.mkdir(), second.mkdir()
-    assert differences(run("train", first), run("train", second), tol=exact) == []
-    assert file_differences(first / "model.h5", second / "model.h5", exact) == []
 
 
 def test_tolerances_hold_their_tiers():
