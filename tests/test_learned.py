@@ -348,7 +348,7 @@ def _balanced_accuracy(prediction: np.ndarray, truth: np.ndarray) -> float:
     return float((prediction[truth].mean() + (~prediction[~truth]).mean()) / 2)
 
 
-@pytest.mark.slow  # about a minute on 2 cores: `pytest -m slow`
+@pytest.mark.slow  # long: `pytest -m slow` runs it
 def test_planted_neighbour_geometry_is_learned_where_the_knn_fails():
     from jaxknn.experiments.knn import predict_plan
     from jaxknn.layout import neighbourhoods
