@@ -111,7 +111,7 @@ def test_replan_keeps_every_target_and_its_verdict_is_the_simulators(tmp_path):
 
 def test_replan_is_identical_from_a_seed():
     plan = _plan(19, 2, seed=5)
-    options = ReplanOptions(budget_s=20.0, robust_mm=0.01, draws=2, report_draws=2, seed=4)
+    options = ReplanOptions(budget_s=20.0, robust_mm=0.01, draws=2, report_draws=2, seed=-4)
     first, second = replan(plan, options), replan(plan, options)
     for name in ("targets", "parity", "priority", "assigned"):
         np.testing.assert_array_equal(getattr(first.plan, name), getattr(second.plan, name))

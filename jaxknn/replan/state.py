@@ -47,7 +47,7 @@ def pool_of(targets, priority, parity, assigned, copies: int, jitter_mm: float, 
     """The pool of one configuration, with ``copies - 1`` jittered copies (normal, ``jitter_mm``
     per axis, from ``seed``)."""
     n = len(targets)
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(int(seed) % 2**64)  # any 64-bit seed, negative ones too
     offsets = np.zeros((copies, n, 2))
     if copies > 1:
         offsets[1:] = rng.normal(0.0, jitter_mm, (copies - 1, n, 2))
