@@ -15,7 +15,15 @@ from jaxknn.replan.layout import PlanLayout, plan_layout
 from jaxknn.replan.moves import Move
 from jaxknn.replan.options import ReplanOptions
 from jaxknn.replan.search import search
-from jaxknn.replan.state import PRIORITIES, Assignment, Pool, input_assignment, pool_of, reached
+from jaxknn.replan.state import (
+    PRIORITIES,
+    Assignment,
+    Pool,
+    folded_tips,
+    input_assignment,
+    pool_of,
+    reached,
+)
 from jaxknn.replan.state import score as score_of
 
 REPORT_SEED_OFFSET = 1 << 20  # the reported jitter's seeds lie apart from the search's
@@ -48,15 +56,6 @@ class ReplanResult:
     plan: Swarm
     outcomes: list[ConfigOutcome]
     options: ReplanOptions
-
-    def totals(self) -> dict:
-        """Targets and targets reached before and after, over the plan, with rates."""
-        targets = int(sum(o.targets.sum() for o in self.outcomes))
-        before = int(sum(o.before.sum() for o in self.outcomes))
-        after = int(sum(o.after.sum() for o in self.outcomes))
-        scale = 1.0 / targets if targets else float("nan")
-        return {"targets": targets, "before": before, "after": after,
-                "rate_before": before * scale, "rate_after": after * scale}  # fmt: skip
 
 
 def _pool(plan: Swarm, c: int, copies: int, jitter_mm: float, seed: int) -> Pool:
@@ -99,7 +98,7 @@ def _rows(plan: Swarm, c: int, new: Assignment) -> tuple:
     own = np.arange(plan.n_robots)
     held = new.source >= 0
     src = np.where(held, new.source, own)
-    folded = plan.centers + np.array([plan.alpha_arm_mm - plan.beta_arm_mm, 0.0])
+    folded = folded_tips(plan.centers, plan.alpha_arm_mm, plan.beta_arm_mm)
     idle_now = ~held & plan.assigned[c]  # gave its target away
     targets = np.where(idle_now[:, None], folded, plan.targets[c][src]).astype(plan.targets.dtype)
     return targets, new.parity, plan.priority[c][src], held

@@ -27,7 +27,6 @@ only when no other move is left, lowest priority first.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from typing import Literal, NamedTuple, get_args
 
 import numpy as np
@@ -253,7 +252,6 @@ def search(
     batch: int = 16,
     model=None,
     max_rounds: int = 10_000,
-    on_round: Callable[[int, np.ndarray], None] | None = None,
 ) -> Searched:
     """Search one configuration from ``start`` with a budget of ``budget_s`` seconds of work
     (:data:`WORK_PER_SECOND`) or ``max_rounds`` rounds; ``model``: the
@@ -274,8 +272,6 @@ def search(
             break
         plan, hits, made = found
         moves += made
-        if on_round is not None:
-            on_round(rounds, s.total(plan, hits).sum(0))
     return Searched(
         plan,
         moves,

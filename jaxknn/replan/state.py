@@ -60,6 +60,12 @@ def pool_of(targets, priority, parity, assigned, copies: int, jitter_mm: float, 
     )
 
 
+def folded_tips(centers: np.ndarray, l1: float, l2: float) -> np.ndarray:
+    """Where an idle robot's tip rests: ``kinematics.folded_tip`` in NumPy (the search calls it
+    for every simulation, where a JAX dispatch would cost more than the arithmetic)."""
+    return np.asarray(centers, np.float64) + np.array([l1 - l2, 0.0])
+
+
 def input_assignment(pool: Pool) -> Assignment:
     """The input's own assignment: every assigned robot holds its own target."""
     n = len(pool.targets)
@@ -71,7 +77,7 @@ def rows(layout: PlanLayout, pool: Pool, plans: list[Assignment], robots: np.nda
     """Simulator arrays ``(B, m, ...)`` of several assignments restricted to ``robots``, every
     copy of each (``B = len(plans) * C``, plan-major)."""
     c = layout.centers[robots]
-    folded = c + np.array([layout.l1 - layout.l2, 0.0])  # kinematics.folded_tip, in NumPy
+    folded = folded_tips(c, layout.l1, layout.l2)
     tg, pri, par, asg = [], [], [], []
     for plan in plans:
         src = plan.source[robots]
