@@ -3,6 +3,7 @@
     python bench/learned.py DATA [--train-rows N_TRAIN] [--seed S] [--only knn_paper,learned,...]
                             [--out bench/learned_NAME.json]
     python bench/learned.py --figure PNG RESULT.json [RESULT.json ...]   (and their tables)
+    python bench/learned.py --scaling ...   (the data-scaling curve: bench/scaling.py)
 
 The first ``N_TRAIN`` configurations of ``DATA`` (default: 80 % of the file) are the training
 history, the rest a labelled plan. Every predictor is trained on the history only and scored on
@@ -381,6 +382,10 @@ def run(data: Path, train_rows: int | None, seed: int, only: list[str]) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
+    if "--scaling" in (sys.argv[1:] if argv is None else argv):
+        from scaling import main as scaling_main  # bench/scaling.py: the data-scaling curve
+
+        return scaling_main(argv)
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("paths", nargs="+", type=Path, help="DATA, or result JSONs with --figure")
     parser.add_argument("--train-rows", type=int, default=None)

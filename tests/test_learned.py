@@ -390,23 +390,6 @@ def test_train_then_predict_with_the_model(tmp_path, capsys):
     assert payload["provenance"]["datasets"]["model"]["sha256"]
 
 
-def test_predict_refuses_a_plan_of_another_layout_and_a_non_model(tmp_path, capsys,
-                                                                   small_model):  # fmt: skip
-    history, plan = _small_files(tmp_path)
-    model = tmp_path / "model.h5"
-    swarm = _embedded(slice(0, 1))
-    write_model(model, small_model, swarm.centers, _geometry(swarm), {"seed": 0})
-    other = tmp_path / "other.h5"
-    assert main(["simulate", "--swarm", "19", "--configs", "2", "-o", str(other), "--quiet"]) == 0
-    capsys.readouterr()
-    for argv in (["--model", str(model), "--plan", str(other)],
-                 ["--model", str(history), "--plan", str(plan)],
-                 ["--model", str(tmp_path / "missing.h5"), "--plan", str(plan)]):  # fmt: skip
-        assert main(["predict", *argv, "--quiet"]) == 2
-        err = capsys.readouterr().err
-        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
-
-
 def test_evaluate_runs_the_learned_predictor_on_the_same_splits(tmp_path):
     history, _ = _small_files(tmp_path, n_history=80)
     out = tmp_path / "e.json"

@@ -214,11 +214,6 @@ def test_a_model_of_another_geometry_is_refused(tmp_path, plan_file, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "beta_arm_mm differs" in err and len(err.strip().splitlines()) == 1
-    denser = tmp_path / "denser.h5"
-    write_swarm(denser, Swarm(plan.targets, plan.centers * 0.9, PITCH * 0.9, L1, L2))
-    argv = ["replan", str(denser), "-o", str(tmp_path / "d.h5"), "--model", str(model), "--quiet"]
-    assert main(argv) == 2
-    assert "pitch_mm differs" in capsys.readouterr().err
 
 
 @pytest.mark.slow

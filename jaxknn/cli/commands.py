@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxknn import limits
-from jaxknn.cli.parser import UsageError
+from jaxknn.cli.parser import SHIPPED, UsageError
 from jaxknn.experiments.cv import monte_carlo_splits
 from jaxknn.experiments.knn import SearchOptions, history_prediction, prepare
 from jaxknn.experiments.summary import describe_dataset, plan_summary
@@ -65,10 +65,30 @@ def baseline_level(args) -> str:
 
 
 def cmd_info(args) -> Output:
+    if args.model is not None:
+        return _model_info(args)
     path = dataset_arg(args)
     payload = describe_dataset(path, args.radius_factor)
     tables.print_info(path, payload, quiet=args.quiet)
     return Output({"dataset": payload}, {"data": path})
+
+
+def _model_path(given) -> Path:
+    """``--model``'s file; the shipped model where none was given (None, or ``SHIPPED``)."""
+    from jaxknn.learned.model_file import shipped_model_path
+
+    return shipped_model_path() if given is None or given == SHIPPED else Path(given)
+
+
+def _model_info(args) -> Output:
+    from jaxknn.experiments.training import describe_model
+
+    if args.data is not None:
+        raise UsageError("--model describes a model file: drop the dataset")
+    path = _model_path(args.model)
+    payload = describe_model(path)
+    tables.print_model_info(payload, quiet=args.quiet)
+    return Output({"model": payload}, {"model": path})
 
 
 def cmd_evaluate(args) -> Output:
@@ -107,10 +127,12 @@ def cmd_evaluate(args) -> Output:
 def cmd_predict(args) -> Output:
     plan_path = Path(args.plan)
     plan = read_swarm(plan_path)
-    if args.model is not None:
+    learned = args.history is None
+    if learned:
         from jaxknn.experiments.training import model_prediction
 
-        (prediction, setting), source = model_prediction(args.model, plan), {"model": args.model}
+        model = _model_path(args.model)
+        (prediction, setting), source = model_prediction(model, plan), {"model": model}
     else:
         setting, source = _setting(args), {"history": Path(args.history)}
         with tables.progress("prediction", plan.n_configs, args.quiet) as tick:
@@ -122,7 +144,7 @@ def cmd_predict(args) -> Output:
     summary = plan_summary(plan, prediction, counts, args.min_priority, args.min_rate)
     payload = {"setting": setting, **summary}
     if args.plot is not None:
-        label = " (learned model)" if args.model is not None else f", k={args.k}"
+        label = " (learned model)" if learned else f", k={args.k}"
         from jaxknn.report.plots import plot_prediction
 
         plot_prediction(args.plot, plan, plan_path, prediction.gamma, label)
@@ -198,12 +220,16 @@ def _bar(args):
 
 def cmd_train(args) -> Output:
     from jaxknn.experiments import training
+    from jaxknn.learned import TrainConfig
 
-    path, swarm = labelled(dataset_arg(args))
-    done = training.train_model(args.output, path, swarm, args.seed, args.epochs, _bar(args))
+    paths = [Path(p) for p in args.data] or [default_dataset_path()]
+    swarms = [labelled(path)[1] for path in paths]
+    config = TrainConfig(epochs=args.epochs)
+    done = training.train_model(args.output, paths, swarms, args.seed, config, _bar(args))
     payload = tables.training_payload(args.output, done.trained, done.seconds)
-    tables.print_training(args.output, swarm, done.trained.record, payload, quiet=args.quiet)
-    return Output(payload, {"data": path})
+    tables.print_training(args.output, done.trained.record, payload, quiet=args.quiet)
+    read = {"data": paths[0]} if len(paths) == 1 else {f"data_{i}": p for i, p in enumerate(paths)}
+    return Output(payload, read)
 
 
 def _swarm(args):

@@ -24,6 +24,7 @@ from jaxknn.options import (
 
 EXIT_USAGE = 2
 SEED_RANGE = (-(2**63), 2**63 - 1)  # what jax.random.key takes
+SHIPPED = "shipped"  # `info --model` with no file: a str, where a given file is a Path
 MAX_DPI = 1200
 DEFAULT_EPOCHS = 30  # TrainConfig().epochs, kept here so that parsing imports no JAX (tested)
 
@@ -75,6 +76,14 @@ def option(*flags: str, **settings) -> tuple:
 class OneOf(list):
     """Options of which a command takes exactly one."""
 
+    required = True
+
+
+class AtMostOne(OneOf):
+    """Options of which a command takes one or none."""
+
+    required = False
+
 
 DATA = option("data", nargs="?", type=Path, help="dataset (default: the embedded one)")
 OUTPUT = option("-o", "--output", required=True, type=Path)
@@ -122,14 +131,17 @@ COMMON = [
 ]  # fmt: skip
 
 COMMANDS = {
-    "info": ("describe a dataset", [DATA, RADIUS]),
+    "info": ("describe a dataset, or a model file", [DATA, RADIUS,
+        option("--model", nargs="?", type=Path, const=SHIPPED, metavar="MODEL.h5",
+               help="describe this model file (no file: the shipped one) instead")]),
     "evaluate": ("Monte Carlo cross-validation", [DATA, SETTING, CV, search(8), BASELINES,
         option("--predictor", choices=choices(PredictorKind), default="knn",
                help="learned: also train the learned predictor on every split, beside the k-NN"),
         EPOCHS, RADIUS]),
-    "predict": ("predict a plan from a history or a model", [
-        OneOf([option("--history", type=Path, help="labelled history (the k-NN)"),
-               option("--model", type=Path, help="model file of `jaxknn train`")]),
+    "predict": ("predict a plan by the shipped model, a model file or a history", [
+        AtMostOne([option("--history", type=Path, help="labelled history (the k-NN)"),
+                   option("--model", type=Path, help="model file of `jaxknn train` (default, "
+                          "without --history: the shipped MOONS-geometry model)")]),
         option("--plan", required=True, type=Path), SETTING, search(8),
         option("--plot", type=Path, metavar="FILE", help="focal-plane map (PNG)"),
         option("--min-rate", type=unit_interval, help="worth executing at this rate"),
@@ -169,7 +181,9 @@ COMMANDS = {
     "show": ("draw one configuration's focal plane", [DATA,
         option("--config", type=int, default=0), OUTPUT,
         option("--dpi", type=dpi_int, default=150, help=f"at most {MAX_DPI}")]),
-    "train": ("train the learned predictor to a model file", [DATA,
+    "train": ("train the learned predictor to a model file", [
+        option("data", nargs="*", type=Path,
+               help="datasets of one geometry, any layouts (default: the embedded one)"),
         option("-o", "--output", required=True, type=Path, metavar="MODEL.h5"), SEED, EPOCHS,
         OVERWRITE]),
     "replan": ("re-plan a plan's assignment so that more targets are reached", [
@@ -201,7 +215,7 @@ COMMANDS = {
 def _add(parser, entries: list) -> None:
     for entry in entries:
         if isinstance(entry, OneOf):
-            _add(parser.add_mutually_exclusive_group(required=True), entry)
+            _add(parser.add_mutually_exclusive_group(required=entry.required), entry)
         elif isinstance(entry, list):
             _add(parser, entry)
         else:

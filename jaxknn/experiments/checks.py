@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import warnings
 from collections.abc import Callable
 from typing import Any, get_args
 
@@ -107,16 +108,19 @@ def check_same_layout(plan, centers, geometry: dict, whose: str) -> None:
             raise ExperimentError("plan", None, f"the plan's {name} differs from the {whose}")
 
 
-PITCH_MARGIN = 0.05  # relative: a layout this much denser or sparser is another geometry
+PITCH_MARGIN = 0.05  # relative drift of the pitch within which a model keeps its accuracy
 
 
-def check_same_geometry(plan, geometry: dict, whose: str) -> None:
-    """Refuse a plan of another geometry than ``whose``: arm lengths that differ beyond
-    rounding (1e-6 relative), or a pitch more than :data:`PITCH_MARGIN` apart. The layout
-    itself may differ."""
+def check_same_geometry(plan, geometry: dict, whose: str, what: str = "plan") -> None:
+    """Refuse a plan whose arm lengths differ from ``whose`` beyond rounding (1e-6 relative);
+    warn (``UserWarning``) where its pitch is more than :data:`PITCH_MARGIN` apart. The
+    layout itself may differ: a model's features are local. ``what``: the parameter that
+    names ``plan``."""
     for name in ("alpha_arm_mm", "beta_arm_mm"):
         if not math.isclose(getattr(plan, name), geometry[name], rel_tol=1e-6):
-            raise ExperimentError("plan", None, f"the plan's {name} differs from the {whose}")
-    if not math.isclose(plan.pitch_mm, geometry["pitch_mm"], rel_tol=PITCH_MARGIN):
-        raise ExperimentError("plan", None, f"the plan's pitch_mm differs from the {whose} by "
-                              f"more than {PITCH_MARGIN:.0%}")  # fmt: skip
+            raise ExperimentError(what, None, f"its {name} differs from the {whose}")
+    drift = plan.pitch_mm / geometry["pitch_mm"] - 1.0
+    if abs(drift) > PITCH_MARGIN:
+        warnings.warn(f"{what}: its pitch_mm ({plan.pitch_mm:g}) is {drift:+.1%} from the "
+                      f"{whose} ({geometry['pitch_mm']:g}): beyond {PITCH_MARGIN:.0%}, its "
+                      "predictions are less accurate", stacklevel=2)  # fmt: skip

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import NamedTuple
@@ -19,11 +19,11 @@ import jax
 import numpy as np
 
 from jaxknn import __version__
-from jaxknn.experiments.checks import ExperimentError, check_same_layout
+from jaxknn.experiments.checks import ExperimentError, check_same_geometry
 from jaxknn.experiments.cv import Splits
 from jaxknn.experiments.evaluate import learned_comparison
 from jaxknn.io.dataset import Swarm, file_sha256, geometry
-from jaxknn.learned import TrainConfig, Trained, learned_predictor, predict_swarm
+from jaxknn.learned import TrainConfig, Trained, fit, learned_predictor, predict_swarm
 from jaxknn.learned.model_file import read_model, write_model
 from jaxknn.predict import Prediction, Predictor
 
@@ -49,12 +49,18 @@ def checked_predictor(
             raise ExperimentError(f"{label}: training needs at least 2 configurations")
         with bar(label) as tick:
             seam = learned_predictor(swarm, seed, config, lambda e, n, _: tick(e, n))
-            try:
-                return seam.fit(train_mask)
-            except (ValueError, FloatingPointError) as error:
-                raise ExperimentError(f"{label}: {error}") from None
+            return _refused_as(label, lambda: seam.fit(train_mask))
 
     return Predictor(fit=fit, predict=learned_predictor(swarm, seed, config).predict)
+
+
+def _refused_as(label: str, run: Callable[[], Trained]) -> Trained:
+    """``run()``, its refusals (a ValueError, a divergence) as one :class:`ExperimentError`
+    named ``label``."""
+    try:
+        return run()
+    except (ValueError, FloatingPointError) as error:
+        raise ExperimentError(f"{label}: {error}") from None
 
 
 def evaluate_learned(
@@ -78,31 +84,65 @@ class Training(NamedTuple):
 
 
 def train_model(
-    output: str | Path, data: Path, swarm: Swarm, seed: int, epochs: int, bar: Bar = no_bar
+    output: str | Path,
+    data: Sequence[Path],
+    swarms: Sequence[Swarm],
+    seed: int,
+    config: TrainConfig,
+    bar: Bar = no_bar,
+    made_by: str | None = None,
 ) -> Training:
-    """Train on every configuration of ``swarm`` (read from ``data``) and write the model file
-    ``output``, with the versions, the seed, the epochs and the dataset's SHA-256."""
+    """Train on every configuration of ``swarms`` (read from ``data``; any layouts of one
+    geometry, :func:`check_same_geometry`) and write the model file ``output``, with the
+    versions, the seed, the epochs, each dataset's name and SHA-256 (comma-separated) and
+    ``made_by`` (the command that made it, where given)."""
+    for path, swarm in zip(data[1:], swarms[1:], strict=True):
+        check_same_geometry(swarm, geometry(swarms[0]), f"first dataset's ({data[0]})", str(path))
     started = time.perf_counter()
-    fit = checked_predictor(swarm, seed, epochs, lambda _: "training", bar).fit
-    trained = fit(np.ones(swarm.n_configs, bool))
+    with bar("training") as tick:
+        trained = _refused_as("training", lambda: fit(list(swarms), seed, config,
+                                                      lambda e, n, _: tick(e, n)))  # fmt: skip
     seconds = time.perf_counter() - started
     provenance = {
         "jaxknn_version": __version__,
         "jax_version": jax.__version__,
         "seed": seed,
-        "data_sha256": file_sha256(data),
-        "data_name": data.name,
-        "epochs": epochs,
+        "data_sha256": ",".join(file_sha256(path) for path in data),
+        "data_name": ",".join(path.name for path in data),
+        "epochs": config.epochs,
+        "made_by": made_by,
     }
-    write_model(output, trained, swarm.centers, geometry(swarm), provenance)
+    write_model(output, trained, swarms[0].centers, geometry(swarms[0]), provenance)
     return Training(trained, seconds)
 
 
 def model_prediction(model: str | Path, plan: Swarm) -> tuple[Prediction, dict]:
-    """(prediction, description) of ``plan`` by the model file ``model``; a plan of another
-    layout or geometry is refused (:class:`ExperimentError`)."""
+    """(prediction, description) of ``plan`` by the model file ``model``, of any layout: a plan
+    of other arm lengths is refused (:class:`ExperimentError`), one of another pitch warned of
+    (:func:`check_same_geometry`)."""
     found = read_model(model)
-    check_same_layout(plan, found.centers, found.geometry, f"model's ({model})")
+    check_same_geometry(plan, found.geometry, f"model's ({model})")
     prediction = Prediction(*predict_swarm(found.trained, plan))
     threshold = found.trained.calibration.threshold
     return prediction, {"predictor": "learned", "model": str(model), "threshold": threshold}
+
+
+def describe_model(model: str | Path) -> dict:
+    """What a model file holds: its shape, geometry, calibration, the layouts and
+    configurations it was trained on, its validation scores and its provenance."""
+    found = read_model(model)
+    spec, record = found.trained.spec, found.trained.record
+    history = record.get("history") or [{}]
+    best = history[record.get("best_check", len(history)) - 1]
+    keep = ("jaxknn_version", "jax_version", "seed", "epochs", "data_name", "data_sha256")
+    return {
+        "model": str(model),
+        "spec": {"slots": spec.slots, "width": spec.width, "rounds": spec.rounds},
+        "geometry": found.geometry,
+        "calibration": found.trained.calibration._asdict(),
+        "training_rate": record["training_rate"],
+        "layouts": record.get("layouts", [{"robots": len(found.centers)}]),
+        "training_configurations": record.get("training_configurations"),
+        "validation": {k: v for k, v in best.items() if k.startswith("validation_")},
+        "provenance": {k: found.provenance[k] for k in keep if k in found.provenance},
+    }

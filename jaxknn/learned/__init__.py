@@ -3,9 +3,11 @@
     features(graph, targets, parity, priority, assigned) -> Features
     init(key, spec) -> params;  apply(params, x) -> logits
     train(graph, configurations, seed, config) -> Trained
+    train_sets([TrainingSet(graph, configurations), ...], seed, config) -> Trained
     predict(trained, graph, configurations) -> (Gamma, y)
 
-``fit`` and ``predict_swarm`` work on a :class:`jaxknn.io.dataset.Swarm`;
+``fit`` and ``predict_swarm`` work on a :class:`jaxknn.io.dataset.Swarm` (``fit`` on several,
+of any layouts of one geometry);
 :func:`learned_predictor` is the model as a :class:`jaxknn.predict.Predictor` (fit on training
 rows, Gamma for test configurations), the seam the k-NN plugs into too.
 """
@@ -23,7 +25,15 @@ from jaxknn.learned.features import (
     swarm_graph,
 )
 from jaxknn.learned.model import ModelSpec, apply, init
-from jaxknn.learned.train import Calibration, Configurations, TrainConfig, Trained, train
+from jaxknn.learned.train import (
+    Calibration,
+    Configurations,
+    TrainConfig,
+    Trained,
+    TrainingSet,
+    train,
+    train_sets,
+)
 from jaxknn.learned.train import gamma as predict
 from jaxknn.predict import Prediction, Predictor
 
@@ -37,6 +47,7 @@ __all__ = [
     "SwarmGraph",
     "TrainConfig",
     "Trained",
+    "TrainingSet",
     "apply",
     "features",
     "fit",
@@ -47,6 +58,7 @@ __all__ = [
     "predict_swarm",
     "swarm_graph",
     "train",
+    "train_sets",
 ]
 
 
@@ -63,9 +75,12 @@ def configurations(swarm) -> Configurations:
 
 
 def fit(swarm, seed: int = 0, config: TrainConfig | None = None, on_check=None) -> Trained:
-    """Train on every configuration of a labelled swarm (its validation split included)."""
+    """Train on every configuration of a labelled swarm, or of a list of labelled swarms of one
+    geometry and any layouts (their validation split included)."""
     config = TrainConfig() if config is None else config
-    return train(graph_of(swarm, config.slots), configurations(swarm), seed, config, on_check)
+    swarms = swarm if isinstance(swarm, (list, tuple)) else [swarm]
+    sets = [TrainingSet(graph_of(s, config.slots), configurations(s)) for s in swarms]
+    return train_sets(sets, seed, config, on_check)
 
 
 def predict_swarm(trained: Trained, swarm) -> tuple[np.ndarray, np.ndarray]:

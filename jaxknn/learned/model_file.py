@@ -7,7 +7,7 @@ Layout of a file::
                              calibration_scale, calibration_offset, threshold,
                              training_rate, data_sha256, data_name, epochs,
                              record (JSON text)
-    /layout/centers   (n, 2) float64, the layout the model was trained on
+    /layout/centers   (n, 2) float64, the (first) layout the model was trained on
     /features/node    node feature names, in input order
     /features/edge    edge feature names, in input order
     /params/...       the parameter pytree: scaling/{node,edge}_{mean,std}, input/I/{w,b},
@@ -43,6 +43,14 @@ from jaxknn.learned.model import ModelSpec, parameter_shapes
 from jaxknn.learned.train import Calibration, Trained
 
 MODEL_SCHEMA = "jaxknn.model/1"
+SHIPPED_MODEL = "moons_model.h5"  # in jaxknn/data: made by scripts/make_shipped_model.py
+
+
+def shipped_model_path() -> Path:
+    """The pre-trained MOONS-geometry model shipped inside the package."""
+    from importlib import resources
+
+    return Path(str(resources.files("jaxknn") / "data" / SHIPPED_MODEL))
 
 
 class ModelFile(NamedTuple):

@@ -11,6 +11,11 @@ does not grow with N. A validation split of configurations (from the same seed) 
 epoch (or every twentieth of the run if that is shorter), and the parameters of the check with
 the lowest validation loss are kept (early stopping with patience).
 
+Several layouts of one geometry train one model (:func:`train_sets`): the features are local,
+so a minibatch is configurations of one layout, of about ``robots_per_batch`` robots whatever
+its size, and an epoch interleaves every layout's minibatches evenly; the validation split,
+the rate p and the calibration pool the layouts' robots.
+
 A balanced loss shifts the log-odds by log((1 - p) / p). Calibration undoes that and any
 over-confidence on the validation split with Platt scaling, Gamma = sigmoid(a z + b) for the
 network's logit z, fitted by Newton's method on the plain (unweighted) log-likelihood. The
@@ -19,7 +24,7 @@ decision keeps the balanced rule, y = 1[z > 0], i.e. Gamma > q with q = sigmoid(
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from functools import partial
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -28,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxknn.io.program_cache import stored_call
-from jaxknn.learned.features import EDGE_FEATURES, NODE_FEATURES, SwarmGraph, features
+from jaxknn.learned.features import EDGE_FEATURES, NODE_FEATURES, Features, SwarmGraph, features
 from jaxknn.learned.model import ModelSpec, apply, init, with_scaling
 from jaxknn.metrics import confusion_counts, rates
 from jaxknn.splits import holdout_rows, run_in_chunks
@@ -116,11 +121,52 @@ def _apply_updates(params, updates):
     return optax.apply_updates(params, updates)
 
 
-def validation_rows(seed: int, n_configs: int, fraction: float) -> np.ndarray:
+def validation_rows(
+    seed: int, n_configs: int, fraction: float, stream: int = VALIDATION_STREAM
+) -> np.ndarray:
     """The validation configurations (ascending): ``cv.holdout_rows`` on its own stream,
     round(fraction N) rows, at least one and at most N - 1."""
     size = int(min(max(1, round(fraction * n_configs)), n_configs - 1))
-    return holdout_rows(seed, n_configs, size, VALIDATION_STREAM)
+    return holdout_rows(seed, n_configs, size, stream)
+
+
+class TrainingSet(NamedTuple):
+    """Labelled configurations of one layout, with the layout's graph."""
+
+    graph: SwarmGraph
+    data: Configurations
+
+    def rows(self, index) -> TrainingSet:
+        return TrainingSet(self.graph, self.data.rows(index))
+
+
+def split_sets(
+    sets: Sequence[TrainingSet], seed: int, fraction: float
+) -> tuple[list[TrainingSet], list[TrainingSet]]:
+    """(fitted, validation) parts of every layout; layout s draws its validation rows on
+    stream ``VALIDATION_STREAM - s``."""
+    fitted, validation = [], []
+    for index, part in enumerate(sets):
+        n_configs = len(part.data.targets)
+        if n_configs < 2:
+            raise ValueError("training needs at least 2 configurations (one for validation)")
+        val = validation_rows(seed, n_configs, fraction, VALIDATION_STREAM - index)
+        fitted.append(part.rows(np.setdiff1d(np.arange(n_configs), val)))
+        validation.append(part.rows(val))
+    return fitted, validation
+
+
+def training_rate(sets: Sequence[TrainingSet]) -> float:
+    """p: the fraction of assigned robots that converge, over every layout; one class only
+    is refused."""
+    counted = [part.data.assigned.astype(bool) for part in sets]
+    if not any(c.any() for c in counted):
+        raise ValueError("the training rows have no assigned robot")
+    hits = sum(int(np.sum(part.data.converged & c)) for part, c in zip(sets, counted, strict=True))
+    rate = hits / sum(int(np.sum(c)) for c in counted)
+    if not 0.0 < rate < 1.0:
+        raise ValueError(f"the training rows hold one class only (convergence rate {rate:.3f})")
+    return rate
 
 
 @jax.jit
@@ -143,6 +189,17 @@ def logits_in_chunks(params, graph, data: Configurations, chunk: int = PREDICT_C
         return stored_call(_forward, "learned.forward", params, graph, *arrays)
 
     return run_in_chunks(forward, data[:4], chunk)
+
+
+def pooled(params, sets: Sequence[TrainingSet]) -> tuple[np.ndarray, ...]:
+    """(logits, truth, counted), each flat over every robot of every layout's
+    configurations."""
+    parts = [
+        (logits_in_chunks(params, part.graph, part.data, VALIDATION_CHUNK),
+         part.data.converged.astype(bool), part.data.assigned.astype(bool))
+        for part in sets
+    ]  # fmt: skip
+    return tuple(np.concatenate([np.ravel(p[i]) for p in parts]) for i in range(3))
 
 
 def _platt_nll(a: float, b: float, z: np.ndarray, y: np.ndarray) -> float:
@@ -179,23 +236,43 @@ def fit_platt(
     return float(a), float(b)
 
 
-def _batches(key: jax.Array, n_rows: int, batch_size: int, total_steps: int):
-    """Minibatch row indices, ``total_steps`` of them: a permutation of the rows per epoch
-    (``fold_in(key, epoch)``), each epoch's tail wrapped around to a full batch."""
-    steps_per_epoch = max(1, -(-n_rows // batch_size))
-    for step in range(total_steps):
-        epoch, offset = divmod(step, steps_per_epoch)
+def _epoch_order(per_set: Sequence[int]) -> list[tuple[int, int]]:
+    """(layout, batch) pairs of one epoch, the layouts' batches interleaved evenly: batch j of
+    a layout with m batches sits at (j + 1/2) / m of the epoch."""
+    pairs = [(s, j) for s, m in enumerate(per_set) for j in range(m)]
+    return sorted(pairs, key=lambda p: ((p[1] + 0.5) / per_set[p[0]], p[0]))
+
+
+def _epoch_rows(epoch_key: jax.Array, n_rows: int, batches: int, batch_size: int, s: int):
+    """Layout s's rows of one epoch, (batches, batch_size): a permutation by ``epoch_key``
+    (folded with s for s > 0), its tail wrapped around to a full batch."""
+    key = epoch_key if s == 0 else jax.random.fold_in(epoch_key, s)
+    order = np.asarray(jax.random.permutation(key, n_rows))
+    return np.resize(order, batches * batch_size).reshape(batches, batch_size)
+
+
+def _batches(key: jax.Array, plan: Schedule, n_rows: Sequence[int]):
+    """``(layout, rows)`` of every step: each epoch (``fold_in(key, epoch)``) cuts every
+    layout's permuted rows into the plan's batches (``_epoch_rows``) and interleaves the
+    layouts (``_epoch_order``)."""
+    per_set = [max(1, -(-n // b)) for n, b in zip(n_rows, plan.batch_sizes, strict=True)]
+    order = _epoch_order(per_set)
+    sizes = list(zip(n_rows, per_set, plan.batch_sizes, strict=True))
+    for step in range(plan.total_steps):
+        epoch, offset = divmod(step, len(order))
         if offset == 0:
-            order = np.asarray(jax.random.permutation(jax.random.fold_in(key, epoch + 1), n_rows))
-            rows = np.resize(order, steps_per_epoch * batch_size).reshape(steps_per_epoch, -1)
-        yield rows[offset]
+            epoch_key = jax.random.fold_in(key, epoch + 1)
+            rows = [_epoch_rows(epoch_key, *size, s) for s, size in enumerate(sizes)]
+        s, j = order[offset]
+        yield s, rows[s][j]
 
 
 class Schedule(NamedTuple):
-    """How long training runs: minibatch size (configurations), total steps, and the number
-    of steps between two validation checks (an epoch, or a twentieth of the run if shorter)."""
+    """How long training runs: minibatch size (configurations) of each layout, total steps,
+    and the steps between two validation checks (an epoch, or a twentieth of the run if
+    shorter)."""
 
-    batch_size: int
+    batch_sizes: tuple[int, ...]
     total_steps: int
     check_every: int
 
@@ -204,12 +281,14 @@ class Schedule(NamedTuple):
         return -(-self.total_steps // self.check_every)
 
 
-def schedule_for(config: TrainConfig, n_rows: int, n_robots: int) -> Schedule:
-    """At most ``epochs`` passes and ``max_steps`` steps of ``robots_per_batch`` robots."""
-    batch_size = max(1, round(config.robots_per_batch / n_robots))
-    steps_per_epoch = max(1, -(-n_rows // batch_size))
+def schedule_for(config: TrainConfig, sizes: Sequence[tuple[int, int]]) -> Schedule:
+    """At most ``epochs`` passes and ``max_steps`` steps of about ``robots_per_batch`` robots,
+    for layouts of ``sizes`` (configurations, robots)."""
+    batch_sizes = tuple(max(1, round(config.robots_per_batch / n)) for _, n in sizes)
+    pairs = zip(sizes, batch_sizes, strict=True)
+    steps_per_epoch = sum(max(1, -(-rows // b)) for (rows, _), b in pairs)
     total = max(1, min(config.epochs * steps_per_epoch, config.max_steps))
-    return Schedule(batch_size, total, max(1, min(steps_per_epoch, -(-total // 20))))
+    return Schedule(batch_sizes, total, max(1, min(steps_per_epoch, -(-total // 20))))
 
 
 def _optimiser(config: TrainConfig, total_steps: int) -> optax.GradientTransformation:
@@ -228,40 +307,62 @@ def train(
     config: TrainConfig | None = None,
     on_check: Callable[[int, int, dict], None] | None = None,
 ) -> Trained:
-    """Train, keep the parameters of the best validation check, calibrate on the validation
-    split. ``on_check(done, total, record)`` after each check (a progress bar)."""
+    """Train on the configurations of one layout (:func:`train_sets`)."""
+    return train_sets([TrainingSet(graph, data)], seed, config, on_check)
+
+
+def train_sets(
+    sets: Sequence[TrainingSet],
+    seed: int = 0,
+    config: TrainConfig | None = None,
+    on_check: Callable[[int, int, dict], None] | None = None,
+) -> Trained:
+    """Train on layouts of one geometry, keep the parameters of the best validation check,
+    calibrate on the validation split. ``on_check(done, total, record)`` after each check (a
+    progress bar)."""
     config = TrainConfig() if config is None else config
-    if len(data.targets) < 2:
-        raise ValueError("training needs at least 2 configurations (one for validation)")
-    val = validation_rows(seed, len(data.targets), config.validation_fraction)
-    fit_rows = np.setdiff1d(np.arange(len(data.targets)), val)
-    train_data, val_data = data.rows(fit_rows), data.rows(val)
-    counted = train_data.assigned.astype(bool)
-    if not counted.any():
-        raise ValueError("the training rows have no assigned robot")
-    rate = float(np.sum(train_data.converged & counted) / max(np.sum(counted), 1))
-    if not 0.0 < rate < 1.0:
-        raise ValueError(f"the training rows hold one class only (convergence rate {rate:.3f})")
+    if not sets:
+        raise ValueError("training needs at least one layout")
+    fitted, validation = split_sets(sets, seed, config.validation_fraction)
+    rate = training_rate(fitted)
     spec = ModelSpec(
         len(NODE_FEATURES), len(EDGE_FEATURES), config.slots, config.width, config.rounds
     )
     key = jax.random.key(seed)
-    sample = features(graph, *train_data.rows(slice(0, 256))[:4])
-    params = with_scaling(init(jax.random.fold_in(key, 0), spec), sample)
-    plan = schedule_for(config, len(fit_rows), data.targets.shape[1])
-    best, history = _fit(params, graph, train_data, val_data, rate, key, config, plan, on_check)
+    params = with_scaling(init(jax.random.fold_in(key, 0), spec), _scaling_sample(fitted))
+    sizes = [part.data.targets.shape[:2] for part in fitted]
+    plan = schedule_for(config, sizes)
+    best, history = _fit(params, fitted, validation, rate, key, config, plan, on_check)
     final = {**best, "scaling": params["scaling"]}
     summary = {
         "training_rate": rate,
         "best_check": int(np.argmin([r["validation_loss"] for r in history])) + 1,
         "checks_run": len(history),
         "steps_per_check": plan.check_every,
-        "batch_configurations": plan.batch_size,
-        "training_configurations": int(len(fit_rows)),
-        "validation_configurations": int(len(val)),
+        "batch_configurations": list(plan.batch_sizes),
+        "training_configurations": sum(int(n) for n, _ in sizes),
+        "validation_configurations": sum(len(part.data.targets) for part in validation),
+        "layouts": [{"robots": int(n), "configurations": int(rows)} for rows, n in sizes],
         "history": history,
     }
-    return Trained(spec, final, calibrate(final, graph, val_data, rate), summary)
+    return Trained(spec, final, calibrate(final, validation, rate), summary)
+
+
+SCALING_ROBOTS = 30_000  # robots per layout whose features set the standardisation
+
+
+def _scaling_sample(sets: Sequence[TrainingSet]) -> Features:
+    """The features of the first configurations of every layout, about ``SCALING_ROBOTS``
+    robots each, flattened to one batch of robots (for ``with_scaling``)."""
+    nodes, edges, masks = [], [], []
+    for part in sets:
+        n = part.data.targets.shape[1]
+        x = features(part.graph, *part.data.rows(slice(0, max(1, SCALING_ROBOTS // n)))[:4])
+        nodes.append(x.nodes.reshape(-1, x.nodes.shape[-1]))
+        edges.append(x.edges.reshape(-1, *x.edges.shape[-2:]))
+        masks.append(jnp.broadcast_to(x.mask, x.edges.shape[:-1]).reshape(-1, x.mask.shape[-1]))
+    nodes, edges, mask = (jnp.concatenate(a)[None] for a in (nodes, edges, masks))
+    return Features(nodes, edges, None, mask[0])
 
 
 @partial(jax.jit, static_argnames=("config", "total_steps"))
@@ -277,24 +378,24 @@ def _step(trainable, opt_state, scaling, graph, batch, rate, config, total_steps
     return _apply_updates(trainable, updates), opt_state, loss
 
 
-def _fit(params, graph, train_data, val_data, rate, key, config, plan: Schedule, on_check):
+def _fit(params, fitted, validation, rate, key, config, plan: Schedule, on_check):
     """The optimisation loop with early stopping: the best trainable parameters and the
     record of every check."""
     scaling = params["scaling"]
     trainable = {k: v for k, v in params.items() if k != "scaling"}
     opt_state = _optimiser(config, plan.total_steps).init(trainable)
-    device = Configurations(*(jnp.asarray(a) for a in train_data))
+    device = [Configurations(*(jnp.asarray(a) for a in part.data)) for part in fitted]
     best, best_loss, since_best, history = trainable, np.inf, 0, []
-    batches = _batches(key, len(train_data.targets), plan.batch_size, plan.total_steps)
-    for index, rows in enumerate(batches):
-        trainable, opt_state, loss = _step(
-            trainable, opt_state, scaling, graph, device.rows(rows), rate, config, plan.total_steps
-        )
+    batches = _batches(key, plan, [len(part.data.targets) for part in fitted])
+    for index, (s, rows) in enumerate(batches):
+        trainable, opt_state, loss = _step(trainable, opt_state, scaling, fitted[s].graph,
+                                           device[s].rows(rows), rate, config,
+                                           plan.total_steps)  # fmt: skip
         if (index + 1) % plan.check_every and index + 1 < plan.total_steps:
             continue
         if not np.isfinite(float(loss)):
             raise FloatingPointError(f"training diverged at step {index + 1} (loss {loss})")
-        scores = _validate({**trainable, "scaling": scaling}, graph, val_data, rate)
+        scores = _validate({**trainable, "scaling": scaling}, validation, rate)
         record = {"step": index + 1, "train_loss": float(loss), **scores}
         history.append(record)
         if on_check is not None:
@@ -308,10 +409,9 @@ def _fit(params, graph, train_data, val_data, rate, key, config, plan: Schedule,
     return best, history
 
 
-def _validate(params, graph, val_data: Configurations, rate: float) -> dict:
+def _validate(params, validation: Sequence[TrainingSet], rate: float) -> dict:
     """Balanced loss and balanced accuracy (at logit > 0) on the validation split."""
-    logits = logits_in_chunks(params, graph, val_data, VALIDATION_CHUNK)
-    truth, counted = val_data.converged.astype(bool), val_data.assigned.astype(bool)
+    logits, truth, counted = pooled(params, validation)
     w = np.asarray(balanced_weights(truth, counted, rate))
     bce = np.asarray(_cross_entropy(logits, truth.astype(np.float32)))
     return {
@@ -322,12 +422,11 @@ def _validate(params, graph, val_data: Configurations, rate: float) -> dict:
     }
 
 
-def calibrate(params, graph, val_data: Configurations, prior: float) -> Calibration:
+def calibrate(params, validation: Sequence[TrainingSet], prior: float) -> Calibration:
     """Platt scaling on the validation split; the threshold keeps the decision z > 0. Without
     a usable fit (a <= 0), only the balanced loss's shift of the log-odds is undone:
     (1, logit(prior))."""
-    logits = logits_in_chunks(params, graph, val_data, VALIDATION_CHUNK)
-    truth, counted = val_data.converged.astype(bool), val_data.assigned.astype(bool)
+    logits, truth, counted = pooled(params, validation)
     a, b = fit_platt(logits, truth, counted, prior) if counted.any() else (0.0, 0.0)
     if not (np.isfinite(a) and np.isfinite(b) and a > 0):
         a, b = 1.0, float(np.log(prior / (1.0 - prior)))

@@ -108,6 +108,29 @@ def _fmt(value: Any, percent: bool = True) -> str:
     return str(value)
 
 
+def print_model_info(info: dict, quiet: bool) -> None:
+    """The table of ``jaxknn info --model``."""
+    if quiet:
+        return
+    table = _table(title=info["model"], show_header=False)
+    spec, geometry = info["spec"], info["geometry"]
+    table.add_row("network", f"{spec['rounds']} round(s) over {spec['slots']} slots, "
+                  f"width {spec['width']}")  # fmt: skip
+    table.add_row("geometry", f"pitch {geometry['pitch_mm']:g} mm, arms "
+                  f"{geometry['alpha_arm_mm']:g} / {geometry['beta_arm_mm']:g} mm")  # fmt: skip
+    layouts = ", ".join(f"{x.get('configurations', '?')} x {x['robots']}"
+                        for x in info["layouts"])  # fmt: skip
+    table.add_row("trained on", f"{layouts} (configurations x robots)")
+    table.add_row("training rate", _fmt(info["training_rate"]))
+    for name, value in info["validation"].items():
+        shown = f"{value:.4f}" if name.endswith("loss") else _fmt(value)
+        table.add_row(name.replace("_", " "), shown)
+    table.add_row("threshold", _fmt(info["calibration"]["threshold"]))
+    for name, value in info["provenance"].items():
+        table.add_row(name.replace("_", " "), str(value))
+    console().print(table)
+
+
 def print_info(path: Path, info: dict, quiet: bool) -> None:
     if quiet:
         return
@@ -414,12 +437,13 @@ def training_payload(output: Path, trained, seconds: float) -> dict:
     }
 
 
-def print_training(output: Path, swarm, record: dict, payload: dict, quiet: bool) -> None:
+def print_training(output: Path, record: dict, payload: dict, quiet: bool) -> None:
     if quiet:
         return
+    robots = " + ".join(str(layout["robots"]) for layout in record["layouts"])
     console().print(
         f"trained on {record['training_configurations']} configurations of "
-        f"{swarm.n_robots} robots in {payload['seconds']:.1f} s ({payload['steps_run']} steps, "
+        f"{robots} robots in {payload['seconds']:.1f} s ({payload['steps_run']} steps, "
         f"best at {payload['best_step']}): validation balanced accuracy "
         f"{_fmt(payload['validation']['validation_balanced_accuracy'])} → [bold]{output}[/]"
     )
