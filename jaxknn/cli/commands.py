@@ -33,6 +33,11 @@ class Output(NamedTuple):
     datasets: dict
 
 
+def _shown(args) -> tables.Reporter:
+    """The command's terminal output: nothing but errors with ``--quiet``."""
+    return tables.Reporter(args.quiet)
+
+
 def dataset_arg(args) -> Path:
     return Path(args.data) if args.data is not None else default_dataset_path()
 
@@ -69,7 +74,7 @@ def cmd_info(args) -> Output:
         return _model_info(args)
     path = dataset_arg(args)
     payload = describe_dataset(path, args.radius_factor)
-    tables.print_info(path, payload, quiet=args.quiet)
+    _shown(args).show(tables.print_info, path, payload)
     return Output({"dataset": payload}, {"data": path})
 
 
@@ -87,7 +92,7 @@ def _model_info(args) -> Output:
         raise UsageError("--model describes a model file: drop the dataset")
     path = _model_path(args.model)
     payload = describe_model(path)
-    tables.print_model_info(payload, quiet=args.quiet)
+    _shown(args).show(tables.print_model_info, payload)
     return Output({"model": payload}, {"model": path})
 
 
@@ -101,7 +106,7 @@ def cmd_evaluate(args) -> Output:
     prepared = prepare_swarm(swarm)
     splits = monte_carlo_splits(args.seed, swarm.n_configs, args.iterations, args.test_size)
     names = ("cross-validation", "baseline: global distance")
-    bars = tables.progress_bars(args.iterations * args.test_size, args.quiet, *names)
+    bars = _shown(args).progress_bars(args.iterations * args.test_size, *names)
     with bars as (tick, baseline):
         found = evaluate(prepared, _setting(args), splits, options=options,
                          baselines=baseline_level(args),
@@ -120,7 +125,7 @@ def cmd_evaluate(args) -> Output:
         payload["learned"] = found
         if args.plots is not None:
             payload["plots"].append(str(plots.calibration_plot(args.plots, payload)))
-    tables.print_evaluation(path, swarm, payload, quiet=args.quiet)
+    _shown(args).show(tables.print_evaluation, path, swarm, payload)
     return Output(payload, {"data": path})
 
 
@@ -135,7 +140,7 @@ def cmd_predict(args) -> Output:
         (prediction, setting), source = model_prediction(model, plan), {"model": model}
     else:
         setting, source = _setting(args), {"history": Path(args.history)}
-        with tables.progress("prediction", plan.n_configs, args.quiet) as tick:
+        with _shown(args).progress("prediction", plan.n_configs) as tick:
             prediction = history_prediction(Path(args.history), plan, setting, _search(args)[0],
                                             args.radius_factor, _dtype(args), tick)  # fmt: skip
         setting = setting._asdict()
@@ -148,7 +153,7 @@ def cmd_predict(args) -> Output:
         from jaxknn.report.plots import plot_prediction
 
         plot_prediction(args.plot, plan, plan_path, prediction.gamma, label)
-    tables.print_prediction(plan_path, payload, args.min_rate, quiet=args.quiet)
+    _shown(args).show(tables.print_prediction, plan_path, payload, args.min_rate)
     return Output(payload, {**source, "plan": plan_path})
 
 
@@ -171,7 +176,7 @@ def cmd_sweep(args) -> Output:
     detail = SweepDetail(records=args.json is not None,
                          spread=args.json is not None or args.out is not None)  # fmt: skip
     names = ("sweep", "baseline: global distance")
-    bars = tables.progress_bars(args.iterations * args.test_size, args.quiet, *names)
+    bars = _shown(args).progress_bars(args.iterations * args.test_size, *names)
     with bars as (tick, baseline):
         result = run_sweep(prepare_swarm(swarm), grid, splits, tpr_floor=args.tpr_floor,
                            detail=detail, options=options, baselines=baseline_level(args),
@@ -181,7 +186,7 @@ def cmd_sweep(args) -> Output:
     written = [] if args.plots is None else plots.write_sweep_plots(args.plots, result, grid)
     payload = tables.sweep_payload(result, points, args.iterations, args.test_size,
                                    [str(p) for p in written])  # fmt: skip
-    tables.print_sweep(path, payload, args.tpr_floor, quiet=args.quiet)
+    _shown(args).show(tables.print_sweep, path, payload, args.tpr_floor)
     return Output(payload, {"data": path})
 
 
@@ -194,12 +199,12 @@ def cmd_tune(args) -> Output:
     config = TuneConfig(args.params, args.objective, args.tpr_floor, args.steps, args.learning_rate)
     protocol = TuningProtocol(args.holdout, args.iterations, args.test_size, args.seed)
     names = ("search", "grid on the tuning splits")
-    bars = tables.progress_bars(args.iterations * args.test_size, args.quiet, *names)
+    bars = _shown(args).progress_bars(args.iterations * args.test_size, *names)
     with bars as (search, grid):
         result = heldout_tuning(swarm, args.k, config, protocol, prepare=prepare_swarm,
                                 options=options, progress=Progress(search, grid))  # fmt: skip
     payload = result.as_json()
-    tables.print_tune(path, payload, quiet=args.quiet)
+    _shown(args).show(tables.print_tune, path, payload)
     return Output(payload, {"data": path})
 
 
@@ -209,13 +214,13 @@ def cmd_merge(args) -> Output:
     write_swarm(args.output, merged)
     payload = {"output": str(args.output), "configurations": merged.n_configs,
                "robots": merged.n_robots}  # fmt: skip
-    tables.print_written(payload, args.quiet, before=f"merged {len(paths)} files, ")
+    _shown(args).show(tables.print_written, payload, before=f"merged {len(paths)} files, ")
     return Output(payload, {f"input_{i}": p for i, p in enumerate(paths)})
 
 
 def _bar(args):
     """A progress bar over one fit's checks of the learned predictor, by the fit's name."""
-    return lambda name: tables.progress(name, 1, args.quiet, unit="checks")
+    return lambda name: _shown(args).progress(name, 1, unit="checks")
 
 
 def cmd_train(args) -> Output:
@@ -227,7 +232,7 @@ def cmd_train(args) -> Output:
     config = TrainConfig(epochs=args.epochs)
     done = training.train_model(args.output, paths, swarms, args.seed, config, _bar(args))
     payload = tables.training_payload(args.output, done.trained, done.seconds)
-    tables.print_training(args.output, done.trained.record, payload, quiet=args.quiet)
+    _shown(args).show(tables.print_training, args.output, done.trained.record, payload)
     read = {"data": paths[0]} if len(paths) == 1 else {f"data_{i}": p for i, p in enumerate(paths)}
     return Output(payload, read)
 
@@ -262,13 +267,13 @@ def cmd_simulate(args) -> Output:
                    priority_layer=not args.no_priority_layer, order=args.order,
                    precision=args.precision, engine=args.engine)  # fmt: skip
     try:
-        with tables.progress("simulating", swarm.count, args.quiet) as tick:
+        with _shown(args).progress("simulating", swarm.count) as tick:
             done = simulate_dataset(args.output, swarm, **options, on_chunk=tick)
     except KeyboardInterrupt:
         raise UsageError(f"interrupted; {args.output}.partial keeps the finished chunks: rerun "
                          "the same command to resume") from None  # fmt: skip
     payload = done.as_json()
-    tables.print_simulated(payload, args.quiet)
+    _shown(args).show(tables.print_simulated, payload)
     plan = {} if args.plan is None else {"plan": args.plan}
     return Output(payload, {**plan, "output": done.output})
 
@@ -305,7 +310,7 @@ def cmd_replan(args) -> Output:
     plan_path = Path(args.plan)
     plan = read_swarm(plan_path)
     model = None if args.model is None else _replan_model(args.model, plan)
-    with tables.progress("re-planning", plan.n_configs, args.quiet) as tick:
+    with _shown(args).progress("re-planning", plan.n_configs) as tick:
         tick(0, plan.n_configs)
         result = replan(plan, options, model=model,
                         on_config=lambda c, _: tick(c + 1, plan.n_configs))  # fmt: skip
@@ -314,7 +319,7 @@ def cmd_replan(args) -> Output:
     if args.plots is not None:
         written = report.replan_figures(args.plots, plan, result.plan, result)
         payload["plots"] = [str(p) for p in written]
-    report.print_replan(payload, args.quiet)
+    _shown(args).show(report.print_replan, payload)
     model_file = {} if args.model is None else {"model": args.model}
     return Output(payload, {"plan": plan_path, **model_file})
 

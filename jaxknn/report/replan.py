@@ -70,10 +70,8 @@ def replan_payload(result, plan_path: Path, output: Path, seconds: float) -> dic
     }
 
 
-def print_replan(payload: dict, quiet: bool) -> None:
+def print_replan(payload: dict) -> None:
     """The before / after table."""
-    if quiet:
-        return
     tables.console().print(_table(payload))
     kinds: dict[str, int] = {}
     for move in payload["moves"]:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from jaxknn.metrics import RATE_NAMES
 
@@ -70,6 +70,26 @@ class _Bars:
         self.bar, self.description = None, None
 
 
+class Reporter(NamedTuple):
+    """What a command shows on the terminal: its tables (this module's ``print_*``) and
+    progress bars; with ``quiet``, nothing (errors still go to stderr)."""
+
+    quiet: bool = False
+
+    def show(self, render: Callable[..., None], *args: Any, **kwargs: Any) -> None:
+        """``render(*args, **kwargs)``, unless quiet."""
+        if not self.quiet:
+            render(*args, **kwargs)
+
+    def progress(self, description: str, total: int, unit: str = "configs"):
+        """A context yielding ``tick(done, total)`` of one bar (:func:`progress`)."""
+        return progress(description, total, self.quiet, unit)
+
+    def progress_bars(self, total: int, *descriptions: str):
+        """A context yielding one ``tick`` per description (:func:`progress_bars`)."""
+        return progress_bars(total, self.quiet, *descriptions)
+
+
 @contextlib.contextmanager
 def progress(
     description: str, total: int, quiet: bool, unit: str = "configs"
@@ -108,10 +128,8 @@ def _fmt(value: Any, percent: bool = True) -> str:
     return str(value)
 
 
-def print_model_info(info: dict, quiet: bool) -> None:
+def print_model_info(info: dict) -> None:
     """The table of ``jaxknn info --model``."""
-    if quiet:
-        return
     table = _table(title=info["model"], show_header=False)
     spec, geometry = info["spec"], info["geometry"]
     table.add_row("network", f"{spec['rounds']} round(s) over {spec['slots']} slots, "
@@ -131,9 +149,7 @@ def print_model_info(info: dict, quiet: bool) -> None:
     console().print(table)
 
 
-def print_info(path: Path, info: dict, quiet: bool) -> None:
-    if quiet:
-        return
+def print_info(path: Path, info: dict) -> None:
     table = _table(title=f"{path}", show_header=False)
     table.add_row("robots", str(info["robots"]))
     table.add_row("configurations", str(info["configurations"]))
@@ -234,9 +250,7 @@ def baseline_table(metrics: dict, baselines: dict) -> Table:
     return table
 
 
-def print_evaluation(path: Path, swarm, payload: dict, quiet: bool) -> None:
-    if quiet:
-        return
+def print_evaluation(path: Path, swarm, payload: dict) -> None:
     setting = payload["setting"]
     console().print(
         f"[bold]{path}[/]: {swarm.n_robots} robots, {swarm.n_configs} configurations; "
@@ -288,9 +302,7 @@ def comparison_table(payload: dict) -> Table:
     return table
 
 
-def print_prediction(path: Path, payload: dict, min_rate: float | None, quiet: bool) -> None:
-    if quiet:
-        return
+def print_prediction(path: Path, payload: dict, min_rate: float | None) -> None:
     table = _table(title=f"{path}: predicted convergence per configuration")
     table.add_column("configuration", justify="right")
     table.add_column("predicted rate", justify="right")
@@ -311,9 +323,7 @@ def print_prediction(path: Path, payload: dict, min_rate: float | None, quiet: b
         console().print(confusion_table(payload["metrics"]["pooled"], "against the plan's labels"))
 
 
-def print_sweep(path: Path, payload: dict, tpr_floor: float, quiet: bool) -> None:
-    if quiet:
-        return
+def print_sweep(path: Path, payload: dict, tpr_floor: float) -> None:
     console().print(
         f"[bold]{path}[/]: {payload['points']} grid points, {payload['iterations']} iterations × "
         f"{payload['test_size']} test configurations ({payload['seconds']:.2f} s)"
@@ -355,9 +365,7 @@ def print_sweep(path: Path, payload: dict, tpr_floor: float, quiet: bool) -> Non
     console().print(base)
 
 
-def print_tune(path: Path, payload: dict, quiet: bool) -> None:
-    if quiet:
-        return
+def print_tune(path: Path, payload: dict) -> None:
     console().print(
         f"[bold]{path}[/]: tuned {payload['params']} for {payload['objective']} at "
         f"k={payload['k']} on {payload['tuning_configurations']} configurations; scored on "
@@ -387,19 +395,18 @@ def print_tune(path: Path, payload: dict, quiet: bool) -> None:
     console().print(table)
 
 
-def print_written(payload: dict, quiet: bool, before: str = "", after: str = "") -> None:
+def print_written(payload: dict, before: str = "", after: str = "") -> None:
     """What ``merge`` and ``simulate`` wrote: its configurations, robots and file."""
-    if not quiet:
-        console().print(
-            f"{before}{payload['configurations']} configurations of "
-            f"{payload['robots']} robots → [bold]{payload['output']}[/]{after}"
-        )
+    console().print(
+        f"{before}{payload['configurations']} configurations of "
+        f"{payload['robots']} robots → [bold]{payload['output']}[/]{after}"
+    )
 
 
-def print_simulated(payload: dict, quiet: bool) -> None:
+def print_simulated(payload: dict) -> None:
     """What ``simulate`` wrote, in how long, and its convergence rate."""
     rate = f"convergence rate {100 * payload['convergence_rate']:.2f} %"
-    print_written(payload, quiet, after=f" ({payload['seconds']:.1f} s); {rate}")
+    print_written(payload, after=f" ({payload['seconds']:.1f} s); {rate}")
 
 
 def sweep_payload(result, points: int, iterations: int, test_size: int, plots: list) -> dict:
@@ -437,9 +444,7 @@ def training_payload(output: Path, trained, seconds: float) -> dict:
     }
 
 
-def print_training(output: Path, record: dict, payload: dict, quiet: bool) -> None:
-    if quiet:
-        return
+def print_training(output: Path, record: dict, payload: dict) -> None:
     robots = " + ".join(str(layout["robots"]) for layout in record["layouts"])
     console().print(
         f"trained on {record['training_configurations']} configurations of "
