@@ -19,7 +19,7 @@ from jaxknn.io.dataset import read_swarm
 from jaxknn.metrics import roc_auc
 from jaxknn.predict import Prediction, Predictor, Setting
 from jaxknn.tune import TuneConfig
-from tests.test_cli import write_foreign
+from tests.helpers import write_foreign
 
 
 @pytest.fixture(scope="module")

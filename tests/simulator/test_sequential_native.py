@@ -18,7 +18,7 @@ from jaxknn.simulator import sequential as seq
 from jaxknn.simulator.context import Inputs, context_arrays
 from jaxknn.simulator.native import simulate_native
 
-REFERENCE = Path(__file__).parent / "data" / "reference"
+REFERENCE = Path(__file__).parents[1] / "data" / "reference"
 L1, L2 = 8.0, 17.0
 
 

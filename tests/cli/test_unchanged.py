@@ -2,7 +2,7 @@
 
 ``tests/data/golden/`` holds the JSON (and HDF5) outputs of the commands in :data:`COMMANDS`,
 written by the code of commit f7e2907, before the move into layers, with
-``PYTHONPATH=<that checkout> python tests/test_unchanged.py --write tests/data/golden``. The
+``PYTHONPATH=<that checkout> python tests/cli/test_unchanged.py --write tests/data/golden``. The
 test runs the same commands through ``jaxknn.cli.main`` and compares every value, except
 wall-clock times and the paths and versions of the provenance block. Integers, booleans and
 strings must be equal; floats equal to 1e-12 relative (a refactoring may regroup a sum, not
@@ -27,7 +27,8 @@ instruction set, so a float is compared at :data:`TIGHT`'s 1e-5 relative, intege
 and strings exactly. A training run (``train``, ``evaluate_learned``) amplifies those last bits
 over its steps: its outcome is compared by structure (every key, every HDF5 object, shape and
 dtype), its metrics to :data:`TRAINED`'s stated margins. Bit-identity from a seed on one
-machine is tested apart (``tests/test_learned.py``, ``test_training_is_bit_identical_from_a_seed``).
+machine is tested apart (``tests/learned/test_learned.py``,
+``test_training_is_bit_identical_from_a_seed``).
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ import jax
 import numpy as np
 import pytest
 
-GOLDEN = Path(__file__).parent / "data" / "golden"
+GOLDEN = Path(__file__).parents[1] / "data" / "golden"
 SEQ_F32 = ["--order", "sequential", "--precision", "float32"]
 COMMANDS: dict[str, list[str]] = {
     "info": ["info", "{history}"],

@@ -60,7 +60,7 @@ def test_examples_run():
     import sys
     from pathlib import Path
 
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     for script in sorted((root / "scripts" / "examples").glob("*.py")):
         done = subprocess.run([sys.executable, str(script)], cwd=root, capture_output=True,
                               text=True, timeout=300)  # fmt: skip

@@ -145,7 +145,7 @@ def test_a_program_runs_in_another_process(tmp_path):
     the next process ("Function ... not found")."""
     if not program_cache.supported():
         pytest.skip("this jax cannot load a program onto chosen devices")
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
     def run(mode: str) -> list:
         args = [sys.executable, "-c", SCRIPT, str(tmp_path), mode, root]

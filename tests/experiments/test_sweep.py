@@ -10,7 +10,7 @@ import pytest
 
 from jaxknn.cli import main
 from jaxknn.experiments.sweep import parse_range
-from tests.test_cli import write_foreign
+from tests.helpers import write_foreign
 
 
 @pytest.mark.parametrize(

@@ -83,7 +83,7 @@ SCRIPT = textwrap.dedent(
 
 
 def test_sharded_search_equals_single_device():
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
            "PYTHONPATH": str(root)}  # fmt: skip
     done = subprocess.run([sys.executable, "-c", SCRIPT], cwd=root, env=env, capture_output=True,

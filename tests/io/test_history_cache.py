@@ -14,7 +14,7 @@ from jaxknn.cli.parser import DEFAULT_EPOCHS
 from jaxknn.io import history_cache
 from jaxknn.io.dataset import read_swarm
 from jaxknn.learned import TrainConfig
-from tests.test_cli import write_foreign
+from tests.helpers import write_foreign
 
 
 def _same(a: history_cache.RobotMajor, b: history_cache.RobotMajor) -> None:

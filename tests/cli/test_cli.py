@@ -16,35 +16,7 @@ from jaxknn.cli import main
 from jaxknn.experiments.cv import make_splits, split_keys
 from jaxknn.layout import hex_lattice
 from jaxknn.metrics import METRIC_NAMES, confusion_counts
-
-N_ROBOTS, N_CONFIGS = 19, 80
-
-
-def write_foreign(path, n_configs=N_CONFIGS, labelled=True, centers=None, seed=0):
-    """A dataset as another tool writes it: float64 targets, int8 labels, extra attributes."""
-    rng = np.random.default_rng(seed)
-    centers = hex_lattice(N_ROBOTS) if centers is None else centers
-    radius = np.sqrt(rng.uniform(81, 625, (n_configs, len(centers))))
-    angle = rng.uniform(0, 2 * np.pi, (n_configs, len(centers)))
-    targets = centers[None] + np.stack([radius * np.cos(angle), radius * np.sin(angle)], -1)
-    assigned = rng.random((n_configs, len(centers))) > 0.05
-    priority = rng.integers(1, 5, (n_configs, len(centers)))
-    converged = (rng.random((n_configs, len(centers))) < 0.3 + 0.5 * (radius < 17)).astype(np.int8)
-    with h5py.File(path, "w") as f:
-        f.attrs["schema"] = "jaxknn.swarm/1"
-        f.attrs["pitch_mm"] = 25.26
-        f.attrs["alpha_arm_mm"] = 8.0
-        f.attrs["beta_arm_mm"] = 17.0
-        f.attrs["instrument"] = "a field nobody knows"
-        f["layout/centers"] = centers
-        f["targets"] = targets
-        f["assigned"] = assigned
-        f["priority"] = priority.astype(np.int16)
-        f.create_group("meta/telemetry")["x"] = np.arange(3)
-        if labelled:
-            f.attrs["generator"] = "another tool 2.1"
-            f["converged"] = converged
-    return targets, converged.astype(bool), assigned, priority
+from tests.helpers import N_CONFIGS, N_ROBOTS, write_foreign
 
 
 def run(capsys, *argv):

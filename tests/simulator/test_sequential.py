@@ -12,7 +12,7 @@ from jaxknn.simulator import controller as sim
 from jaxknn.simulator import sequential as seq
 from jaxknn.simulator import visit
 
-REFERENCE = Path(__file__).parent / "data" / "reference"
+REFERENCE = Path(__file__).parents[1] / "data" / "reference"
 
 
 def test_neighbour_order_is_near_ring_then_far_by_row_then_column():
