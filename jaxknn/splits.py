@@ -17,6 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxknn.progress import Tick
+
 
 class Splits(NamedTuple):
     """test_rows (I, S) int32 row indices; train_mask (I, N) bool, false on each test row."""
@@ -60,7 +62,7 @@ def run_in_chunks(
     chunk_fn: Callable[..., Any],
     per_job: tuple[np.ndarray, ...],
     chunk: int,
-    on_chunk: Callable[[int, int], None] | None = None,
+    on_chunk: Tick | None = None,
 ) -> Any:
     """Call ``chunk_fn`` on fixed-size chunks of the per-job arrays (the last chunk padded by
     repeating the last job, so one shape is compiled) and concatenate its outputs (a pytree of

@@ -21,6 +21,7 @@ from jaxknn.io import history_cache
 from jaxknn.io.dataset import default_dataset_path, merge_swarms, read_swarm, write_swarm
 from jaxknn.layout import neighbour_counts
 from jaxknn.predict import Setting
+from jaxknn.progress import Progress
 from jaxknn.report import tables
 
 MAX_JSON_POINTS = 200_000
@@ -97,7 +98,7 @@ def _model_info(args) -> Output:
 
 
 def cmd_evaluate(args) -> Output:
-    from jaxknn.experiments.evaluate import Progress, evaluate
+    from jaxknn.experiments.evaluate import evaluate
     from jaxknn.report import plots
 
     knn_only = args.predictor == "knn" and args.plots is None  # targets and labels suffice
@@ -180,7 +181,7 @@ def cmd_sweep(args) -> Output:
     with bars as (tick, baseline):
         result = run_sweep(prepare_swarm(swarm), grid, splits, tpr_floor=args.tpr_floor,
                            detail=detail, options=options, baselines=baseline_level(args),
-                           on_chunk=tick, on_baseline=baseline)  # fmt: skip
+                           progress=Progress(tick, baseline))  # fmt: skip
     if args.out is not None:
         write_sweep(args.out, result.summary)
     written = [] if args.plots is None else plots.write_sweep_plots(args.plots, result, grid)
@@ -191,7 +192,7 @@ def cmd_sweep(args) -> Output:
 
 
 def cmd_tune(args) -> Output:
-    from jaxknn.experiments.tuning import Progress, TuningProtocol, heldout_tuning
+    from jaxknn.experiments.tuning import TuningProtocol, heldout_tuning
     from jaxknn.tune import TuneConfig
 
     path, swarm = labelled(dataset_arg(args), cached=True)  # the k-NN's arrays only

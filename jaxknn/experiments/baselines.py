@@ -8,7 +8,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -16,6 +15,7 @@ import numpy as np
 from jaxknn.experiments.checks import check_choice
 from jaxknn.options import BaselineLevel
 from jaxknn.predict import Predictor, Setting
+from jaxknn.progress import Tick
 
 
 def training_rates(
@@ -93,7 +93,7 @@ def compute_baselines(
     splits,
     level: BaselineLevel = "cheap",
     unlocalised: tuple[Predictor, Setting] | None = None,
-    on_split: Callable[[int, int], None] | None = None,
+    on_split: Tick | None = None,
 ) -> Baselines | None:
     """The baselines on the method's own ``splits`` of the labelled swarm ``data``.
 

@@ -15,7 +15,6 @@ their number.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -23,6 +22,7 @@ import numpy as np
 from jaxknn import limits
 from jaxknn.experiments.checks import ExperimentError, check_memory, check_positive_int
 from jaxknn.predict import Predictor
+from jaxknn.progress import Tick
 from jaxknn.splits import (
     HOLDOUT_STREAM,
     Splits,
@@ -86,7 +86,7 @@ def cross_validate(
     predictor: Predictor,
     data,
     splits: Splits,
-    on_split: Callable[[int, int], None] | None = None,
+    on_split: Tick | None = None,
 ) -> CrossValidation:
     """Any predictor on the splits of a labelled swarm ``data``: per split r, ``fit`` on its
     training mask and ``predict`` its test rows. ``on_split(done, total)`` counts configurations."""

@@ -5,7 +5,6 @@ predictor (the learned one) scored on those same splits beside it."""
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from typing import NamedTuple
 
 from jaxknn import limits
@@ -16,6 +15,7 @@ from jaxknn.experiments.knn import DEFAULT_SEARCH, Prepared, SearchOptions, knn_
 from jaxknn.metrics import metric_block, observation_summary
 from jaxknn.options import BaselineLevel
 from jaxknn.predict import Predictor, Setting
+from jaxknn.progress import NO_PROGRESS, Progress
 
 
 class Scores(NamedTuple):
@@ -59,16 +59,6 @@ class Evaluation(NamedTuple):
         }
 
 
-class Progress(NamedTuple):
-    """Progress callbacks ``(done, total)``: the k-NN's splits, the global distance's."""
-
-    knn: Callable[[int, int], None] | None = None
-    baseline: Callable[[int, int], None] | None = None
-
-
-NO_PROGRESS = Progress()
-
-
 def evaluate(
     prepared: Prepared,
     setting: Setting,
@@ -102,7 +92,7 @@ def evaluate(
     )
     nb = prepared.neighbourhoods
     predictor = knn_predictor(prepared.history, prepared.neighbours, setting, options)
-    knn = score(predictor, prepared.swarm, splits, nb.neighbour_count, progress.knn)
+    knn = score(predictor, prepared.swarm, splits, nb.neighbour_count, progress.main)
     unlocalised = None
     if options.localised:
         global_options = options._replace(localised=False)

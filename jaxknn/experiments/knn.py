@@ -8,7 +8,6 @@ weights w of the training rows. ``predict_plan`` is the same path with every row
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -24,6 +23,7 @@ from jaxknn.io.program_cache import stored_call
 from jaxknn.layout import Neighbourhoods, neighbourhoods
 from jaxknn.parallel import job_mesh, over_jobs, replicate, round_to_devices
 from jaxknn.predict import Prediction, Predictor, Setting, probability, training_weights
+from jaxknn.progress import Tick
 from jaxknn.search import (
     History,
     NeighbourArrays,
@@ -122,7 +122,7 @@ def gamma(
     setting: Setting,
     test_targets: np.ndarray,
     options: SearchOptions = DEFAULT_SEARCH,
-    on_chunk: Callable[[int, int], None] | None = None,
+    on_chunk: Tick | None = None,
 ) -> np.ndarray:
     """Gamma (T, n) of T test configurations ``(T, n, 2)``; ``setting.alpha`` and
     ``setting.beta`` may be per-robot arrays (n,) (a corrector per robot)."""
@@ -147,7 +147,7 @@ def knn_predictor(
     neighbours: NeighbourArrays,
     setting: Setting,
     options: SearchOptions = DEFAULT_SEARCH,
-    on_chunk: Callable[[int, int], None] | None = None,
+    on_chunk: Tick | None = None,
 ) -> Predictor:
     """The k-NN at ``setting`` over ``history``, as a :class:`Predictor`."""
 
@@ -164,7 +164,7 @@ def predict_plan(
     plan_targets: np.ndarray,
     setting: Setting,
     options: SearchOptions = DEFAULT_SEARCH,
-    on_chunk: Callable[[int, int], None] | None = None,
+    on_chunk: Tick | None = None,
 ) -> Prediction:
     """(Gamma, y), each (T, n), of a plan's configurations against every row of the history;
     k and the memory estimate checked on entry."""
@@ -186,7 +186,7 @@ def history_prediction(
     options: SearchOptions = DEFAULT_SEARCH,
     radius_factor: float = 1.5,
     dtype=jnp.float32,
-    on_chunk: Callable[[int, int], None] | None = None,
+    on_chunk: Tick | None = None,
 ) -> Prediction:
     """(Gamma, y) of a plan (a Swarm) against the labelled history file ``path``, read
     robot-major through :mod:`jaxknn.io.history_cache`; another layout or geometry is refused
@@ -224,7 +224,7 @@ def counts_for_jobs(
     jobs: Jobs,
     k: int,
     options: SearchOptions = DEFAULT_SEARCH,
-    on_chunk: Callable[[int, int], None] | None = None,
+    on_chunk: Tick | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The label counts (c1, c1 + c0) at one k, each (J, n, M): everything the closed form
     needs, so tuning can differentiate through it without searching again (one device)."""

@@ -5,7 +5,6 @@ file written by :func:`jaxknn.simulator.controller.simulate_to_file`, and what i
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
@@ -15,6 +14,7 @@ from jaxknn import limits
 from jaxknn.experiments.checks import ExperimentError, check_memory
 from jaxknn.io.dataset import read_swarm
 from jaxknn.layout import GEOMETRIES, Geometry, hex_lattice, read_centers_csv
+from jaxknn.progress import Tick
 from jaxknn.simulator.constants import Order, Precision
 from jaxknn.simulator.controller import PartialFileMismatchError, simulate_to_file
 from jaxknn.simulator.engines import Engine
@@ -111,7 +111,7 @@ def simulate_dataset(
     order: Order = "sequential",
     precision: Precision | None = None,
     engine: Engine = "auto",
-    on_chunk: Callable[[int, int], None] | None = None,
+    on_chunk: Tick | None = None,
 ) -> Simulated:
     """Simulate ``swarm`` into ``output`` (resuming its ``.partial``), as ``simulate_to_file``
     does with these options; a partial file of other arguments is an :class:`ExperimentError`."""

@@ -26,11 +26,12 @@ from jaxknn.io.dataset import Swarm, file_sha256, geometry
 from jaxknn.learned import TrainConfig, Trained, fit, learned_predictor, predict_swarm
 from jaxknn.learned.model_file import read_model, write_model
 from jaxknn.predict import Prediction, Predictor
+from jaxknn.progress import Tick
 
-Bar = Callable[[str], AbstractContextManager[Callable[[int, int], None]]]
+Bar = Callable[[str], AbstractContextManager[Tick]]
 
 
-def no_bar(name: str) -> AbstractContextManager[Callable[[int, int], None]]:
+def no_bar(name: str) -> AbstractContextManager[Tick]:
     """A :data:`Bar` that shows nothing."""
     return contextlib.nullcontext(lambda done, total: None)
 
@@ -48,7 +49,7 @@ def checked_predictor(
         if int(np.sum(train_mask)) < 2:
             raise ExperimentError(f"{label}: training needs at least 2 configurations")
         with bar(label) as tick:
-            seam = learned_predictor(swarm, seed, config, lambda e, n, _: tick(e, n))
+            seam = learned_predictor(swarm, seed, config, tick)
             return _refused_as(label, lambda: seam.fit(train_mask))
 
     return Predictor(fit=fit, predict=learned_predictor(swarm, seed, config).predict)
@@ -101,7 +102,7 @@ def train_model(
     started = time.perf_counter()
     with bar("training") as tick:
         trained = _refused_as("training", lambda: fit(list(swarms), seed, config,
-                                                      lambda e, n, _: tick(e, n)))  # fmt: skip
+                                                      tick))  # fmt: skip
     seconds = time.perf_counter() - started
     provenance = {
         "jaxknn_version": __version__,

@@ -45,6 +45,7 @@ from jaxknn.experiments.sweep import (
 from jaxknn.metrics import metric_block
 from jaxknn.options import Objective, Parametrisation
 from jaxknn.predict import Setting, training_weights
+from jaxknn.progress import NO_PROGRESS, Progress
 from jaxknn.tune import (
     DEFAULT_TUNING,
     TuneConfig,
@@ -284,16 +285,6 @@ def _grid_candidate(prepared, splits, grid, config: TuneConfig, score, options, 
     )
 
 
-class Progress(NamedTuple):
-    """Progress callbacks ``(done, total)`` of the two passes over the tuning splits."""
-
-    search: Callable[[int, int], None] | None = None
-    grid: Callable[[int, int], None] | None = None
-
-
-NO_PROGRESS = Progress()
-
-
 def heldout_tuning(
     swarm,
     k: int,
@@ -315,14 +306,14 @@ def heldout_tuning(
     splits = make_splits(
         split_keys(protocol.seed, protocol.iterations), tuning.n_configs, protocol.test_size
     )
-    counts = tuning_counts(prepared, k, splits, options, progress.search)
+    counts = tuning_counts(prepared, k, splits, options, progress.main)
     score = _Scorer(prepared, swarm.rows(held), k, options)
     tuned = _optax_candidate(counts, prepared, config, score)
     abq = None
     if config.kind != "abq":
         abq = _optax_candidate(counts, prepared, config._replace(kind="abq"), score)
     best = _grid_candidate(
-        prepared, splits, comparison.grid(k), config, score, options, progress.grid
+        prepared, splits, comparison.grid(k), config, score, options, progress.baseline
     )
     return HeldOutTuning(
         k, config, int(size), int(tuning.n_configs), tuned, abq, best, comparison.describe()

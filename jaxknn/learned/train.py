@@ -24,7 +24,7 @@ decision keeps the balanced rule, y = 1[z > 0], i.e. Gamma > q with q = sigmoid(
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from functools import partial
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -36,6 +36,7 @@ from jaxknn.io.program_cache import stored_call
 from jaxknn.learned.features import EDGE_FEATURES, NODE_FEATURES, Features, SwarmGraph, features
 from jaxknn.learned.model import ModelSpec, apply, init, with_scaling
 from jaxknn.metrics import confusion_counts, rates
+from jaxknn.progress import Tick
 from jaxknn.splits import holdout_rows, run_in_chunks
 
 if TYPE_CHECKING:
@@ -305,7 +306,7 @@ def train(
     data: Configurations,
     seed: int = 0,
     config: TrainConfig | None = None,
-    on_check: Callable[[int, int, dict], None] | None = None,
+    on_check: Tick | None = None,
 ) -> Trained:
     """Train on the configurations of one layout (:func:`train_sets`)."""
     return train_sets([TrainingSet(graph, data)], seed, config, on_check)
@@ -315,11 +316,11 @@ def train_sets(
     sets: Sequence[TrainingSet],
     seed: int = 0,
     config: TrainConfig | None = None,
-    on_check: Callable[[int, int, dict], None] | None = None,
+    on_check: Tick | None = None,
 ) -> Trained:
     """Train on layouts of one geometry, keep the parameters of the best validation check,
-    calibrate on the validation split. ``on_check(done, total, record)`` after each check (a
-    progress bar)."""
+    calibrate on the validation split. ``on_check(done, total)`` after each validation check
+    (:mod:`jaxknn.progress`)."""
     config = TrainConfig() if config is None else config
     if not sets:
         raise ValueError("training needs at least one layout")
@@ -399,7 +400,7 @@ def _fit(params, fitted, validation, rate, key, config, plan: Schedule, on_check
         record = {"step": index + 1, "train_loss": float(loss), **scores}
         history.append(record)
         if on_check is not None:
-            on_check(len(history), plan.checks, record)
+            on_check(len(history), plan.checks)
         if record["validation_loss"] < best_loss:
             best, best_loss, since_best = trainable, record["validation_loss"], 0
         else:

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 from jaxknn.metrics import RATE_NAMES
+from jaxknn.progress import Tick
 
 if TYPE_CHECKING:
     from rich.console import Console
@@ -91,9 +92,7 @@ class Reporter(NamedTuple):
 
 
 @contextlib.contextmanager
-def progress(
-    description: str, total: int, quiet: bool, unit: str = "configs"
-) -> Iterator[Callable[[int, int], None]]:
+def progress(description: str, total: int, quiet: bool, unit: str = "configs") -> Iterator[Tick]:
     """A progress bar (terminal only, not with ``--quiet``); yields ``tick(done, total)``.
     Bars of nested ``progress`` blocks are shown one after another, as their ticks come."""
     global _BARS

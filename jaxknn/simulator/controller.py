@@ -31,8 +31,8 @@ place; on the original's own target sets its labels agree with the original's on
 robots (``bench/fidelity.py``).  ``order="synchronous"`` (``jaxknn.simulator.synchronous``):
 every robot reads step ``t`` of every flag (reading 9); it vectorises best and agrees on about
 85 %.  The rules below are common to both; readings 16-19 of the sequential module add the
-original's order and its quirks.  ``tests/simulator/test_readings.py`` checks each reading on a small
-case worked by hand.
+original's order and its quirks.  ``tests/simulator/test_readings.py`` checks each reading on a
+small case worked by hand.
 
 Controller, per robot ``i`` and step ``t``
 -------------------------------------------

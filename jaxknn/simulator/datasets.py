@@ -5,7 +5,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -15,6 +14,7 @@ import numpy as np
 from jaxknn import kinematics as kin
 from jaxknn.io.dataset import SCHEMA
 from jaxknn.io.swarm_writer import PartialFileMismatchError, SwarmHeader, SwarmRows, SwarmWriter
+from jaxknn.progress import Tick
 from jaxknn.simulator.constants import (
     BATCH,
     GENERATOR_VERSION,
@@ -210,7 +210,7 @@ def simulate_to_file(
     chunk: int = 256,
     batch: int | None = None,
     command: str | None = None,
-    on_chunk: Callable[[int, int], None] | None = None,
+    on_chunk: Tick | None = None,
     order: Order = "sequential",
     precision: Precision | None = None,
     engine: Engine = "auto",

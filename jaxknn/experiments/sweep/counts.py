@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from functools import partial
 from typing import Any, NamedTuple
 
@@ -21,6 +20,7 @@ from jaxknn.experiments.knn import DEFAULT_SEARCH, SearchOptions
 from jaxknn.experiments.sweep.ranges import Grid
 from jaxknn.parallel import JOBS, device_count, job_mesh, over_jobs, replicate, round_to_devices
 from jaxknn.predict import robot_probability, robot_view, training_weights
+from jaxknn.progress import Tick
 from jaxknn.search import History, NeighbourArrays, over_configurations, search
 
 
@@ -278,7 +278,7 @@ def sweep_counts(
     splits: Splits,
     grid: Grid,
     options: SearchOptions = DEFAULT_SEARCH,
-    on_chunk: Callable[[int, int], None] | None = None,
+    on_chunk: Tick | None = None,
 ) -> SweepCounts:
     """Confusion counts of every grid point and iteration of the labelled configurations
     ``data`` (``targets``, ``converged``, ``assigned``), one search per test configuration.

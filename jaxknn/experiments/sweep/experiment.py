@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -25,6 +24,7 @@ from jaxknn.metrics import (
 )
 from jaxknn.options import BaselineLevel
 from jaxknn.predict import Setting
+from jaxknn.progress import NO_PROGRESS, Progress
 
 
 class SweepResult(NamedTuple):
@@ -58,8 +58,7 @@ def run_sweep(
     detail: SweepDetail = NO_DETAIL,
     options: SearchOptions = DEFAULT_SEARCH,
     baselines: BaselineLevel = "cheap",
-    on_chunk: Callable[[int, int], None] | None = None,
-    on_baseline: Callable[[int, int], None] | None = None,
+    progress: Progress = NO_PROGRESS,
 ) -> SweepResult:
     """The sweep experiment: every grid point on ``splits`` from one search per test
     configuration, the best settings, ROC and AUC, and the baselines (the global distance at
@@ -70,7 +69,7 @@ def run_sweep(
     groups = make_groups(nb.neighbour_count, nb.total)
     check_sweep(prepared, grid, splits, options, detail, groups)
     started = time.perf_counter()
-    counts = prepared_sweep_counts(prepared, groups, splits, grid, options, on_chunk)
+    counts = prepared_sweep_counts(prepared, groups, splits, grid, options, progress.main)
     seconds = time.perf_counter() - started
     summary = sweep_summary(counts, grid, groups, tpr_floor, detail.records, detail.spread)
     roc = roc_curves(summary, grid)
@@ -84,7 +83,7 @@ def run_sweep(
             setting,
         )
     found = compute_baselines(
-        prepared.swarm, nb.neighbour_count, splits, baselines, unlocalised, on_baseline
+        prepared.swarm, nb.neighbour_count, splits, baselines, unlocalised, progress.baseline
     )
     auc = {label: roc_auc(fpr, tpr) for label, (fpr, tpr, _) in roc.items()}
     return SweepResult(summary, roc, auc, found, seconds)
