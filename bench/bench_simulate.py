@@ -28,6 +28,7 @@ import numpy as np
 from jaxknn.layout import hex_lattice
 from jaxknn.simulator import controller as sim
 from jaxknn.simulator.native import default_threads, simulate_native
+from jaxknn.simulator.options import SimulationOptions
 
 PITCH, L1, L2 = 25.26, 8.0, 17.0
 ENGINES = (*sim.ORDERS, "sequential-float64", "native")
@@ -41,7 +42,11 @@ def runner(engine: str, layer: bool, threads: int | None):
             raise SystemExit("the native engine runs with the priority layer only")
         return lambda tg, c: simulate_native(tg, c, L1, L2, threads=threads)
     order, _, precision = engine.partition("-")
-    kw = dict(priority_layer=layer, order=order, precision=precision or "float32", engine="jax")
+    kw = dict(
+        options=SimulationOptions(
+            priority_layer=layer, order=order, precision=precision or "float32", engine="jax"
+        )
+    )
     return lambda tg, c: sim.simulate_batch(tg, c, L1, L2, **kw)
 
 

@@ -29,6 +29,7 @@ from jaxknn.io import dataset
 from jaxknn.simulator import controller as sim
 from jaxknn.simulator import sequential as seq
 from jaxknn.simulator.native import simulate_native
+from jaxknn.simulator.options import SimulationOptions
 
 REFERENCE = Path(__file__).resolve().parents[1] / "tests" / "data" / "reference"
 SETS = {"114": "moons114_original_50.h5", "487": "moons487_original_36.h5"}
@@ -46,9 +47,11 @@ def run(swarm: dataset.Swarm, targets: np.ndarray, order: str) -> tuple[np.ndarr
     elif order == "sequential-float64":
         result = seq.simulate_sequential(targets, *geometry, precision="float64")
     elif order == "sequential":  # the JAX engine in float32 (the default before 0.3.0)
-        result = sim.simulate_batch(targets, *geometry, order=order, precision="float32")
+        result = sim.simulate_batch(
+            targets, *geometry, options=SimulationOptions(order=order, precision="float32")
+        )
     else:
-        result = sim.simulate_batch(targets, *geometry, order=order)
+        result = sim.simulate_batch(targets, *geometry, options=SimulationOptions(order=order))
     labels = np.asarray(result.converged)
     return labels, time.perf_counter() - t0
 

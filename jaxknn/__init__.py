@@ -26,7 +26,8 @@ The three functions named like their modules are reached through them: ``jaxknn.
     jaxknn.learned:           TrainConfig, Trained, learned_predictor, (learned.fit,
                               learned.predict_swarm, learned.features, learned.init,
                               learned.apply, learned.train, learned.predict)
-    jaxknn.simulator.controller: simulate_batch, SimulationResult, ControllerContext,
+    jaxknn.simulator.controller: simulate_batch, SimulationOptions, SimulationResult,
+                              ControllerContext,
                               ControllerState, controller_context, initial_state,
                               controller_step (one pure time step), controller_result
     jaxknn.kinematics:        random_targets, forward, inverse
@@ -89,6 +90,7 @@ _EXPORTS = {
     "jaxknn.distributed": ("training_mesh", "shard_history", "sharded_search"),
     "jaxknn.simulator.controller": (
         "simulate_batch",
+        "SimulationOptions",
         "SimulationResult",
         "ControllerContext",
         "ControllerState",

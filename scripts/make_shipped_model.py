@@ -22,9 +22,10 @@ from jaxknn.cli import main as jaxknn
 from jaxknn.experiments.training import train_model
 from jaxknn.io.dataset import read_swarm
 from jaxknn.learned import TrainConfig
+from jaxknn.report.tables import Reporter
 
 LAYOUTS = {"116": 100_000, "487": 10_000, "1001": 2_000}  # robots: configurations
-CONFIG = TrainConfig(epochs=30, max_steps=30_000, patience=6)
+CONFIG = TrainConfig(epochs=30, max_steps=30_000, patience=6, slots=18, rounds=2)
 
 
 def simulated(work: Path, swarm: str, configs: int, seed: int) -> Path:
@@ -52,7 +53,11 @@ def main() -> int:
              for i, (swarm, configs) in enumerate(LAYOUTS.items(), start=1)]  # fmt: skip
     swarms = [read_swarm(p, require_labels=True) for p in paths]
     made_by = "scripts/make_shipped_model.py " + " ".join(sys.argv[1:])
-    done = train_model(args.out, paths, swarms, args.seed, CONFIG, made_by=made_by)
+
+    def bar(name: str):
+        return Reporter().progress(name, 1, unit="checks")
+
+    done = train_model(args.out, paths, swarms, args.seed, CONFIG, bar, made_by)
     best = done.trained.record["history"][done.trained.record["best_check"] - 1]
     print(f"{args.out}: {done.seconds:.0f} s, validation balanced accuracy "
           f"{best['validation_balanced_accuracy']:.4f}")  # fmt: skip

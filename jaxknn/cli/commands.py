@@ -254,22 +254,19 @@ def _swarm(args):
 def cmd_simulate(args) -> Output:
     """A dataset (see :mod:`jaxknn.experiments.simulation`)."""
     from jaxknn.experiments.simulation import simulate_dataset
+    from jaxknn.simulator.options import SimulationOptions
 
-    layered_sequential = args.order == "sequential" and not args.no_priority_layer
-    if args.precision == "float64" and not layered_sequential:
-        raise UsageError("--precision float64 needs the sequential order with the priority layer")
-    if args.engine == "native" and not (layered_sequential and args.precision != "float32"):
-        raise UsageError("--engine native runs the sequential order, priority layer, in float64")
+    options = SimulationOptions(priority_layer=not args.no_priority_layer, order=args.order,
+                                precision=args.precision, engine=args.engine)  # fmt: skip
     swarm = _swarm(args)
     robots = len(swarm.centers)
     estimate = limits.simulation_bytes(min(args.chunk, swarm.count), robots)
     limits.check(f"--chunk {args.chunk} of {robots} robots: the simulation", estimate)
-    options = dict(chunk=args.chunk, command="jaxknn " + " ".join(args.argv_text),
-                   priority_layer=not args.no_priority_layer, order=args.order,
-                   precision=args.precision, engine=args.engine)  # fmt: skip
+    command = "jaxknn " + " ".join(args.argv_text)
     try:
         with _shown(args).progress("simulating", swarm.count) as tick:
-            done = simulate_dataset(args.output, swarm, **options, on_chunk=tick)
+            done = simulate_dataset(args.output, swarm, options=options, chunk=args.chunk,
+                                    command=command, on_chunk=tick)  # fmt: skip
     except KeyboardInterrupt:
         raise UsageError(f"interrupted; {args.output}.partial keeps the finished chunks: rerun "
                          "the same command to resume") from None  # fmt: skip

@@ -15,9 +15,8 @@ from jaxknn.experiments.checks import ExperimentError, check_memory
 from jaxknn.io.dataset import read_swarm
 from jaxknn.layout import GEOMETRIES, Geometry, hex_lattice, read_centers_csv
 from jaxknn.progress import Tick
-from jaxknn.simulator.constants import Order, Precision
 from jaxknn.simulator.controller import PartialFileMismatchError, simulate_to_file
-from jaxknn.simulator.engines import Engine
+from jaxknn.simulator.options import DEFAULT_OPTIONS, OptionError, SimulationOptions
 
 
 class SwarmInput(NamedTuple):
@@ -105,28 +104,22 @@ def simulate_dataset(
     output: str | Path,
     swarm: SwarmInput,
     *,
+    options: SimulationOptions = DEFAULT_OPTIONS,
     chunk: int = 256,
     command: str | None = None,
-    priority_layer: bool = True,
-    order: Order = "sequential",
-    precision: Precision | None = None,
-    engine: Engine = "auto",
     on_chunk: Tick | None = None,
 ) -> Simulated:
     """Simulate ``swarm`` into ``output`` (resuming its ``.partial``), as ``simulate_to_file``
-    does with these options; a partial file of other arguments is an :class:`ExperimentError`."""
+    does with these options; refused options and a partial file of other arguments are an
+    :class:`ExperimentError`."""
     started = time.perf_counter()
-    options = dict(
-        chunk=chunk,
-        command=command,
-        priority_layer=priority_layer,
-        order=order,
-        precision=precision,
-        engine=engine,
-        on_chunk=on_chunk,
-    )
     try:
-        simulate_to_file(output, **swarm._asdict(), **options)
+        options = options.checked()
+    except OptionError as error:
+        raise ExperimentError(error.option, error.value, error.problem) from None
+    try:
+        simulate_to_file(output, **swarm._asdict(), options=options, chunk=chunk,
+                         command=command, on_chunk=on_chunk)  # fmt: skip
     except PartialFileMismatchError as error:
         raise ExperimentError(str(error)) from None
     seconds = time.perf_counter() - started

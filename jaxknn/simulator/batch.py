@@ -11,21 +11,11 @@ import numpy as np
 from jax import Array
 
 from jaxknn import kinematics as kin
-from jaxknn.simulator.constants import (
-    B_LIMITS,
-    N_STEPS,
-    AntiStall,
-    Order,
-    Precision,
-    check_anti_stall,
-    check_order,
-    check_precision,
-    default_precision,
-    neighbour_radius,
-)
+from jaxknn.simulator.constants import B_LIMITS, AntiStall, Precision, neighbour_radius
 from jaxknn.simulator.context import SimulationResult, interaction_slots, prepare_inputs
-from jaxknn.simulator.engines import Engine, resolve_engine, traced
+from jaxknn.simulator.engines import resolve_engine, traced
 from jaxknn.simulator.native import simulate_native
+from jaxknn.simulator.options import DEFAULT_OPTIONS, SimulationOptions
 from jaxknn.simulator.synchronous import simulate_synchronous
 
 __all__ = ["simulate_batch", "refused_targets"]
@@ -39,20 +29,14 @@ def simulate_batch(
     priority: np.ndarray | Array | None = None,
     parity: np.ndarray | Array | None = None,
     assigned: np.ndarray | Array | None = None,
-    priority_layer: bool = True,
-    *,
-    n_steps: int = N_STEPS,
-    symmetric_dead_band: bool = False,
-    anti_stall: AntiStall = "original",
-    order: Order = "sequential",
-    precision: Precision | None = None,
-    engine: Engine = "auto",
+    options: SimulationOptions = DEFAULT_OPTIONS,
 ) -> SimulationResult:
     """Run the DNF controller on ``B`` configurations of one swarm.
 
     ``targets (B, n, 2)`` mm; ``centers (n, 2)``; ``priority (B, n)`` 1..4 (default 1);
     ``parity (B, n)`` +1 right-armed / -1 left-armed (default +1); ``assigned (B, n)`` bool
     (default True; unassigned robots stay folded).  One compilation per ``(B, n)`` shape.
+    ``options`` (:class:`~jaxknn.simulator.options.SimulationOptions`, checked here):
     ``order="sequential"`` updates the robots one by one in layout order with every flag of
     the priority layer in place, as the original (``jaxknn.simulator.sequential``); the
     synchronous order reads step ``t`` of every flag.  Without the priority layer the two
@@ -68,21 +52,12 @@ def simulate_batch(
     The synchronous run, step by step: ``controller_context``, ``initial_state``,
     ``controller_step`` (``n_steps`` times) and ``controller_result``.
     """
-    check_order(order)
+    options = options.checked()
     refused = refused_targets(targets, centers, l1, l2, parity)
     if refused is not None:
         kept = ~refused if assigned is None else (assigned != 0) & ~refused
         assigned = kept if traced((kept,)) else np.asarray(kept)
-    result = _dispatch(
-        (targets, centers, l1, l2, priority, parity, assigned),
-        priority_layer,
-        n_steps=n_steps,
-        symmetric_dead_band=symmetric_dead_band,
-        anti_stall=anti_stall,
-        order=order,
-        precision=precision,
-        engine=engine,
-    )
+    result = _dispatch((targets, centers, l1, l2, priority, parity, assigned), options)
     if refused is None:
         return result
     return result._replace(converged=result.converged & ~refused)
@@ -106,33 +81,22 @@ def refused_targets(targets, centers, l1: float, l2: float, parity) -> Array | n
     return (np.asarray(parity) < 0) & (reach > kin.critical_reach(l1, l2, B_LIMITS[1]))
 
 
-def _dispatch(
-    arrays: tuple,
-    priority_layer: bool,
-    *,
-    n_steps: int,
-    symmetric_dead_band: bool,
-    anti_stall: AntiStall,
-    order: Order,
-    precision: Precision | None,
-    engine: Engine,
-) -> SimulationResult:
+def _dispatch(arrays: tuple, options: SimulationOptions) -> SimulationResult:
     """The engine's run of ``simulate_batch``'s arguments (targets already checked)."""
+    precision = options.precision
     if precision is None:  # inside a user's jit only float32 traces (float64 runs on NumPy)
-        precision = "float32" if traced(arrays) else default_precision(order, priority_layer)
-    check_precision(precision)
-    check_anti_stall(anti_stall)
-    options = dict(n_steps=int(n_steps), symmetric_dead_band=bool(symmetric_dead_band))
-    chosen = resolve_engine(
-        engine, order=order, precision=precision, priority_layer=priority_layer, arrays=arrays
+        precision = "float32" if traced(arrays) else options.resolved_precision
+    steps = dict(
+        n_steps=int(options.n_steps), symmetric_dead_band=bool(options.symmetric_dead_band)
     )
+    chosen = resolve_engine(options.engine, order=options.order, precision=precision,
+                            priority_layer=options.priority_layer, arrays=arrays)  # fmt: skip
     if chosen == "native":
-        return simulate_native(*arrays, **options)
-    if order == "sequential" and priority_layer:
-        return _sequential(*arrays, anti_stall=anti_stall, precision=precision, **options)
-    return _synchronous(
-        *arrays, priority_layer, anti_stall=anti_stall, precision=precision, **options
-    )
+        return simulate_native(*arrays, **steps)
+    if options.layered_sequential:
+        return _sequential(*arrays, anti_stall=options.anti_stall, precision=precision, **steps)
+    return _synchronous(*arrays, options.priority_layer, anti_stall=options.anti_stall,
+                        precision=precision, **steps)  # fmt: skip
 
 
 def _sequential(

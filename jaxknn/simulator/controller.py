@@ -23,7 +23,7 @@ of 0.25 s; configurations are processed together along a trailing batch axis, so
 per-robot array is robot-major ``(n, B)`` and every per-neighbour array is ``(n, K, B)``.  The
 synchronous step is public, for use inside a caller's own ``jit`` / ``vmap`` / ``lax.scan``:
 ``controller_context``, ``initial_state``, ``controller_step`` and ``controller_result``;
-``simulate_batch(order="synchronous")`` is exactly these four composed.
+``simulate_batch`` with ``SimulationOptions(order="synchronous")`` is exactly these four composed.
 
 Two update orders.  ``order="sequential"`` (the default, ``jaxknn.simulator.sequential``) is
 the original's: robots one by one in layout order, every flag of the priority layer changed in
@@ -162,6 +162,7 @@ from jaxknn.simulator.datasets import (
     simulate_to_file,
 )
 from jaxknn.simulator.engines import ENGINES, Engine
+from jaxknn.simulator.options import DEFAULT_OPTIONS, OptionError, SimulationOptions
 from jaxknn.simulator.rules import shape_rate
 from jaxknn.simulator.synchronous import controller_step
 
@@ -177,6 +178,9 @@ __all__ = [
     "neighbour_radius",
     "shape_rate",
     "simulate_batch",
+    "SimulationOptions",
+    "DEFAULT_OPTIONS",
+    "OptionError",
     "refused_targets",
     "simulate_to_file",
     "random_configurations",

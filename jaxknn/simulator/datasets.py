@@ -18,13 +18,10 @@ from jaxknn.progress import Tick
 from jaxknn.simulator.constants import (
     BATCH,
     GENERATOR_VERSION,
-    Order,
-    Precision,
-    check_order,
-    default_precision,
 )
 from jaxknn.simulator.context import SimulationResult
-from jaxknn.simulator.engines import Engine, resolve_engine
+from jaxknn.simulator.engines import resolve_engine
+from jaxknn.simulator.options import DEFAULT_OPTIONS, SimulationOptions
 
 __all__ = ["random_configurations", "simulate_to_file", "PartialFileMismatchError", "Plan"]
 
@@ -119,9 +116,12 @@ def _plan(n: int, n_configs, seed, targets, parity, priority, assigned) -> Plan:
 
 
 def _header(
-    plan: Plan, centers, l1, l2, pitch, batch, command, *, priority_layer, order, precision, engine
+    plan: Plan, centers, l1, l2, pitch, batch, command, options: SimulationOptions
 ) -> SwarmHeader:
-    """The file's header; its ``arguments`` are everything that determines the content."""
+    """The file's header; its ``arguments`` are everything that determines the content
+    (``options`` with its precision and engine resolved)."""
+    priority_layer, order = options.priority_layer, options.order
+    precision, engine = options.precision, options.engine
     arguments = {
         "schema": SCHEMA,
         "generator": GENERATOR_VERSION,
@@ -160,7 +160,9 @@ def _header(
     )
 
 
-def _labelled_rows(tg, par, pri, asg, centers, l1, l2, batch: int, **options) -> SwarmRows:
+def _labelled_rows(
+    tg, par, pri, asg, centers, l1, l2, batch: int, options: SimulationOptions
+) -> SwarmRows:
     """The rows of a file for targets ``tg`` and their ``par``, ``pri``, ``asg``: simulated by
     ``simulate_batch`` in calls of the fixed width ``batch`` (the last one padded), so that
     labels do not depend on how the rows are chunked."""
@@ -176,7 +178,7 @@ def _labelled_rows(tg, par, pri, asg, centers, l1, l2, batch: int, **options) ->
             return np.concatenate([x, np.repeat(x[:1], pad, 0)]) if pad else x
 
         r = simulate_batch(
-            padded(tg), centers, l1, l2, padded(pri), padded(par), padded(asg), **options
+            padded(tg), centers, l1, l2, padded(pri), padded(par), padded(asg), options
         )
         outs.append(jax.tree_util.tree_map(lambda x, k=s1 - s0: np.asarray(x)[:k], r))
     res = SimulationResult(*(np.concatenate(parts) for parts in zip(*outs, strict=True)))
@@ -206,14 +208,11 @@ def simulate_to_file(
     parity: np.ndarray | None = None,
     priority: np.ndarray | None = None,
     assigned: np.ndarray | None = None,
-    priority_layer: bool = True,
+    options: SimulationOptions = DEFAULT_OPTIONS,
     chunk: int = 256,
     batch: int | None = None,
     command: str | None = None,
     on_chunk: Tick | None = None,
-    order: Order = "sequential",
-    precision: Precision | None = None,
-    engine: Engine = "auto",
 ) -> str:
     """Simulate a dataset into ``path`` (``jaxknn.swarm/1``), chunk by chunk, resumably.
 
@@ -225,28 +224,29 @@ def simulate_to_file(
     raises :class:`PartialFileMismatchError`), and renames it to ``path`` when complete.  Every
     simulation call has the fixed shape ``(batch, n)`` (the last one padded), so labels do not
     depend on ``chunk``.  ``on_chunk(done, total)`` is called after every chunk (and once at
-    the start).  ``order``, ``precision`` and ``engine`` as in ``simulate_batch``; the engine
-    that runs (``auto`` resolved first) is part of the file's arguments and generator, so a
-    file never mixes engines.  ``batch`` defaults to ``BATCH[order]`` (the JAX sequential order
-    runs fastest on wide batches; labels do not depend on it).  Returns the final path.
+    the start).  ``options`` as in ``simulate_batch``; the precision and the engine that run
+    (``auto`` resolved first) are part of the file's arguments and generator, so a file never
+    mixes engines.  ``batch`` defaults to ``BATCH[order]`` (the JAX sequential order runs
+    fastest on wide batches; labels do not depend on it).  Returns the final path.
     """
     path = os.fspath(path)
     centers = np.asarray(centers, np.float64)
     plan = _plan(centers.shape[0], n_configs, seed, targets, parity, priority, assigned)
-    check_order(order)
-    batch = min(plan.n_configs, BATCH[order] if batch is None else int(batch))
+    options = options.checked()
+    batch = min(plan.n_configs, BATCH[options.order] if batch is None else int(batch))
     if chunk < 1 or batch < 1:
         raise ValueError(f"chunk and batch must be positive, got chunk={chunk}, batch={batch}")
-    precision = default_precision(order, priority_layer) if precision is None else precision
-    engine = resolve_engine(engine, order=order, precision=precision, priority_layer=priority_layer)
-    options = dict(priority_layer=priority_layer, order=order, precision=precision, engine=engine)
-    header = _header(plan, centers, l1, l2, pitch, batch, command, **options)
+    precision = options.resolved_precision
+    engine = resolve_engine(options.engine, order=options.order, precision=precision,
+                            priority_layer=options.priority_layer)  # fmt: skip
+    options = options._replace(precision=precision, engine=engine)
+    header = _header(plan, centers, l1, l2, pitch, batch, command, options)
     report = on_chunk if on_chunk is not None else (lambda done, total: None)
     with SwarmWriter.open(path, header) as writer:
         report(writer.completed, plan.n_configs)
         while writer.completed < plan.n_configs:
             stop = min(plan.n_configs, writer.completed + chunk)
             rows = plan.chunk(writer.completed, stop, centers, l1, l2)
-            writer.append(_labelled_rows(*rows, centers, l1, l2, batch, **options))
+            writer.append(_labelled_rows(*rows, centers, l1, l2, batch, options))
             report(stop, plan.n_configs)
         return os.fspath(writer.finish())

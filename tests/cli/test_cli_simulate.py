@@ -10,6 +10,7 @@ import numpy as np
 from jaxknn.cli import main
 from jaxknn.io.dataset import read_swarm
 from jaxknn.layout import hex_lattice
+from jaxknn.simulator.options import SimulationOptions
 
 
 def test_simulate_info_show_and_refusals(tmp_path, capsys):
@@ -143,7 +144,9 @@ def test_simulate_order_and_precision(tmp_path, capsys):
         assert main([*base, "--order", order, "-o", str(out)]) == 0
         swarm = read_swarm(out, require_labels=True)
         assert f"{order} order" in swarm.generator
-        direct = sim.simulate_batch(swarm.targets, swarm.centers, 8.0, 17.0, order=order)
+        direct = sim.simulate_batch(
+            swarm.targets, swarm.centers, 8.0, 17.0, options=SimulationOptions(order=order)
+        )
         assert np.array_equal(np.asarray(direct.converged), swarm.converged)
     refused = [
         *base,
@@ -155,5 +158,5 @@ def test_simulate_order_and_precision(tmp_path, capsys):
         str(tmp_path / "x.h5"),
     ]
     assert main(refused) == 2
-    assert "float64 needs the sequential order" in capsys.readouterr().err
+    assert "--precision float64: needs the sequential order" in capsys.readouterr().err
     assert not (tmp_path / "x.h5").exists()

@@ -11,6 +11,7 @@ from jaxknn.cli import main
 from jaxknn.layout import hex_lattice
 from jaxknn.simulator import controller as sim
 from jaxknn.simulator import engines
+from jaxknn.simulator.options import SimulationOptions
 
 L1, L2, PITCH = 8.0, 17.0, 25.26
 SEQUENTIAL = dict(order="sequential", priority_layer=True)
@@ -63,7 +64,7 @@ def test_default_is_native_float64_and_agrees_with_the_jax_engine(native_built):
     tg = sim.random_configurations(4, 0, 6, c, L1, L2)
     auto = sim.simulate_batch(tg, c, L1, L2)
     assert auto.final_angles.dtype == np.float64 and isinstance(auto.converged, np.ndarray)
-    jax_run = sim.simulate_batch(tg, c, L1, L2, engine="jax")
+    jax_run = sim.simulate_batch(tg, c, L1, L2, options=SimulationOptions(engine="jax"))
     np.testing.assert_array_equal(np.asarray(jax_run.converged), auto.converged)
     np.testing.assert_allclose(np.asarray(jax_run.final_angles), auto.final_angles, atol=1e-6)
 
@@ -72,7 +73,9 @@ def test_inside_a_user_jit_the_default_is_the_float32_jax_order():
     c = hex_lattice(7)
     tg = jnp.asarray(sim.random_configurations(1, 0, 2, c, L1, L2))
     traced = jax.jit(lambda t: sim.simulate_batch(t, c, L1, L2).converged)(tg)
-    eager = sim.simulate_batch(tg, c, L1, L2, precision="float32").converged
+    eager = sim.simulate_batch(
+        tg, c, L1, L2, options=SimulationOptions(precision="float32")
+    ).converged
     np.testing.assert_array_equal(np.asarray(traced), np.asarray(eager))
 
 
@@ -88,5 +91,5 @@ def test_cli_refuses_native_for_the_synchronous_order(tmp_path, capsys):
     argv = ["simulate", "--swarm", "7", "--configs", "2", "--order", "synchronous",
             "--engine", "native", "-o", str(tmp_path / "a.h5")]  # fmt: skip
     assert main(argv) == 2
-    assert "--engine native runs the sequential order" in capsys.readouterr().err
+    assert "--engine native: runs the sequential order" in capsys.readouterr().err
     assert not (tmp_path / "a.h5").exists()

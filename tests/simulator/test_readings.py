@@ -23,6 +23,7 @@ from jaxknn.simulator.constants import (
 )
 from jaxknn.simulator.context import controller_context, initial_state
 from jaxknn.simulator.controller import simulate_batch
+from jaxknn.simulator.options import SimulationOptions
 from jaxknn.simulator.synchronous import Layer, controller_step
 
 L1, L2 = 8.0, 17.0
@@ -69,11 +70,15 @@ def test_reading_1_speeds_are_the_originals_rpm():
 def test_reading_2_the_label_reads_the_angles_after_the_last_update():
     assert (N_STEPS, DT) == (208, 0.25)
     # one update: the angles are those of reading 1's first step, far from the target
-    r = simulate_batch(tips(LONE, FAR), LONE, L1, L2, order="synchronous", n_steps=1)
+    r = simulate_batch(
+        tips(LONE, FAR), LONE, L1, L2, options=SimulationOptions(order="synchronous", n_steps=1)
+    )
     assert np.asarray(r.final_angles)[0, 0].tolist() == [DT * F32(VMIN_A), -DT * F32(VMIN_B)]
     assert not bool(r.converged[0, 0]) and int(r.steps_to_converge[0, 0]) == -1
     # the folded target: within 0.08 rad after the first update, and still after the 208th
-    r = simulate_batch(tips(LONE, [[0.0, 0.0]]), LONE, L1, L2, order="synchronous")
+    r = simulate_batch(
+        tips(LONE, [[0.0, 0.0]]), LONE, L1, L2, options=SimulationOptions(order="synchronous")
+    )
     assert bool(r.converged[0, 0]) and int(r.steps_to_converge[0, 0]) == 1
 
 
@@ -171,7 +176,7 @@ def test_reading_9_robot_order_does_not_matter_in_the_synchronous_order():
     targets = np.concatenate([tips(centers, angles[k]) for k in range(6)])
     priority = np.tile([1, 2, 3], (6, 1))
     perm = [2, 0, 1]
-    kw = dict(order="synchronous")
+    kw = dict(options=SimulationOptions(order="synchronous"))
     r = simulate_batch(targets, centers, L1, L2, priority=priority, **kw)
     p = simulate_batch(targets[:, perm], centers[perm], L1, L2, priority=priority[:, perm], **kw)
     for name in ("converged", "final_angles", "steps_to_converge"):
@@ -265,7 +270,9 @@ def test_reading_13_and_14_unassigned_robots_stay_folded_and_are_labelled_conver
     targets = tips(PAIR, FAR2)
     assigned = np.array([[True, False]])
     for order in ("synchronous", "sequential"):
-        r = simulate_batch(targets, PAIR, L1, L2, assigned=assigned, order=order)
+        r = simulate_batch(
+            targets, PAIR, L1, L2, assigned=assigned, options=SimulationOptions(order=order)
+        )
         assert np.asarray(r.final_angles)[0, 1].tolist() == [0.0, 0.0], order
         assert bool(r.converged[0, 1]), order
     ctx = context(PAIR, targets[0], assigned=assigned)
@@ -284,7 +291,7 @@ def test_reading_15_min_distance_is_the_closest_tip_or_mid_arm_approach():
     targets = tips(centers, [[0.0, 0.0]] * 3)
     assert Z_ON < 16.76  # no repulsion either
     for order in ("synchronous", "sequential"):
-        r = simulate_batch(targets, centers, L1, L2, order=order)
+        r = simulate_batch(targets, centers, L1, L2, options=SimulationOptions(order=order))
         assert float(r.min_distance[0]) == pytest.approx(16.76, abs=1e-5), order
         assert np.asarray(r.final_angles).tolist() == [[[0.0, 0.0]] * 3], order
 
@@ -303,14 +310,12 @@ def test_reading_16_the_sequential_order_does_not_clamp_the_joints():
     targets = np.asarray(kin.forward(jnp.zeros(2), 0.5, 2.9, L1, L2))[None, None]
     parity = np.array([[-1]])
     arrays = (targets, LONE, L1, L2, None, parity, None)
-    options = dict(n_steps=208, symmetric_dead_band=False, anti_stall="original",
-                   precision=None, engine="auto")  # fmt: skip
-    sync = _dispatch(arrays, True, order="synchronous", **options)
-    seq = _dispatch(arrays, True, order="sequential", **options)
+    sync = _dispatch(arrays, SimulationOptions(order="synchronous"))
+    seq = _dispatch(arrays, SimulationOptions(order="sequential"))
     assert float(sync.final_angles[0, 0, 1]) == F32(math.radians(150.0))
     assert not bool(sync.converged[0, 0])
     assert bool(seq.converged[0, 0]) and float(seq.final_angles[0, 0, 1]) > math.radians(150.0)
-    refused = simulate_batch(targets, LONE, L1, L2, parity=parity, order="sequential")
+    refused = simulate_batch(targets, LONE, L1, L2, parity=parity)
     assert not bool(refused.converged[0, 0])
     assert np.asarray(refused.final_angles).tolist() == [[[0.0, 0.0]]]
 

@@ -11,6 +11,7 @@ from jaxknn.layout import hex_lattice
 from jaxknn.simulator import controller as sim
 from jaxknn.simulator import sequential as seq
 from jaxknn.simulator import visit
+from jaxknn.simulator.options import SimulationOptions
 
 REFERENCE = Path(__file__).parents[1] / "data" / "reference"
 
@@ -124,7 +125,11 @@ def test_agreement_with_the_original(name):
     s = dataset.read_swarm(REFERENCE / name, require_labels=True)
     rows = slice(0, 8)
     got = sim.simulate_batch(
-        s.targets[rows], s.centers, s.alpha_arm_mm, s.beta_arm_mm, order="sequential"
+        s.targets[rows],
+        s.centers,
+        s.alpha_arm_mm,
+        s.beta_arm_mm,
+        options=SimulationOptions(order="sequential"),
     )
     agreement = float((np.asarray(got.converged) == s.converged[rows]).mean())
     assert agreement >= 0.95, agreement

@@ -7,6 +7,7 @@ import pytest
 from jaxknn import kinematics as kin
 from jaxknn.layout import hex_lattice
 from jaxknn.simulator import controller as sim
+from jaxknn.simulator.options import SimulationOptions
 
 L1, L2, PITCH = 8.0, 17.0, 25.26
 
@@ -91,7 +92,9 @@ def test_irregular_layout_unassigned_and_layer_off():
     assigned = np.ones((3, 4), bool)
     assigned[:, 1] = False
     for layer in (True, False):
-        r = sim.simulate_batch(tg, c, L1, L2, assigned=assigned, priority_layer=layer)
+        r = sim.simulate_batch(
+            tg, c, L1, L2, assigned=assigned, options=SimulationOptions(priority_layer=layer)
+        )
         fa = np.asarray(r.final_angles)
         np.testing.assert_array_equal(fa[:, 1], 0.0)  # stays folded
         assert np.asarray(r.converged)[:, 3].all()  # the lonely one always arrives

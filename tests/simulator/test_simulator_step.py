@@ -8,6 +8,7 @@ from jax import lax
 
 from jaxknn.layout import hex_lattice
 from jaxknn.simulator import controller as sim
+from jaxknn.simulator.options import SimulationOptions
 
 L1, L2, PITCH = 8.0, 17.0, 25.26
 
@@ -21,7 +22,9 @@ def case():
     pr = rng.integers(1, 5, (4, 7))
     asg = np.ones((4, 7), bool)
     asg[1, 3] = False
-    ref = sim.simulate_batch(tg, c, L1, L2, priority=pr, assigned=asg, order="synchronous")
+    ref = sim.simulate_batch(
+        tg, c, L1, L2, priority=pr, assigned=asg, options=SimulationOptions(order="synchronous")
+    )
     return c, tg, pr, asg, ref
 
 
