@@ -63,8 +63,9 @@ class Plan(NamedTuple):
     assigned: np.ndarray | None
 
     def chunk(self, start: int, stop: int, centers: np.ndarray, l1: float, l2: float):
-        """Targets, parity, priority and assigned of configurations ``start..stop-1``; the
-        targets of unassigned robots are their folded tips."""
+        """Targets, priority, parity and assigned (``simulate_batch``'s order) of
+        configurations ``start..stop-1``; the targets of unassigned robots are their folded
+        tips."""
         if self.targets is None:
             tg = random_configurations(int(self.seed), start, stop, centers, l1, l2)
         else:
@@ -76,7 +77,7 @@ class Plan(NamedTuple):
         if self.assigned is not None:
             folded = np.asarray(kin.folded_tip(centers.astype(np.float32), l1, l2))
             tg = np.where(asg[..., None], tg, folded[None]).astype(np.float32)
-        return tg, par, pri, asg
+        return tg, pri, par, asg
 
     def digest(self) -> str | None:
         """A digest of a plan's arrays (None for random configurations)."""
@@ -161,9 +162,9 @@ def _header(
 
 
 def _labelled_rows(
-    tg, par, pri, asg, centers, l1, l2, batch: int, options: SimulationOptions
+    tg, pri, par, asg, centers, l1, l2, batch: int, options: SimulationOptions
 ) -> SwarmRows:
-    """The rows of a file for targets ``tg`` and their ``par``, ``pri``, ``asg``: simulated by
+    """The rows of a file for targets ``tg`` and their ``pri``, ``par``, ``asg``: simulated by
     ``simulate_batch`` in calls of the fixed width ``batch`` (the last one padded), so that
     labels do not depend on how the rows are chunked."""
     from jaxknn.simulator.batch import simulate_batch
