@@ -21,6 +21,11 @@ times W) and the features wrote plane dot products out: the same formulas (teste
 concatenation in NumPy float64), rounded otherwise in float32. Training drifts from there: the
 final validation loss moved by 5e-5 relative, the threshold by 3e-5, and the 2-epoch
 evaluation's pooled counts over 5916 robots by a few (tp 3330 -> 3334, fp 308 -> 305).
+``train`` at 2026-12-19 (session 11), when training took several layouts (issue 26): the model
+file's record gained ``layouts`` and lists ``batch_configurations`` per layout, and the
+standardisation sample became 258 configurations of 116 robots (30 000 robots) where it was
+256: the validation loss moved by 2e-5 relative, the threshold by 1e-4, its balanced accuracy
+from 0.7643 to 0.7637.
 
 Tiers (issue 25): the goldens were written on one CPU, and XLA's float32 code differs by
 instruction set, so a float is compared at :data:`TIGHT`'s 1e-5 relative, integers, booleans

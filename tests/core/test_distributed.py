@@ -75,7 +75,7 @@ SCRIPT = textwrap.dedent(
     groups = make_groups(nbh.neighbour_count, nbh.total)
     counts = [sweep_counts(hist, nb, groups, data, splits, grid, SearchOptions(chunk=6, devices=d))
               for d in (1, None)]
-    for a, b in zip(*counts):
+    for a, b in zip(*(jax.tree_util.tree_leaves(c) for c in counts)):
         np.testing.assert_array_equal(a, b)
     print("PARALLEL-JOBS-EQUAL")
     """

@@ -24,46 +24,47 @@ from jaxknn.progress import Tick
 from jaxknn.search import History, NeighbourArrays, over_configurations, search
 
 
+class GroupPart(NamedTuple):
+    """The robots of one part (total or partial neighbourhoods), grouped by neighbour count:
+    their indices, their one-hot groups (m, G) float, and each group's neighbour count."""
+
+    robots: np.ndarray
+    onehot: np.ndarray
+    counts: list[int]
+
+
 class Groups(NamedTuple):
     """Robots split by neighbourhood status, each part by neighbour count."""
 
-    total_robots: np.ndarray  # indices of robots in total neighbourhoods
-    total_onehot: np.ndarray  # (n_total, G_total) float
-    partial_robots: np.ndarray
-    partial_onehot: np.ndarray  # (n_partial, G_partial)
-    total_counts: list[int]  # neighbour count of each total group
-    partial_counts: list[int]
+    total: GroupPart
+    partial: GroupPart
 
 
 def make_groups(neighbour_count: np.ndarray, total: np.ndarray) -> Groups:
-    def part(robots: np.ndarray) -> tuple[np.ndarray, list[int]]:
+    def part(robots: np.ndarray) -> GroupPart:
         counts = sorted(int(c) for c in np.unique(neighbour_count[robots]))
         onehot = (neighbour_count[robots][:, None] == np.array(counts)[None, :]).astype(np.float32)
-        return onehot.reshape(len(robots), len(counts)), counts
+        return GroupPart(robots, onehot.reshape(len(robots), len(counts)), counts)
 
-    total_robots, partial_robots = np.flatnonzero(total), np.flatnonzero(~total)
-    total_onehot, total_counts = part(total_robots)
-    partial_onehot, partial_counts = part(partial_robots)
-    return Groups(
-        total_robots, total_onehot, partial_robots, partial_onehot, total_counts, partial_counts
-    )
+    return Groups(part(np.flatnonzero(total)), part(np.flatnonzero(~total)))
+
+
+class Part(NamedTuple):
+    """One part's counts per iteration: TP and FP over its (k, corrector, q) grid for each of
+    its groups, (I, K, C, Q, G), and each group's counted positives and negatives, (I, G)."""
+
+    tp: np.ndarray
+    fp: np.ndarray
+    positives: np.ndarray
+    negatives: np.ndarray
 
 
 class SweepCounts(NamedTuple):
-    """Per iteration: TP and FP over the two separated grids, and each group's P and N.
+    """The two parts' counts (a pytree): ``total`` over the grid's alpha (C = A), ``partial``
+    over its beta (C = B)."""
 
-    tp_total, fp_total: (I, K, A, Q, G_total); tp_partial, fp_partial: (I, K, B, Q, G_partial);
-    positives_*, negatives_*: (I, G_*) counted robots that did / did not converge.
-    """
-
-    tp_total: np.ndarray
-    fp_total: np.ndarray
-    tp_partial: np.ndarray
-    fp_partial: np.ndarray
-    positives_total: np.ndarray
-    negatives_total: np.ndarray
-    positives_partial: np.ndarray
-    negatives_partial: np.ndarray
+    total: Part
+    partial: Part
 
 
 def threshold_bins(gamma: jax.Array, q: jax.Array, uniform: bool) -> jax.Array:
@@ -252,7 +253,7 @@ def _class_codes(truth, counted, robots, group_of_robot):
 def _accumulator(grid: Grid, groups: Groups, iterations: int, mesh: Mesh | None) -> tuple:
     """Zero histograms (D, I, K, C, G, 2, Q+1) of the two parts, a row on each of the mesh's D
     devices; refused where their segment indices would overflow 32 bits."""
-    g_total, g_partial = groups.total_onehot.shape[1], groups.partial_onehot.shape[1]
+    g_total, g_partial = (part.onehot.shape[1] for part in groups)
     n_k, n_q = len(grid.k), len(grid.q)
     cells = iterations * n_k * max(len(grid.alpha), len(grid.beta)) * 2 * (n_q + 1)
     if cells * max(g_total, g_partial) >= 2**31:
@@ -293,8 +294,7 @@ def sweep_counts(
     flat_rows = test_rows.reshape(-1)
     truth, counted = data.converged[flat_rows], data.assigned[flat_rows]
     codes = tuple(
-        _class_codes(truth, counted, robots, onehot.argmax(axis=1))
-        for robots, onehot in _parts(groups)
+        _class_codes(truth, counted, robots, onehot.argmax(axis=1)) for robots, onehot, _ in groups
     )
     mesh = job_mesh(options.devices)
     accumulator = _accumulator(grid, groups, iterations, mesh)
@@ -302,7 +302,7 @@ def sweep_counts(
     device_grid = Grid(
         jnp.asarray(grid.k, jnp.int32), *(jnp.asarray(values, dtype) for values in grid[1:4])
     )
-    robots = tuple(jnp.asarray(robots, jnp.int32) for robots, _ in _parts(groups))
+    robots = tuple(jnp.asarray(part.robots, jnp.int32) for part in groups)
     shared = replicate(
         SweepShared(history, neighbours, splits.train_mask, weights, device_grid, robots, 0), mesh
     )
@@ -310,7 +310,7 @@ def sweep_counts(
         int(np.max(grid.k)),
         options.localised,
         is_uniform(np.asarray(device_grid.q)),
-        tuple(onehot.shape[1] for _, onehot in _parts(groups)),
+        tuple(part.onehot.shape[1] for part in groups),
         mesh,
     )
     chunk = round_to_devices(min(options.chunk, test_size), mesh)
@@ -346,14 +346,6 @@ def prepared_sweep_counts(prepared, groups: Groups, splits: Splits, grid: Grid, 
     )
 
 
-def _parts(groups: Groups) -> tuple:
-    """(robots, one-hot of their groups) of the total part, then of the partial part."""
-    return (
-        (groups.total_robots, groups.total_onehot),
-        (groups.partial_robots, groups.partial_onehot),
-    )
-
-
 def _counts_from_histograms(accumulator: tuple, groups: Groups, data, test_rows) -> SweepCounts:
     """TP and FP as suffix sums of the histograms; each group's positives and negatives."""
 
@@ -363,21 +355,15 @@ def _counts_from_histograms(accumulator: tuple, groups: Groups, data, test_rows)
         suffix = np.cumsum(per_bin[..., ::-1], axis=-1)[..., ::-1]  # sum over bins >= b
         return np.moveaxis(suffix[..., 1:], -1, -2)
 
-    hist_total, hist_partial = (np.asarray(a).sum(axis=0) for a in accumulator)  # over devices
+    histograms = (np.asarray(a).sum(axis=0) for a in accumulator)  # over devices
     test_truth = data.converged[test_rows] & data.assigned[test_rows]  # (I, S, n)
     negative = ~data.converged[test_rows] & data.assigned[test_rows]
 
-    def per_group(mask: np.ndarray, robots: np.ndarray, onehot: np.ndarray) -> np.ndarray:
-        return (mask[:, :, robots].sum(axis=1) @ onehot).astype(np.int64)
+    def per_group(mask: np.ndarray, part: GroupPart) -> np.ndarray:
+        return (mask[:, :, part.robots].sum(axis=1) @ part.onehot).astype(np.int64)
 
-    (total, total_onehot), (partial_, partial_onehot) = _parts(groups)
-    return SweepCounts(
-        tp_total=above(hist_total, 0),
-        fp_total=above(hist_total, 1),
-        tp_partial=above(hist_partial, 0),
-        fp_partial=above(hist_partial, 1),
-        positives_total=per_group(test_truth, total, total_onehot),
-        negatives_total=per_group(negative, total, total_onehot),
-        positives_partial=per_group(test_truth, partial_, partial_onehot),
-        negatives_partial=per_group(negative, partial_, partial_onehot),
-    )
+    return SweepCounts(*(
+        Part(above(histogram, 0), above(histogram, 1), per_group(test_truth, part),
+             per_group(negative, part))
+        for histogram, part in zip(histograms, groups, strict=True)
+    ))  # fmt: skip

@@ -110,7 +110,7 @@ def check_sweep(
         prepared.history.x.dtype.itemsize,
         grid.shape,
         max(len(grid.alpha), len(grid.beta)),
-        max(groups.total_onehot.shape[1], groups.partial_onehot.shape[1]),
+        max(part.onehot.shape[1] for part in groups),
         points if detail.records else 0,
     )
     check_memory(

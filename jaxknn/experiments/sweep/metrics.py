@@ -19,8 +19,7 @@ from jaxknn.metrics import (
 
 def grid_confusion(counts: SweepCounts, grid: Grid) -> dict[str, np.ndarray]:
     """TP, FP, TN, FN over (I, *grid.shape), summed over groups (total + partial parts)."""
-    tp_t, fp_t = counts.tp_total.sum(-1), counts.fp_total.sum(-1)  # (I, K, A, Q)
-    tp_p, fp_p = counts.tp_partial.sum(-1), counts.fp_partial.sum(-1)  # (I, K, B, Q)
+    (tp_t, fp_t), (tp_p, fp_p) = ((p.tp.sum(-1), p.fp.sum(-1)) for p in counts)  # (I, K, C, Q)
     if grid.paired:
         tp, fp = tp_t + tp_p, fp_t + fp_p
         expand = (slice(None), None, None, None)
@@ -28,8 +27,8 @@ def grid_confusion(counts: SweepCounts, grid: Grid) -> dict[str, np.ndarray]:
         tp = tp_t[:, :, :, None, :] + tp_p[:, :, None, :, :]
         fp = fp_t[:, :, :, None, :] + fp_p[:, :, None, :, :]
         expand = (slice(None), None, None, None, None)
-    positives = (counts.positives_total.sum(-1) + counts.positives_partial.sum(-1))[expand]
-    negatives = (counts.negatives_total.sum(-1) + counts.negatives_partial.sum(-1))[expand]
+    positives = sum(p.positives.sum(-1) for p in counts)[expand]
+    negatives = sum(p.negatives.sum(-1) for p in counts)[expand]
     return {"tp": tp, "fp": fp, "tn": negatives - fp, "fn": positives - tp}
 
 
@@ -42,20 +41,22 @@ def grid_metrics(
     then the squared deviations from the mean), so no (I, *grid) array is ever formed."""
     with enable_x64(True):
         program = jax.jit(lambda c: _grid_metrics_traced(c, grid, spread))
-        arrays = program(SweepCounts(*(np.asarray(part) for part in counts)))
+        arrays = program(jax.tree_util.tree_map(np.asarray, counts))
         return jax.tree_util.tree_map(np.asarray, arrays)
 
 
 def _grid_metrics_traced(counts: SweepCounts, grid: Grid, spread: bool) -> dict:
     """pooled, and with ``spread`` mean and std (NaN-aware, ddof = 1, NaN with fewer than two
     defined values): the definitions of :func:`jaxknn.metrics.grid_metrics_traced`."""
-    pooled_counts = SweepCounts(*(jnp.sum(a, axis=0, keepdims=True) for a in counts))
+    pooled_counts = jax.tree_util.tree_map(lambda a: jnp.sum(a, axis=0, keepdims=True), counts)
     arrays = grid_metrics_traced(grid_confusion(pooled_counts, grid), spread=False)
     if not spread:
         return arrays
 
     def values_at(i):
-        one = SweepCounts(*(jax.lax.dynamic_index_in_dim(a, i, 0, keepdims=True) for a in counts))
+        one = jax.tree_util.tree_map(
+            lambda a: jax.lax.dynamic_index_in_dim(a, i, 0, keepdims=True), counts
+        )
         confusion = {name: a[0] for name, a in grid_confusion(one, grid).items()}
         rates = rate_arrays(*(confusion[name] for name in COUNT_NAMES), xp=jnp)
         return {**{n: confusion[n].astype(jnp.float64) for n in COUNT_NAMES}, **rates}
@@ -66,7 +67,7 @@ def _grid_metrics_traced(counts: SweepCounts, grid: Grid, spread: bool) -> dict:
     shapes = jax.eval_shape(values_at, 0)
     zeros = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
     defined0 = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, jnp.int32), shapes)
-    steps = jnp.arange(counts.tp_total.shape[0])
+    steps = jnp.arange(counts.total.tp.shape[0])
 
     def sums(carry, i):
         v = values_at(i)
@@ -110,26 +111,9 @@ def group_metrics(counts: SweepCounts, grid: Grid, groups: Groups) -> dict[str, 
     A group lies in one part, so its metrics depend on (k, its corrector, q) only: they are
     computed on that (K, C, Q) grid and broadcast (as views) to the whole grid."""
     result = {}
-    parts = (
-        (
-            "alpha",
-            counts.tp_total,
-            counts.fp_total,
-            counts.positives_total,
-            counts.negatives_total,
-            groups.total_counts,
-        ),
-        (
-            "beta",
-            counts.tp_partial,
-            counts.fp_partial,
-            counts.positives_partial,
-            counts.negatives_partial,
-            groups.partial_counts,
-        ),
-    )
-    for axis, tp, fp, positives, negatives, neighbour_counts in parts:
-        for g, count in enumerate(neighbour_counts):
+    for axis, part, group in zip(("alpha", "beta"), counts, groups, strict=True):
+        tp, fp, positives, negatives = part
+        for g, count in enumerate(group.counts):
             tp_g, fp_g = tp[..., g].sum(axis=0), fp[..., g].sum(axis=0)  # (K, C, Q)
             confusion = {
                 "tp": tp_g,
@@ -149,8 +133,9 @@ def point_iteration_counts(counts: SweepCounts, grid: Grid, index: tuple) -> dic
         b = a
     else:
         k, a, b, q = index
-    tp = counts.tp_total[:, k, a, q].sum(-1) + counts.tp_partial[:, k, b, q].sum(-1)
-    fp = counts.fp_total[:, k, a, q].sum(-1) + counts.fp_partial[:, k, b, q].sum(-1)
-    positives = counts.positives_total.sum(-1) + counts.positives_partial.sum(-1)
-    negatives = counts.negatives_total.sum(-1) + counts.negatives_partial.sum(-1)
+    corrector = (a, b)
+    tp = sum(p.tp[:, k, c, q].sum(-1) for p, c in zip(counts, corrector, strict=True))
+    fp = sum(p.fp[:, k, c, q].sum(-1) for p, c in zip(counts, corrector, strict=True))
+    positives = sum(p.positives.sum(-1) for p in counts)
+    negatives = sum(p.negatives.sum(-1) for p in counts)
     return {"tp": tp, "fp": fp, "tn": negatives - fp, "fn": positives - tp}

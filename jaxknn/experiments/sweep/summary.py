@@ -32,14 +32,8 @@ class SweepSummary(NamedTuple):
 
 
 def _group_sizes(groups: Groups) -> dict:
-    return {
-        str(c): int(onehot[:, g].sum())
-        for counts_of, onehot in (
-            (groups.total_counts, groups.total_onehot),
-            (groups.partial_counts, groups.partial_onehot),
-        )
-        for g, c in enumerate(counts_of)
-    }
+    return {str(c): int(part.onehot[:, g].sum()) for part in groups
+            for g, c in enumerate(part.counts)}  # fmt: skip
 
 
 def _axes(grid: Grid) -> dict:
