@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import partial
 from typing import Any, NamedTuple
 
@@ -137,12 +138,14 @@ class SweepJobs(NamedTuple):
 
 
 class SweepStatic(NamedTuple):
-    """The compile-time sizes and switches of the sweep's program."""
+    """The compile-time sizes and switches of the sweep's program, and its histogram back end
+    (:func:`histogram_backend`)."""
 
     k_max: int
     localised: bool
     uniform: bool
     group_counts: tuple
+    histogram: Callable
     mesh: Any = None
 
 
@@ -176,41 +179,38 @@ def _chunk_histograms(shared: SweepShared, jobs: SweepJobs, static: SweepStatic)
         return robot_view(found, neighbours)  # each (n, M, k_max)
 
     hits, valid = over_configurations(one, jobs.targets)
-    weights = shared.weights[shared.split]
+    counts = RobotCounts(hits, valid, shared.weights[shared.split], neighbours)
     parts = zip(
         shared.robots, (grid.alpha, grid.beta), jobs.codes, static.group_counts, strict=True
     )
-    if kernels.available() and kernels.only_cpus():
-        w = jnp.broadcast_to(weights, (len(jobs.targets), weights.shape[0]))
-        return tuple(
-            kernels.sweep_grid(
-                hits,
-                valid,
-                w,
-                correctors,
-                grid.q,
-                grid.k,
-                robots,
-                neighbours.eta,
-                neighbours.mask,
-                code,
-                jobs.real,
-                groups * 2,
-            ).reshape(len(grid.k), len(correctors), groups, 2, len(grid.q) + 1)
-            for robots, correctors, code, groups in parts
-        )
-    counts = RobotCounts(hits, valid, weights, neighbours)
     return tuple(
-        _histogram(
-            _grid_bins(counts, robots, correctors, grid, static.uniform),
-            code,
-            jobs.real,
-            len(correctors),
-            groups,
-            len(grid.q),
-        )
+        static.histogram(counts, robots, correctors, grid, code, jobs.real, groups, static.uniform)
         for robots, correctors, code, groups in parts
     )
+
+
+def histogram_backend() -> Callable:
+    """The function that histograms one part of a chunk (``(k, corrector, group, class,
+    bin)`` counts), chosen once per sweep as jax-md's ``space.free()`` returns its functions:
+    the fused kernel's :func:`jaxknn.kernels.sweep_grid` where it is built and every device
+    is a CPU, else the XLA program (:func:`_histogram` of :func:`_grid_bins`)."""
+    return _kernel_histogram if kernels.available() and kernels.only_cpus() else _xla_histogram
+
+
+def _kernel_histogram(counts, robots, correctors, grid, code, real, groups, uniform):
+    """One part's histogram by the fused CPU kernel (``uniform`` is the XLA path's only)."""
+    del uniform
+    w = jnp.broadcast_to(counts.weights, (counts.hits.shape[0], counts.weights.shape[0]))
+    neighbours = counts.neighbours
+    flat = kernels.sweep_grid(counts.hits, counts.valid, w, correctors, grid.q, grid.k, robots,
+                              neighbours.eta, neighbours.mask, code, real, groups * 2)  # fmt: skip
+    return flat.reshape(len(grid.k), len(correctors), groups, 2, len(grid.q) + 1)
+
+
+def _xla_histogram(counts, robots, correctors, grid, code, real, groups, uniform):
+    """One part's histogram by XLA: each robot's q bin at every (k, corrector), counted."""
+    bins = _grid_bins(counts, robots, correctors, grid, uniform)
+    return _histogram(bins, code, real, len(correctors), groups, len(grid.q))
 
 
 class RobotCounts(NamedTuple):
@@ -311,6 +311,7 @@ def sweep_counts(
         options.localised,
         is_uniform(np.asarray(device_grid.q)),
         tuple(part.onehot.shape[1] for part in groups),
+        histogram_backend(),
         mesh,
     )
     chunk = round_to_devices(min(options.chunk, test_size), mesh)
