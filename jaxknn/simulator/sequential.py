@@ -228,31 +228,30 @@ def initial_state(sctx: SequentialContext) -> SequentialState:
     z = jnp.zeros((n, batch), dtype)
     buf = jnp.zeros((const.MEAN_WINDOW + 1, n, batch), dtype)
     motion = Motion(
-        z,
-        z,
-        z,
-        z,
-        buf,
-        buf,
-        z,
-        z,
-        z,
-        z,
-        jnp.full((n, batch), -1, jnp.int32),
-        jnp.full((n, batch), jnp.inf, dtype),
-        jnp.zeros((n, batch), jnp.int32),
+        a=z,
+        b=z,
+        va=z,
+        vb=z,
+        buf_a=buf,
+        buf_b=buf,
+        mean_a=z,
+        mean_b=z,
+        add_a=z,
+        add_b=z,
+        conv_since=jnp.full((n, batch), -1, jnp.int32),
+        min_d2=jnp.full((n, batch), jnp.inf, dtype),
+        hits=jnp.zeros((n, batch), jnp.int32),
     )
     f = jnp.zeros((n + 1, batch), dtype)
-    pseudo = jnp.concatenate([ctx.ops, jnp.ones((1, batch), dtype)])
     flags = Flags(
-        jnp.ones((n + 1, batch), bool),
-        jnp.full((n + 1, batch), -1, jnp.int32),
-        f,
-        jnp.ones((n + 1, batch), bool),
-        jnp.zeros((n + 1, batch), jnp.int32),
-        pseudo,
-        f,
-        f,
+        attracted=jnp.ones((n + 1, batch), bool),
+        yield_to=jnp.full((n + 1, batch), -1, jnp.int32),
+        mem_pr=f,
+        moving=jnp.ones((n + 1, batch), bool),
+        pair=jnp.zeros((n + 1, batch), jnp.int32),
+        pseudo=jnp.concatenate([ctx.ops, jnp.ones((1, batch), dtype)]),
+        rt_x=f,
+        rt_y=f,
     )
     return SequentialState(motion, flags)
 
