@@ -15,30 +15,8 @@ from jaxknn.experiments.checks import ExperimentError, check_memory
 from jaxknn.io.dataset import read_swarm
 from jaxknn.layout import GEOMETRIES, Geometry, hex_lattice, read_centers_csv
 from jaxknn.progress import Tick
-from jaxknn.simulator.controller import PartialFileMismatchError, simulate_to_file
+from jaxknn.simulator.controller import PartialFileMismatchError, SwarmInput, simulate_to_file
 from jaxknn.simulator.options import DEFAULT_OPTIONS, OptionError, SimulationOptions
-
-
-class SwarmInput(NamedTuple):
-    """A swarm to simulate, as the keyword arguments of ``simulate_to_file``: its layout and
-    geometry (mm), and either ``n_configs`` random configurations of ``seed`` or a plan's
-    ``targets (N, n, 2)`` with its ``parity``, ``priority`` and ``assigned`` ``(N, n)``."""
-
-    centers: np.ndarray
-    l1: float
-    l2: float
-    pitch: float
-    n_configs: int | None = None
-    seed: int | None = None
-    targets: np.ndarray | None = None
-    parity: np.ndarray | None = None
-    priority: np.ndarray | None = None
-    assigned: np.ndarray | None = None
-
-    @property
-    def count(self) -> int:
-        """The configurations to simulate."""
-        return len(self.targets) if self.targets is not None else int(self.n_configs)
 
 
 def swarm_centers(swarm: str, geometry: Geometry) -> np.ndarray:
@@ -118,8 +96,7 @@ def simulate_dataset(
     except OptionError as error:
         raise ExperimentError(error.option, error.value, error.problem) from None
     try:
-        simulate_to_file(output, **swarm._asdict(), options=options, chunk=chunk,
-                         command=command, on_chunk=on_chunk)  # fmt: skip
+        simulate_to_file(output, swarm, options, chunk=chunk, command=command, on_chunk=on_chunk)
     except PartialFileMismatchError as error:
         raise ExperimentError(str(error)) from None
     seconds = time.perf_counter() - started

@@ -158,6 +158,7 @@ from jaxknn.simulator.context import (
 )
 from jaxknn.simulator.datasets import (
     PartialFileMismatchError,
+    SwarmInput,
     random_configurations,
     simulate_to_file,
 )
@@ -183,6 +184,7 @@ __all__ = [
     "OptionError",
     "refused_targets",
     "simulate_to_file",
+    "SwarmInput",
     "random_configurations",
     "PartialFileMismatchError",
     "Order",

@@ -23,7 +23,13 @@ from jaxknn.simulator.context import SimulationResult
 from jaxknn.simulator.engines import resolve_engine
 from jaxknn.simulator.options import DEFAULT_OPTIONS, SimulationOptions
 
-__all__ = ["random_configurations", "simulate_to_file", "PartialFileMismatchError", "Plan"]
+__all__ = [
+    "random_configurations",
+    "simulate_to_file",
+    "SwarmInput",
+    "PartialFileMismatchError",
+    "Plan",
+]
 
 
 def random_configurations(
@@ -196,20 +202,34 @@ def _labelled_rows(
     )
 
 
+class SwarmInput(NamedTuple):
+    """What ``simulate_to_file`` simulates (one pytree of arrays and numbers): a layout and its
+    geometry (mm), and either ``n_configs`` random configurations of ``seed`` or a plan's
+    ``targets (N, n, 2)`` with its ``parity``, ``priority`` and ``assigned`` ``(N, n)`` (None:
+    the format's defaults)."""
+
+    centers: np.ndarray
+    l1: float
+    l2: float
+    pitch: float
+    n_configs: int | None = None
+    seed: int | None = None
+    targets: np.ndarray | None = None
+    parity: np.ndarray | None = None
+    priority: np.ndarray | None = None
+    assigned: np.ndarray | None = None
+
+    @property
+    def count(self) -> int:
+        """The configurations to simulate."""
+        return len(self.targets) if self.targets is not None else int(self.n_configs)
+
+
 def simulate_to_file(
     path: str | os.PathLike,
-    centers: np.ndarray,
-    l1: float,
-    l2: float,
-    pitch: float,
-    *,
-    n_configs: int | None = None,
-    seed: int | None = None,
-    targets: np.ndarray | None = None,
-    parity: np.ndarray | None = None,
-    priority: np.ndarray | None = None,
-    assigned: np.ndarray | None = None,
+    swarm: SwarmInput,
     options: SimulationOptions = DEFAULT_OPTIONS,
+    *,
     chunk: int = 256,
     batch: int | None = None,
     command: str | None = None,
@@ -217,22 +237,23 @@ def simulate_to_file(
 ) -> str:
     """Simulate a dataset into ``path`` (``jaxknn.swarm/1``), chunk by chunk, resumably.
 
-    Either ``n_configs`` and ``seed`` (random targets, uniform by area, configuration ``i``
-    from ``fold_in(PRNGKey(seed), i)``) or ``targets (N, n, 2)`` (a plan; ``parity``,
-    ``priority``, ``assigned`` optional ``(N, n)``).  Writes ``path + '.partial'`` through
-    ``jaxknn.io.swarm_writer.SwarmWriter``, records the completed count after each chunk of
-    ``chunk`` configurations, resumes a partial file written with the same arguments (else
-    raises :class:`PartialFileMismatchError`), and renames it to ``path`` when complete.  Every
-    simulation call has the fixed shape ``(batch, n)`` (the last one padded), so labels do not
-    depend on ``chunk``.  ``on_chunk(done, total)`` is called after every chunk (and once at
-    the start).  ``options`` as in ``simulate_batch``; the precision and the engine that run
-    (``auto`` resolved first) are part of the file's arguments and generator, so a file never
-    mixes engines.  ``batch`` defaults to ``BATCH[order]`` (the JAX sequential order runs
-    fastest on wide batches; labels do not depend on it).  Returns the final path.
+    ``swarm`` (:class:`SwarmInput`): either ``n_configs`` and ``seed`` (random targets, uniform
+    by area, configuration ``i`` from ``fold_in(PRNGKey(seed), i)``) or ``targets (N, n, 2)`` (a
+    plan; ``parity``, ``priority``, ``assigned`` optional ``(N, n)``). Writes ``path +
+    '.partial'`` through ``jaxknn.io.swarm_writer.SwarmWriter``, records the completed count
+    after each chunk of ``chunk`` configurations, resumes a partial file written with the same
+    arguments (else raises :class:`PartialFileMismatchError`), and renames it to ``path`` when
+    complete. Every simulation call has the fixed shape ``(batch, n)`` (the last one padded), so
+    labels do not depend on ``chunk``. ``on_chunk(done, total)`` is called after every chunk
+    (and once at the start). ``options`` as in ``simulate_batch``; the precision and the engine
+    that run (``auto`` resolved first) are part of the file's arguments and generator, so a file
+    never mixes engines. ``batch`` defaults to ``BATCH[order]`` (the JAX sequential order runs
+    fastest on wide batches; labels do not depend on it). Returns the final path.
     """
     path = os.fspath(path)
-    centers = np.asarray(centers, np.float64)
-    plan = _plan(centers.shape[0], n_configs, seed, targets, parity, priority, assigned)
+    centers, l1, l2, pitch = np.asarray(swarm.centers, np.float64), *swarm[1:4]
+    plan = _plan(len(centers), swarm.n_configs, swarm.seed, swarm.targets, swarm.parity,
+                 swarm.priority, swarm.assigned)  # fmt: skip
     options = options.checked()
     batch = min(plan.n_configs, BATCH[options.order] if batch is None else int(batch))
     if chunk < 1 or batch < 1:

@@ -81,7 +81,9 @@ def test_inside_a_user_jit_the_default_is_the_float32_jax_order():
 
 def test_the_file_names_its_engine(tmp_path, native_built):
     c = hex_lattice(7)
-    out = sim.simulate_to_file(tmp_path / "a.h5", c, L1, L2, PITCH, n_configs=3, seed=2)
+    out = sim.simulate_to_file(
+        tmp_path / "a.h5", sim.SwarmInput(c, L1, L2, PITCH, n_configs=3, seed=2)
+    )
     with h5py.File(out) as f:
         assert f.attrs["generator"].endswith("sequential order, float64, native engine)")
         assert '"engine": "native"' in f.attrs["simulate_arguments"]

@@ -121,10 +121,12 @@ def _read(path):
 
 def test_chunk_size_does_not_change_labels(tmp_path):
     c = hex_lattice(7)
-    a = sim.simulate_to_file(tmp_path / "a.h5", c, L1, L2, PITCH, n_configs=5, seed=3,
-                             chunk=5, batch=4)  # fmt: skip
-    b = sim.simulate_to_file(tmp_path / "b.h5", c, L1, L2, PITCH, n_configs=5, seed=3,
-                             chunk=3, batch=4)  # fmt: skip
+    a = sim.simulate_to_file(
+        tmp_path / "a.h5", sim.SwarmInput(c, L1, L2, PITCH, n_configs=5, seed=3), chunk=5, batch=4
+    )
+    b = sim.simulate_to_file(
+        tmp_path / "b.h5", sim.SwarmInput(c, L1, L2, PITCH, n_configs=5, seed=3), chunk=3, batch=4
+    )
     da, db = _read(a), _read(b)
     for k in ("targets", "converged", "final_angles", "steps_to_converge", "min_distance"):
         np.testing.assert_array_equal(da[k], db[k])
@@ -146,8 +148,8 @@ def test_chunk_size_does_not_change_labels(tmp_path):
 
 def test_resume_after_interruption_gives_same_file(tmp_path):
     c = hex_lattice(7)
-    kw = dict(n_configs=6, seed=11, chunk=2, batch=4)
-    full = _read(sim.simulate_to_file(tmp_path / "full.h5", c, L1, L2, PITCH, **kw))
+    swarm, kw = sim.SwarmInput(c, L1, L2, PITCH, n_configs=6, seed=11), dict(chunk=2, batch=4)
+    full = _read(sim.simulate_to_file(tmp_path / "full.h5", swarm, **kw))
 
     class Stop(Exception):
         pass
@@ -158,12 +160,12 @@ def test_resume_after_interruption_gives_same_file(tmp_path):
 
     out = tmp_path / "out.h5"
     with pytest.raises(Stop):
-        sim.simulate_to_file(out, c, L1, L2, PITCH, on_chunk=interrupt, **kw)
+        sim.simulate_to_file(out, swarm, on_chunk=interrupt, **kw)
     assert not out.exists() and (tmp_path / "out.h5.partial").exists()
     with h5py.File(tmp_path / "out.h5.partial", "r") as f:
         assert f.attrs["completed_configs"] == 2
     seen = []
-    sim.simulate_to_file(out, c, L1, L2, PITCH, on_chunk=lambda d, t: seen.append((d, t)), **kw)
+    sim.simulate_to_file(out, swarm, on_chunk=lambda d, t: seen.append((d, t)), **kw)
     assert seen[0] == (2, 6) and seen[-1] == (6, 6)
     assert out.exists() and not (tmp_path / "out.h5.partial").exists()
     res = _read(out)
@@ -180,13 +182,22 @@ def test_mismatched_arguments_are_refused(tmp_path):
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        sim.simulate_to_file(out, c, L1, L2, PITCH, n_configs=4, seed=1, chunk=2, batch=4,
-                             on_chunk=interrupt)  # fmt: skip
+        sim.simulate_to_file(
+            out,
+            sim.SwarmInput(c, L1, L2, PITCH, n_configs=4, seed=1),
+            chunk=2,
+            batch=4,
+            on_chunk=interrupt,
+        )
     with pytest.raises(sim.PartialFileMismatchError, match="seed") as e:
-        sim.simulate_to_file(out, c, L1, L2, PITCH, n_configs=4, seed=2, chunk=2, batch=4)
+        sim.simulate_to_file(
+            out, sim.SwarmInput(c, L1, L2, PITCH, n_configs=4, seed=2), chunk=2, batch=4
+        )
     assert isinstance(e.value, ValueError)
     with pytest.raises(ValueError, match="n_configs"):
-        sim.simulate_to_file(out, c, L1, L2, PITCH, n_configs=5, seed=1, chunk=2, batch=4)
+        sim.simulate_to_file(
+            out, sim.SwarmInput(c, L1, L2, PITCH, n_configs=5, seed=1), chunk=2, batch=4
+        )
 
 
 def test_plan_targets_with_unassigned(tmp_path):
@@ -194,8 +205,9 @@ def test_plan_targets_with_unassigned(tmp_path):
     tg = sim.random_configurations(2, 0, 3, c, L1, L2)
     asg = np.ones((3, 7), bool)
     asg[0, 3] = False
-    p = sim.simulate_to_file(tmp_path / "p.h5", c, L1, L2, PITCH, targets=tg, assigned=asg,
-                             batch=4)  # fmt: skip
+    p = sim.simulate_to_file(
+        tmp_path / "p.h5", sim.SwarmInput(c, L1, L2, PITCH, targets=tg, assigned=asg), batch=4
+    )
     d = _read(p)
     np.testing.assert_allclose(d["targets"][0, 3], c[3] + [L1 - L2, 0.0], atol=1e-5)
     np.testing.assert_array_equal(d["final_angles"][0, 3], 0.0)
