@@ -2,8 +2,8 @@
 
     python bench/predict_whole.py PLAN.h5 [--model MODEL.h5] [--repeats 5] [--out JSON]
 
-Runs ``python -c "import jax"`` and ``jaxknn predict --plan PLAN --json J --quiet`` (with
-``--model`` where given, else the shipped model) alternately, ``--repeats`` times each after one
+Runs ``python -c "import jax"`` and the installed ``jaxknn predict --plan PLAN --json J
+--quiet`` (with ``--model`` where given, else the shipped model) alternately, ``--repeats`` times each after one
 warm-up run of each (the warm-up fills the compiled-program cache), and reports the medians of
 the wall times (``time.perf_counter`` around ``subprocess.run``) and their difference: what a
 user waits for beyond starting JAX.
@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import statistics
 import subprocess
 import sys
@@ -41,7 +42,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as where:
-        predict = [sys.executable, "-m", "jaxknn", "predict", "--plan", str(args.plan),
+        predict = [shutil.which("jaxknn") or "jaxknn", "predict", "--plan", str(args.plan),
                    "--json", str(Path(where) / "p.json"), "--quiet"]  # fmt: skip
         if args.model is not None:
             predict += ["--model", str(args.model)]

@@ -22,6 +22,11 @@ def json_ready(value: Any) -> Any:
             for key, item in value.items()
         }
     if isinstance(value, (list, tuple)):
+        kinds = set(map(type, value))
+        if kinds <= {bool, int}:  # a row of a plan's decisions: as it is
+            return list(value)
+        if kinds == {float}:  # a row of a plan's probabilities: undefined values as null
+            return [item if math.isfinite(item) else None for item in value]
         return [json_ready(item) for item in value]
     if isinstance(value, Path):
         return str(value)
@@ -32,11 +37,26 @@ def json_ready(value: Any) -> Any:
     return value
 
 
+INDENTED_LEVELS = 3  # dicts this deep get a line per key; what lies below is written on one line
+
+
+def json_text(value: Any, depth: int = 0) -> str:
+    """JSON of a :func:`json_ready` value: a line per key in the first
+    :data:`INDENTED_LEVELS` levels of dicts, and each value below them (a list of a plan's
+    probabilities, a block of counts) on one line, by the C encoder (``indent`` would fall back
+    to the pure-Python one, a large share of a big plan's ``predict``)."""
+    if not (isinstance(value, dict) and value and depth < INDENTED_LEVELS):
+        return json.dumps(value, allow_nan=False, default=str)
+    pad = "  " * (depth + 1)
+    items = [f"{pad}{json.dumps(str(key))}: {json_text(item, depth + 1)}"
+             for key, item in value.items()]  # fmt: skip
+    return "{\n" + ",\n".join(items) + "\n" + "  " * depth + "}"
+
+
 def write_json(path: Path, payload: dict) -> None:
     """Write JSON atomically (:func:`jaxknn.io.atomic.write_text_atomic`): an error leaves
     nothing behind."""
-    text = json.dumps(json_ready(payload), indent=2, allow_nan=False, default=str) + "\n"
-    write_text_atomic(path, text)
+    write_text_atomic(path, json_text(json_ready(payload)) + "\n")
 
 
 def provenance(command: str, arguments: dict, seed: Any, datasets: dict[str, Path]) -> dict:
