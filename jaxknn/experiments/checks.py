@@ -108,7 +108,7 @@ def check_same_layout(plan, centers, geometry: dict, whose: str) -> None:
             raise ExperimentError("plan", None, f"the plan's {name} differs from the {whose}")
 
 
-PITCH_MARGIN = 0.05  # relative drift of the pitch within which a model keeps its accuracy
+PITCH_MARGIN = 0.03  # relative pitch drift a model tolerates (bench/pitch_drift.py, RESULTS.md)
 
 
 def check_same_geometry(plan, geometry: dict, whose: str, what: str = "plan") -> None:
