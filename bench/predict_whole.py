@@ -3,10 +3,10 @@
     python bench/predict_whole.py PLAN.h5 [--model MODEL.h5] [--repeats 5] [--out JSON]
 
 Runs ``python -c "import jax"`` and the installed ``jaxknn predict --plan PLAN --json J
---quiet`` (with ``--model`` where given, else the shipped model) alternately, ``--repeats`` times each after one
-warm-up run of each (the warm-up fills the compiled-program cache), and reports the medians of
-the wall times (``time.perf_counter`` around ``subprocess.run``) and their difference: what a
-user waits for beyond starting JAX.
+--quiet`` (with ``--model`` where given, else the shipped model) alternately, ``--repeats``
+times each after one warm-up run of each (the warm-up fills the compiled-program cache), and
+reports the medians of the wall times (``time.perf_counter`` around ``subprocess.run``) and
+their difference: what a user waits for beyond starting JAX.
 """
 
 from __future__ import annotations
