@@ -129,7 +129,7 @@ sys.path.insert(0, sys.argv[3])
 jax.config.update("jax_compilation_cache_dir", sys.argv[1])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 from jaxknn.io import program_cache
-from tests.test_program_cache import _inputs, _top
+from tests.io.test_program_cache import _inputs, _top
 x, mask = _inputs()
 if sys.argv[2] == "plain":
     values, index = _top(x, mask, k=5)
