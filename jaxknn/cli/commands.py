@@ -83,7 +83,7 @@ def _model_path(given) -> Path:
     """``--model``'s file; the shipped model where none was given (None, or ``SHIPPED``)."""
     from jaxknn.learned.model_file import shipped_model_path
 
-    return shipped_model_path() if given is None or given == SHIPPED else Path(given)
+    return shipped_model_path() if given is None or given is SHIPPED else Path(given)
 
 
 def _model_info(args) -> Output:

@@ -24,7 +24,16 @@ from jaxknn.options import (
 
 EXIT_USAGE = 2
 SEED_RANGE = (-(2**63), 2**63 - 1)  # what jax.random.key takes
-SHIPPED = "shipped"  # `info --model` with no file: a str, where a given file is a Path
+
+
+class _Shipped:
+    """``info --model`` given no file (argparse converts a str ``const``; this one stays)."""
+
+    def __repr__(self) -> str:
+        return "the shipped model"
+
+
+SHIPPED = _Shipped()
 MAX_DPI = 1200
 DEFAULT_EPOCHS = 30  # TrainConfig().epochs, kept here so that parsing imports no JAX (tested)
 

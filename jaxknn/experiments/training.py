@@ -135,7 +135,15 @@ def describe_model(model: str | Path) -> dict:
     spec, record = found.trained.spec, found.trained.record
     history = record.get("history") or [{}]
     best = history[record.get("best_check", len(history)) - 1]
-    keep = ("jaxknn_version", "jax_version", "seed", "epochs", "data_name", "data_sha256")
+    keep = (
+        "jaxknn_version",
+        "jax_version",
+        "seed",
+        "epochs",
+        "data_name",
+        "data_sha256",
+        "made_by",
+    )
     return {
         "model": str(model),
         "spec": {"slots": spec.slots, "width": spec.width, "rounds": spec.rounds},

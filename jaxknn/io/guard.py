@@ -39,12 +39,10 @@ class PathError(ValueError):
 
 
 def _values(args: argparse.Namespace, name: str) -> list[Path]:
+    """The paths of a flag (a marker such as the shipped model's is no path)."""
     value = getattr(args, name, None)
-    if value is None:
-        return []
-    if isinstance(value, (list, tuple)):
-        return [Path(v) for v in value if v is not None]
-    return [Path(value)]
+    values = value if isinstance(value, (list, tuple)) else [value]
+    return [Path(v) for v in values if isinstance(v, (str, os.PathLike))]
 
 
 def input_paths(args: argparse.Namespace, default_data: Callable[[], Path]) -> list[Path]:
