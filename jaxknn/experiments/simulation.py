@@ -91,12 +91,10 @@ def simulate_dataset(
     does with these options; refused options and a partial file of other arguments are an
     :class:`ExperimentError`."""
     started = time.perf_counter()
-    try:
-        options = options.checked()
+    try:  # simulate_to_file checks the options before it writes anything
+        simulate_to_file(output, swarm, options, chunk=chunk, command=command, on_chunk=on_chunk)
     except OptionError as error:
         raise ExperimentError(error.option, error.value, error.problem) from None
-    try:
-        simulate_to_file(output, swarm, options, chunk=chunk, command=command, on_chunk=on_chunk)
     except PartialFileMismatchError as error:
         raise ExperimentError(str(error)) from None
     seconds = time.perf_counter() - started
