@@ -230,7 +230,7 @@ def cmd_train(args) -> Output:
 
     paths = [Path(p) for p in args.data] or [default_dataset_path()]
     swarms = [labelled(path)[1] for path in paths]
-    config = TrainConfig(epochs=args.epochs)
+    config = TrainConfig(epochs=args.epochs, max_steps=args.max_steps, rounds=args.rounds)
     done = training.train_model(args.output, paths, swarms, args.seed, config, _bar(args))
     payload = tables.training_payload(args.output, done.trained, done.seconds)
     _shown(args).show(tables.print_training, args.output, done.trained.record, payload)

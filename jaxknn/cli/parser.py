@@ -36,6 +36,8 @@ class _Shipped:
 SHIPPED = _Shipped()
 MAX_DPI = 1200
 DEFAULT_EPOCHS = 30  # TrainConfig().epochs, kept here so that parsing imports no JAX (tested)
+DEFAULT_MAX_STEPS = 12000  # TrainConfig().max_steps (tested)
+MAX_ROUNDS = 4  # message-passing rounds `train` offers (the shipped model has two)
 
 
 class UsageError(ValueError):
@@ -194,6 +196,11 @@ COMMANDS = {
         option("data", nargs="*", type=Path,
                help="datasets of one geometry, any layouts (default: the embedded one)"),
         option("-o", "--output", required=True, type=Path, metavar="MODEL.h5"), SEED, EPOCHS,
+        option("--max-steps", type=positive_int, default=DEFAULT_MAX_STEPS,
+               help=f"most optimiser steps (default {DEFAULT_MAX_STEPS})"),
+        option("--rounds", type=int, choices=range(1, MAX_ROUNDS + 1), default=1,
+               help="rounds of message passing: each reaches one more ring of robots (default "
+               "1; the shipped model has 2)"),
         OVERWRITE]),
     "replan": ("re-plan a plan's assignment so that more targets are reached", [
         option("plan", type=Path, help="plan (jaxknn.swarm/1; labels are not needed)"),

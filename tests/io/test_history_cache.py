@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from jaxknn.cli import main
-from jaxknn.cli.parser import DEFAULT_EPOCHS
+from jaxknn.cli.parser import DEFAULT_EPOCHS, DEFAULT_MAX_STEPS
 from jaxknn.io import history_cache
 from jaxknn.io.dataset import read_swarm
 from jaxknn.learned import TrainConfig
@@ -102,5 +102,6 @@ def test_evaluate_from_the_cache_is_the_same(tmp_path, monkeypatch, capsys):
     capsys.readouterr()
 
 
-def test_parser_default_epochs_is_the_trainers():
+def test_parser_default_epochs_and_steps_are_the_trainers():
     assert DEFAULT_EPOCHS == TrainConfig().epochs
+    assert DEFAULT_MAX_STEPS == TrainConfig().max_steps

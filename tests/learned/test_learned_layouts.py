@@ -74,11 +74,14 @@ def test_training_on_two_layouts_is_recorded_and_bit_identical(two_layouts):
 
 def test_the_cli_trains_on_several_layouts_and_predicts_another(tmp_path, two_layouts, capsys):
     model, info, out = tmp_path / "m.h5", tmp_path / "i.json", tmp_path / "p.json"
-    argv = ["train", *map(str, two_layouts), "-o", str(model), "--epochs", "1", "--quiet"]
+    argv = ["train", *map(str, two_layouts), "-o", str(model), "--epochs", "1", "--rounds", "2",
+            "--max-steps", "2", "--quiet"]  # fmt: skip
     assert main(argv) == 0
     assert main(["info", "--model", str(model), "--json", str(info), "--quiet"]) == 0
     described = json.loads(info.read_text())["model"]
     assert [x["robots"] for x in described["layouts"]] == [37, 61]
+    assert described["spec"] == {"slots": 6, "width": 64, "rounds": 2}
+    assert read_model(model).trained.record["history"][-1]["step"] == 2  # an epoch is 3
     assert described["provenance"]["data_name"] == "s37.h5,s61.h5"
     plan = tmp_path / "plan.h5"
     write_swarm(plan, read_swarm(default_dataset_path()).rows(slice(0, 3)))
