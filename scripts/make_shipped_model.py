@@ -25,7 +25,7 @@ from jaxknn.learned import TrainConfig
 from jaxknn.report.tables import Reporter
 
 LAYOUTS = {"116": 100_000, "487": 10_000, "1001": 2_000}  # robots: configurations
-CONFIG = TrainConfig(epochs=30, max_steps=60_000, patience=6)
+CONFIG = TrainConfig(epochs=30, max_steps=60_000, patience=6, rounds=2)
 
 
 def simulated(work: Path, swarm: str, configs: int, seed: int) -> Path:
