@@ -1,8 +1,13 @@
 """The public API from the outside: only ``import jaxknn``, composed in the user's jit/vmap/grad."""
 
+import subprocess
+import sys
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jaxknn
 
@@ -55,14 +60,20 @@ def test_search_and_predict_compose_in_user_jit_vmap_grad():
     assert labels.shape == (2, 19) and labels.dtype == bool
 
 
-def test_examples_run():
-    import subprocess
-    import sys
-    from pathlib import Path
+EXAMPLES = Path(__file__).resolve().parents[2] / "scripts" / "examples"
+SLOW_EXAMPLES = {"learned_predictor.py"}  # trains the default model (about a minute)
 
-    root = Path(__file__).resolve().parents[2]
-    for script in sorted((root / "scripts" / "examples").glob("*.py")):
-        done = subprocess.run([sys.executable, str(script)], cwd=root, capture_output=True,
-                              text=True, timeout=300)  # fmt: skip
-        assert done.returncode == 0, (script.name, done.stderr[-2000:])
-        assert done.stdout.strip()
+
+@pytest.mark.parametrize("script", [
+    pytest.param(p.name, marks=[pytest.mark.slow] * (p.name in SLOW_EXAMPLES))
+    for p in sorted(EXAMPLES.glob("*.py"))])  # fmt: skip
+def test_examples_run(script):
+    done = subprocess.run([sys.executable, str(EXAMPLES / script)], cwd=EXAMPLES.parents[1],
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert done.returncode == 0, (script, done.stderr[-2000:])
+    assert done.stdout.strip()
+
+
+def test_every_example_is_collected():
+    assert len(list(EXAMPLES.glob("*.py"))) >= 4 and SLOW_EXAMPLES <= {
+        p.name for p in EXAMPLES.glob("*.py")}  # fmt: skip

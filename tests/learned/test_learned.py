@@ -171,10 +171,10 @@ def test_model_composes_with_jit_vmap_grad():
     params = init(jax.random.key(0), ModelSpec(len(NODE_FEATURES), len(EDGE_FEATURES)))
     logits = jax.jit(apply)(params, x)
     assert logits.shape == (4, swarm.n_robots)
-    grads = jax.grad(lambda p: jnp.mean(apply(p, x) ** 2))(params)
+    grads = jax.jit(jax.grad(lambda p: jnp.mean(apply(p, x) ** 2)))(params)  # jit: not op by op
     assert all(bool(jnp.all(jnp.isfinite(g))) for g in jax.tree_util.tree_leaves(grads))
-    one = jax.vmap(lambda xi: apply(params, xi), in_axes=(jax.tree_util.tree_map(
-        lambda a: 0 if a.ndim > 2 else None, x),))  # fmt: skip
+    one = jax.jit(jax.vmap(lambda xi: apply(params, xi), in_axes=(jax.tree_util.tree_map(
+        lambda a: 0 if a.ndim > 2 else None, x),)))  # fmt: skip
     assert one(jax.tree_util.tree_map(lambda a: a[:, None] if a.ndim > 2 else a, x)).shape == (
         4, 1, swarm.n_robots)  # fmt: skip
 
