@@ -74,6 +74,6 @@ def test_examples_run(script):
     assert done.stdout.strip()
 
 
-def test_every_example_is_collected():
-    assert len(list(EXAMPLES.glob("*.py"))) >= 4 and SLOW_EXAMPLES <= {
-        p.name for p in EXAMPLES.glob("*.py")}  # fmt: skip
+def test_the_slow_examples_exist_and_the_others_run_by_default():
+    names = {p.name for p in EXAMPLES.glob("*.py")}
+    assert SLOW_EXAMPLES <= names and names - SLOW_EXAMPLES
